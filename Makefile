@@ -1,0 +1,31 @@
+# Quick start: `make run` (set up, then run the main job on the embedded default) and
+# `make test` (set up, then run the test suite).  Both work on a fresh machine.
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: setup run test bench lint clean
+
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e ".[dev,torch,service,dask]"
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/moth-ocp demo --out demo_output
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python -m benchmarks.throughput
+
+lint: $(STAMP)
+	$(BIN)/ruff check moth_ocp nets benchmarks tests
+
+clean:
+	rm -rf $(VENV) demo_output

@@ -1,0 +1,54 @@
+"""`moth-ocp` command line.  Each subcommand lives in its own module with ``add_arguments(parser)``
+and ``run(args) -> int``; modules are imported only when their subcommand runs."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> (module, one-line help)
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("moth_ocp._cli_demo", "run the main pipeline on a small embedded default"),
+    "generate": ("moth_ocp._cli_generate", "generate an HDF5 dataset of trajectories"),
+    "validate": ("moth_ocp._cli_generate", "check an HDF5 dataset and print a summary"),
+}
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="moth-ocp", description=__doc__.split("\n")[0])
+    parser.add_argument("--version", action="store_true", help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (modname, helptext) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=helptext, description=helptext)
+        p.set_defaults(_module=modname, _name=name)
+        mod = importlib.import_module(modname)
+        getattr(mod, f"add_arguments_{name}", getattr(mod, "add_arguments", None))(p)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _build_parser()
+    args = parser.parse_args(argv)
+    if args.version:
+        from . import __version__
+
+        print(__version__)
+        return 0
+    if not args.command:
+        parser.print_help()
+        return 2
+    mod = importlib.import_module(args._module)
+    runner = getattr(mod, f"run_{args._name}", getattr(mod, "run", None))
+    try:
+        return int(runner(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted; run the same command again to resume", file=sys.stderr)
+        return 130
+    except (ValueError, TypeError, FileNotFoundError, OSError) as e:
+        print(f"moth-ocp {args._name}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
