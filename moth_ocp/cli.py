@@ -12,6 +12,12 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("moth_ocp._cli_demo", "run the main pipeline on a small embedded default"),
     "generate": ("moth_ocp._cli_generate", "generate an HDF5 dataset of trajectories"),
     "validate": ("moth_ocp._cli_generate", "check an HDF5 dataset and print a summary"),
+    "inverse": ("moth_ocp._cli_inverse", "solve inverse-control problems with Ipopt"),
+    "mpc": ("moth_ocp._cli_mpc", "closed-loop MPC (Ipopt or the sampling baseline)"),
+    "train": ("nets._cli", "train dense networks on a dataset"),
+    "prune": ("nets._cli", "sequential magnitude pruning of trained networks"),
+    "montecarlo": ("nets._cli", "Monte Carlo study over random initialisations"),
+    "analyze": ("nets._cli", "optimal sparsity and layer analysis of a Monte Carlo run"),
 }
 
 
@@ -22,7 +28,11 @@ def _build_parser() -> argparse.ArgumentParser:
     for name, (modname, helptext) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=helptext, description=helptext)
         p.set_defaults(_module=modname, _name=name)
-        mod = importlib.import_module(modname)
+        try:
+            mod = importlib.import_module(modname)
+        except ImportError as e:  # a missing optional dependency only disables its subcommand
+            p.set_defaults(_import_error=f"{name} is unavailable: {e}")
+            continue
         getattr(mod, f"add_arguments_{name}", getattr(mod, "add_arguments", None))(p)
     return parser
 
@@ -37,6 +47,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not args.command:
         parser.print_help()
+        return 2
+    if getattr(args, "_import_error", None):
+        print(f"moth-ocp: {args._import_error}", file=sys.stderr)
         return 2
     mod = importlib.import_module(args._module)
     runner = getattr(mod, f"run_{args._name}", getattr(mod, "run", None))
