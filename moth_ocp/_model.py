@@ -43,6 +43,28 @@ def _drag_force(p: MothParams, xdot: ca.SX, ydot: ca.SX) -> tuple[ca.SX, ca.SX]:
     return fx, fy
 
 
+def _solve_mass_matrix(M: ca.SX, r: ca.SX) -> ca.SX:
+    """Solve M q'' = r for the moth's 4x4 mass matrix by block elimination.
+
+    M = [[m I2, B], [B^T, D]] with m = m1 + m2 and D diagonal (the translational block is
+    m times the identity and the two rotational inertias do not couple directly), so the
+    translational accelerations are eliminated and only the 2x2 Schur complement
+    S = D - B^T B / m is inverted in closed form.  S is positive definite (M is), so this
+    is exact and well conditioned; it gives a much smaller expression graph than a general
+    symbolic solve, which matters for every integrator derived from it.
+    """
+    m = M[0, 0]
+    B = M[0:2, 2:4]
+    S = M[2:4, 2:4] - (B.T @ B) / m
+    rhs_rot = r[2:4] - (B.T @ r[0:2]) / m
+    det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+    b0 = (S[1, 1] * rhs_rot[0] - S[0, 1] * rhs_rot[1]) / det
+    b1 = (S[0, 0] * rhs_rot[1] - S[1, 0] * rhs_rot[0]) / det
+    rot = ca.vertcat(b0, b1)
+    trans = (r[0:2] - B @ rot) / m
+    return ca.vertcat(trans, rot)
+
+
 def _equations(p: MothParams, x: ca.SX, u: ca.SX) -> ca.SX:
     """xdot = f(x, u): M(q) q'' = -h(q, q', u) solved for q'' (spec moth_model.md)."""
     _, xd, _, yd, th, thd, ph, phd = (x[i] for i in range(NX))
@@ -68,7 +90,7 @@ def _equations(p: MothParams, x: ca.SX, u: ca.SX) -> ca.SX:
         -tau + p.g * L1 * m1 * cth - Sp - F * L3 * ca.sin(alpha),
         tau + p.g * L2 * m2 * cph + Sp,
     )
-    qdd = ca.solve(M, -h)
+    qdd = _solve_mass_matrix(M, -h)
     return ca.vertcat(xd, qdd[0], yd, qdd[1], thd, qdd[2], phd, qdd[3])
 
 

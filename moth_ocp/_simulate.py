@@ -161,7 +161,8 @@ def simulate(x0, u, *, params: MothParams | None = None, method: str = "fast",
         method: "fast" (compiled Rosenbrock, default) or "reference" (CVODES).
         horizon: integration time in s (default: one wing stroke, params.dt = 0.02).
         t_eval: optional increasing time grid in [0, horizon]; then ``xs`` (N, T, 8) is returned.
-        rtol, atol: tolerances (defaults: fast 1e-9/1e-9 per unit of the scaled state,
+        rtol, atol: tolerances (defaults: fast 3e-7, with atol relative to the per-state scale
+            ``_rosenbrock.STATE_SCALE`` (or an (8,) array in state units);
             reference 1e-12/1e-12).
         fallback: recompute uncertified fast trajectories with the reference (else FAILED).
         workers: threads (default: all cores).

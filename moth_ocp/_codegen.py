@@ -1,0 +1,98 @@
+"""Translate a CasADi SX Function into C that evaluates it for a block of lanes at once.
+
+CasADi's own code generator emits scalar code (one evaluation per call).  For millions of
+trajectories we want every operation applied to ``LANES`` independent evaluations side by side,
+in structure-of-arrays layout, so that the compiler turns each operation into SIMD instructions.
+The translation walks the SX algorithm (``Function.instruction_*``) one instruction at a time;
+nothing about the equations is written here.
+
+Layout of the generated ``void NAME(const double *in0, ..., double *out0, ...)``: input ``i``
+element ``k`` of lane ``j`` is ``in_i[k*LANES + j]``; outputs likewise (dense, column-major).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+
+__all__ = ["sx_to_lane_c"]
+
+
+def _binary(sym: str):
+    return lambda a, b: f"{a} {sym} {b}"
+
+
+# op code -> (number of inputs, C expression builder taking the lane expressions)
+_OPS: dict[int, tuple[int, object]] = {
+    ca.OP_ASSIGN: (1, lambda a: a),
+    ca.OP_ADD: (2, _binary("+")),
+    ca.OP_SUB: (2, _binary("-")),
+    ca.OP_MUL: (2, _binary("*")),
+    ca.OP_DIV: (2, _binary("/")),
+    ca.OP_NEG: (1, lambda a: f"-{a}"),
+    ca.OP_TWICE: (1, lambda a: f"2.0 * {a}"),
+    ca.OP_SQ: (1, lambda a: f"{a} * {a}"),
+    ca.OP_INV: (1, lambda a: f"1.0 / {a}"),
+    ca.OP_SQRT: (1, lambda a: f"sqrt({a})"),
+    ca.OP_SIN: (1, lambda a: f"sin({a})"),
+    ca.OP_COS: (1, lambda a: f"cos({a})"),
+    ca.OP_TAN: (1, lambda a: f"tan({a})"),
+    ca.OP_EXP: (1, lambda a: f"exp({a})"),
+    ca.OP_LOG: (1, lambda a: f"log({a})"),
+    ca.OP_ATAN: (1, lambda a: f"atan({a})"),
+    ca.OP_ATAN2: (2, lambda a, b: f"atan2({a}, {b})"),
+    ca.OP_POW: (2, lambda a, b: f"pow({a}, {b})"),
+    ca.OP_CONSTPOW: (2, lambda a, b: f"pow({a}, {b})"),
+    ca.OP_FABS: (1, lambda a: f"fabs({a})"),
+    ca.OP_SIGN: (1, lambda a: f"(({a}) > 0.0 ? 1.0 : (({a}) < 0.0 ? -1.0 : 0.0))"),
+    ca.OP_FMIN: (2, lambda a, b: f"fmin({a}, {b})"),
+    ca.OP_FMAX: (2, lambda a, b: f"fmax({a}, {b})"),
+    ca.OP_LT: (2, lambda a, b: f"(double)({a} < {b})"),
+    ca.OP_LE: (2, lambda a, b: f"(double)({a} <= {b})"),
+    ca.OP_EQ: (2, lambda a, b: f"(double)({a} == {b})"),
+    ca.OP_NE: (2, lambda a, b: f"(double)({a} != {b})"),
+    ca.OP_NOT: (1, lambda a: f"(double)(!({a}))"),
+    ca.OP_AND: (2, lambda a, b: f"(double)(({a}) && ({b}))"),
+    ca.OP_OR: (2, lambda a, b: f"(double)(({a}) || ({b}))"),
+    ca.OP_IF_ELSE_ZERO: (2, lambda c, a: f"(({c}) != 0.0 ? {a} : 0.0)"),
+}
+
+
+def sx_to_lane_c(f: ca.Function, name: str, lanes_macro: str = "LANES") -> str:
+    """C source of ``static void name(in..., out...)`` evaluating SX Function ``f`` on a lane block.
+
+    Every input and output must be dense; each instruction becomes one loop over the lanes.
+    """
+    if not f.is_a("SXFunction"):
+        raise TypeError(f"sx_to_lane_c: {f.name()} is not an SX function")
+    for i in range(f.n_in()):
+        if not f.sparsity_in(i).is_dense():
+            raise ValueError(f"sx_to_lane_c: input {f.name_in(i)} of {f.name()} is not dense")
+    for i in range(f.n_out()):
+        if not f.sparsity_out(i).is_dense():
+            raise ValueError(f"sx_to_lane_c: output {f.name_out(i)} of {f.name()} is not dense")
+    L = lanes_macro
+    args = [f"const double *restrict in{i}" for i in range(f.n_in())]
+    args += [f"double *restrict out{i}" for i in range(f.n_out())]
+    lines = [f"/* {f.name()}: {f.n_instructions()} SX instructions, generated from the CasADi graph */",
+             f"static void {name}({', '.join(args)}) {{",
+             f"  double w[{f.sz_w()}][{L}];",
+             "  int j;"]
+    loop = f"  for (j = 0; j < {L}; ++j) "
+    for k in range(f.n_instructions()):
+        op = f.instruction_id(k)
+        o = f.instruction_output(k)
+        i = f.instruction_input(k)
+        if op == ca.OP_INPUT:
+            lines.append(f"{loop}w[{o[0]}][j] = in{i[0]}[{i[1]}*{L} + j];")
+        elif op == ca.OP_OUTPUT:
+            lines.append(f"{loop}out{o[0]}[{o[1]}*{L} + j] = w[{i[0]}][j];")
+        elif op == ca.OP_CONST:
+            lines.append(f"{loop}w[{o[0]}][j] = {float(f.instruction_constant(k))!r};")
+        elif op in _OPS:
+            nin, build = _OPS[op]
+            operands = [f"w[{a}][j]" for a in i[:nin]]
+            lines.append(f"{loop}w[{o[0]}][j] = {build(*operands)};")
+        else:
+            raise ValueError(f"sx_to_lane_c: unsupported CasADi operation code {op} in {f.name()}")
+    lines.append("}")
+    return "\n".join(lines).replace("= inf;", "= INFINITY;").replace("= nan;", "= NAN;")

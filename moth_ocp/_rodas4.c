@@ -1,0 +1,252 @@
+/* Per-trajectory adaptive Rodas4 (Hairer & Wanner, Solving ODEs II, Sec. IV.7: stiffly accurate,
+ * L-stable Rosenbrock method of order 4 with an embedded order-3 error estimate), for the moth
+ * model.  The right-hand side and its Jacobian are generated from the CasADi graph (see
+ * _codegen.py) and prepended to this file as moth_f and moth_fj.
+ *
+ * LANES trajectories advance side by side in structure-of-arrays layout so that the compiler
+ * vectorises every operation; each lane has its own time, step size and error control, and a
+ * lane that finishes is refilled with the next trajectory.  No arithmetic mixes lanes, so each
+ * trajectory's result is bit-identical whatever the batch, lane or thread it ran in.
+ *
+ * W = I/(h gamma) - J is solved through its structure: with positions p and velocities v,
+ * J = [[0, I], [Ap, Av]], so W k = r reduces to the 4x4 system
+ *   (fac^2 I - fac Av - Ap) kv = fac rv + Ap rp,   kp = (rp + kv) / fac,   fac = 1/(h gamma),
+ * factorised once per step (no pivoting: the matrix is dominated by fac^2 I and the
+ * positive damping/stiffness terms; a tiny or non-finite pivot rejects the step).
+ */
+#include <math.h>
+
+#define NX 8
+#define NU 3
+
+static const double GAM = 0.25;
+static const double A21 = 1.544;
+static const double A31 = 0.9466785280815826, A32 = 0.2557011698983284;
+static const double A41 = 3.314825187068521, A42 = 2.896124015972201, A43 = 0.9986419139977817;
+static const double A51 = 1.221224509226641, A52 = 6.019134481288629, A53 = 12.53708332932087,
+                    A54 = -0.6878860361058950;
+static const double C21 = -5.6688;
+static const double C31 = -2.430093356833875, C32 = -0.2063599157091915;
+static const double C41 = -0.1073529058151375, C42 = -9.594562251023355, C43 = -20.47028614809616;
+static const double C51 = 7.496443313967647, C52 = -10.24680431464352, C53 = -33.99990352819905,
+                    C54 = 11.70890893206160;
+static const double C61 = 8.083246795921522, C62 = -7.981132988064893, C63 = -31.52159432874371,
+                    C64 = 16.31930543123136, C65 = -6.058818238834054;
+
+/* status codes shared with _rosenbrock.py */
+#define ST_RUNNING -1
+#define ST_OK 0
+#define ST_UNCERTIFIED 1
+
+typedef struct {
+  double x[NX][LANES], u[NU][LANES];
+  double f[NX][LANES], J[4 * NX][LANES];
+  double S[16][LANES];          /* LU factors of the 4x4 system, row-major */
+  double k[6][NX][LANES];
+  double y[NX][LANES], r[NX][LANES];
+  double he[LANES], fac[LANES], hg[LANES], err[LANES];
+  int singular[LANES];
+} Work;
+
+/* Ap[q][c] = d(accel q)/d(pos c) = J[(2c)*4 + q], Av[q][c] = J[(2c+1)*4 + q] (column-major 4x8) */
+#define AP(q, c) J[(2 * (c)) * 4 + (q)]
+#define AV(q, c) J[(2 * (c) + 1) * 4 + (q)]
+
+static void factorise(Work *w) {
+  int q, c, i, j;
+  for (q = 0; q < 4; ++q)
+    for (c = 0; c < 4; ++c)
+      for (j = 0; j < LANES; ++j)
+        w->S[q * 4 + c][j] = (q == c ? w->fac[j] * w->fac[j] : 0.0) - w->fac[j] * w->AV(q, c)[j]
+                             - w->AP(q, c)[j];
+  for (j = 0; j < LANES; ++j) w->singular[j] = 0;
+  for (i = 0; i < 4; ++i) {
+    for (j = 0; j < LANES; ++j) {
+      double piv = w->S[i * 4 + i][j];
+      double scale = w->fac[j] * w->fac[j];
+      if (!(fabs(piv) > 1e-12 * scale)) w->singular[j] = 1;
+      w->S[i * 4 + i][j] = 1.0 / piv; /* store the inverse pivot */
+    }
+    for (q = i + 1; q < 4; ++q) {
+      for (j = 0; j < LANES; ++j) {
+        double l = w->S[q * 4 + i][j] * w->S[i * 4 + i][j];
+        w->S[q * 4 + i][j] = l;
+        for (c = i + 1; c < 4; ++c) w->S[q * 4 + c][j] -= l * w->S[i * 4 + c][j];
+      }
+    }
+  }
+}
+
+/* k = W^{-1} r */
+static void solve(Work *w, double r[NX][LANES], double k[NX][LANES]) {
+  double b[4][LANES];
+  int q, c, j;
+  for (q = 0; q < 4; ++q)
+    for (j = 0; j < LANES; ++j) {
+      double s = w->fac[j] * r[2 * q + 1][j];
+      for (c = 0; c < 4; ++c) s += w->AP(q, c)[j] * r[2 * c][j];
+      b[q][j] = s;
+    }
+  for (q = 1; q < 4; ++q)
+    for (c = 0; c < q; ++c)
+      for (j = 0; j < LANES; ++j) b[q][j] -= w->S[q * 4 + c][j] * b[c][j];
+  for (q = 3; q >= 0; --q) {
+    for (c = q + 1; c < 4; ++c)
+      for (j = 0; j < LANES; ++j) b[q][j] -= w->S[q * 4 + c][j] * b[c][j];
+    for (j = 0; j < LANES; ++j) b[q][j] *= w->S[q * 4 + q][j];
+  }
+  for (q = 0; q < 4; ++q)
+    for (j = 0; j < LANES; ++j) {
+      k[2 * q + 1][j] = b[q][j];
+      k[2 * q][j] = (r[2 * q][j] + b[q][j]) * w->hg[j];
+    }
+}
+
+/* One Rodas4 step of size he on every lane: y = new state, err = scaled max-norm error. */
+static void rodas_step(Work *w, const double *atol, double rtol) {
+  int i, j;
+  double (*k)[NX][LANES] = w->k;
+  for (j = 0; j < LANES; ++j) {
+    w->hg[j] = w->he[j] * GAM;
+    w->fac[j] = 1.0 / w->hg[j];
+  }
+  moth_fj(&w->x[0][0], &w->u[0][0], &w->f[0][0], &w->J[0][0]);
+  factorise(w);
+  solve(w, w->f, k[0]);
+#define STAGE(expr_y, expr_r, kk)                                                     \
+  for (i = 0; i < NX; ++i)                                                             \
+    for (j = 0; j < LANES; ++j) w->y[i][j] = w->x[i][j] + (expr_y);                    \
+  moth_f(&w->y[0][0], &w->u[0][0], &w->r[0][0]);                                       \
+  for (i = 0; i < NX; ++i)                                                             \
+    for (j = 0; j < LANES; ++j) w->r[i][j] += (expr_r) * w->fac[j] * GAM;              \
+  solve(w, w->r, k[kk]);
+  /* c_ij / h = c_ij * fac * gamma */
+  STAGE(A21 * k[0][i][j], C21 * k[0][i][j], 1)
+  STAGE(A31 * k[0][i][j] + A32 * k[1][i][j], C31 * k[0][i][j] + C32 * k[1][i][j], 2)
+  STAGE(A41 * k[0][i][j] + A42 * k[1][i][j] + A43 * k[2][i][j],
+        C41 * k[0][i][j] + C42 * k[1][i][j] + C43 * k[2][i][j], 3)
+  STAGE(A51 * k[0][i][j] + A52 * k[1][i][j] + A53 * k[2][i][j] + A54 * k[3][i][j],
+        C51 * k[0][i][j] + C52 * k[1][i][j] + C53 * k[2][i][j] + C54 * k[3][i][j], 4)
+  STAGE(A51 * k[0][i][j] + A52 * k[1][i][j] + A53 * k[2][i][j] + A54 * k[3][i][j] + k[4][i][j],
+        C61 * k[0][i][j] + C62 * k[1][i][j] + C63 * k[2][i][j] + C64 * k[3][i][j] + C65 * k[4][i][j], 5)
+#undef STAGE
+  /* y (the stage-6 point) + k6 is the order-4 solution; k6 is the error estimate */
+  for (j = 0; j < LANES; ++j) w->err[j] = 0.0;
+  for (i = 0; i < NX; ++i)
+    for (j = 0; j < LANES; ++j) {
+      double ynew = w->y[i][j] + k[5][i][j];
+      double sc = atol[i] + rtol * fmax(fabs(w->x[i][j]), fabs(ynew));
+      double e = fabs(k[5][i][j]) / sc;
+      w->y[i][j] = ynew;
+      w->err[j] = e > w->err[j] ? e : w->err[j];
+      if (e != e) w->err[j] = INFINITY;
+    }
+  for (j = 0; j < LANES; ++j)
+    if (w->singular[j]) w->err[j] = INFINITY;
+}
+
+/* Integrate trajectories [0, n): X0 (n, 8), U (n, 3), output grid tg (nt,) increasing, tg[nt-1] > 0.
+ * Outputs: XS (n, nt, 8); ERRSUM/ERRMAX (n,) sum and max of accepted local error ratios;
+ * NSTEPS/NREJ (n,); STATUS (n,) ST_OK or ST_UNCERTIFIED (step limit, step below hmin,
+ * non-finite state).  Uncertified rows of XS are NaN.  Returns the number of uncertified rows. */
+long moth_rodas4(long n, const double *X0, const double *U, int nt, const double *tg,
+                 const double *atol, double rtol, double h0, double hmin, long max_steps,
+                 double *XS, double *ERRSUM, double *ERRMAX, long *NSTEPS, long *NREJ, int *STATUS) {
+  static __thread Work w;
+  double t[LANES], h[LANES];
+  long traj[LANES], nst[LANES], nrj[LANES];
+  double esum[LANES], emax[LANES];
+  int kout[LANES], active[LANES];
+  long next = 0, nbad = 0;
+  int i, j, nactive = 0;
+
+  for (j = 0; j < LANES; ++j) active[j] = 0;
+#define LOAD(j)                                                                 \
+  do {                                                                          \
+    active[j] = 0;                                                              \
+    while (next < n && !active[j]) {                                            \
+      long tr = next++;                                                         \
+      traj[j] = tr; t[j] = 0.0; h[j] = h0; nst[j] = 0; nrj[j] = 0;              \
+      esum[j] = 0.0; emax[j] = 0.0; kout[j] = 0;                                \
+      for (i = 0; i < NX; ++i) w.x[i][j] = X0[tr * NX + i];                     \
+      for (i = 0; i < NU; ++i) w.u[i][j] = U[tr * NU + i];                      \
+      while (kout[j] < nt && tg[kout[j]] <= 0.0) {                              \
+        for (i = 0; i < NX; ++i) XS[(tr * nt + kout[j]) * NX + i] = w.x[i][j];  \
+        kout[j]++;                                                              \
+      }                                                                         \
+      active[j] = 1;                                                            \
+    }                                                                           \
+  } while (0)
+  for (j = 0; j < LANES; ++j) {
+    LOAD(j);
+    nactive += active[j];
+  }
+  while (nactive > 0) {
+    int clipped[LANES];
+    for (j = 0; j < LANES; ++j) {
+      if (active[j]) {
+        double rem = tg[kout[j]] - t[j];
+        clipped[j] = h[j] >= rem;
+        w.he[j] = clipped[j] ? rem : h[j];
+      } else {
+        w.he[j] = 1e-4; /* idle lane: computes on its last state, result unused */
+        clipped[j] = 0;
+      }
+    }
+    rodas_step(&w, atol, rtol);
+    for (j = 0; j < LANES; ++j) {
+      double e, fct;
+      int accept, done = 0, bad = 0;
+      if (!active[j]) continue;
+      e = w.err[j];
+      accept = e <= 1.0;
+      nst[j]++;
+      if (accept) {
+        for (i = 0; i < NX; ++i) w.x[i][j] = w.y[i][j];
+        esum[j] += e;
+        if (e > emax[j]) emax[j] = e;
+        if (clipped[j]) {
+          long tr = traj[j];
+          t[j] = tg[kout[j]];
+          for (i = 0; i < NX; ++i) XS[(tr * nt + kout[j]) * NX + i] = w.x[i][j];
+          kout[j]++;
+          done = kout[j] >= nt;
+        } else {
+          t[j] += w.he[j];
+        }
+      } else {
+        nrj[j]++;
+      }
+      /* step-size control, exponent 1/4 for the order-3 estimate */
+      if (e == e && e < INFINITY) {
+        fct = e > 0.0 ? 0.9 * pow(e, -0.25) : 6.0;
+        if (fct > (accept ? 6.0 : 1.0)) fct = accept ? 6.0 : 1.0;
+        if (fct < 0.2) fct = 0.2;
+      } else {
+        fct = 0.2;
+      }
+      {
+        double hn = w.he[j] * fct;
+        if (accept && clipped[j] && hn < h[j]) hn = h[j];
+        h[j] = hn;
+      }
+      if (!done && (h[j] < hmin || nst[j] >= max_steps)) bad = 1;
+      if (done || bad) {
+        long tr = traj[j];
+        if (bad) {
+          for (i = 0; i < nt * NX; ++i) XS[tr * nt * NX + i] = NAN;
+          nbad++;
+        }
+        STATUS[tr] = bad ? ST_UNCERTIFIED : ST_OK;
+        ERRSUM[tr] = esum[j];
+        ERRMAX[tr] = emax[j];
+        NSTEPS[tr] = nst[j];
+        NREJ[tr] = nrj[j];
+        LOAD(j);
+        if (!active[j]) nactive--;
+      }
+    }
+  }
+#undef LOAD
+  return nbad;
+}
