@@ -145,7 +145,7 @@ def _tolerances(rtol, atol) -> tuple[float, np.ndarray]:
 
 def fast_integrate(x0: np.ndarray, u: np.ndarray, params: MothParams, grid: np.ndarray, *,
                    rtol: float | None = None, atol=None, fallback: bool = True,
-                   workers: int | None = None, chunk: int = 4096):
+                   workers: int | None = None, max_steps: int | None = None, chunk: int = 4096):
     """Rodas4 on validated arrays x0 (N, 8), u (N, 3) and grid (T,), grid[-1] > 0.
 
     Returns (xs (N, T, 8), status (N,) int8 of Status, info dict).  ``atol`` is a scalar times
@@ -154,6 +154,9 @@ def fast_integrate(x0: np.ndarray, u: np.ndarray, params: MothParams, grid: np.n
     from ._simulate import REFERENCE_ATOL, REFERENCE_RTOL, Status, reference_integrate
 
     rt, at = _tolerances(rtol, atol)
+    max_steps = MAX_STEPS if max_steps is None else int(max_steps)
+    if max_steps < 1:
+        raise ValueError(f"max_steps must be >= 1, got {max_steps}")
     k = _kernel(params)
     n, nt = x0.shape[0], len(grid)
     tg = np.ascontiguousarray(grid, dtype=np.float64)
@@ -164,7 +167,7 @@ def fast_integrate(x0: np.ndarray, u: np.ndarray, params: MothParams, grid: np.n
 
     def run(lo: int, hi: int) -> None:
         # slices of C-contiguous arrays along axis 0 stay contiguous: the kernel writes in place
-        k.moth_rodas4(hi - lo, x0[lo:hi], u[lo:hi], nt, tg, at, rt, H0, HMIN, MAX_STEPS,
+        k.moth_rodas4(hi - lo, x0[lo:hi], u[lo:hi], nt, tg, at, rt, H0, HMIN, max_steps,
                       xs[lo:hi], errsum[lo:hi], errmax[lo:hi], nsteps[lo:hi], nrej[lo:hi], st[lo:hi])
 
     workers = workers or os.cpu_count() or 1

@@ -77,7 +77,7 @@ def check_batch(name: str, a, ncol: int) -> np.ndarray:
         r, c = np.argwhere(bad)[0]
         cols = STATE_NAMES if ncol == NX else ("F", "alpha", "tau") if ncol == NU else None
         cname = f" ({cols[c]})" if cols else ""
-        raise ValueError(f"{name}: non-finite value {arr[r, c]!r} at row {r}, column {c}{cname}"
+        raise ValueError(f"{name}: non-finite value {float(arr[r, c])!r} at row {r}, column {c}{cname}"
                          f" ({int(bad.sum())} non-finite entries in all)")
     return np.ascontiguousarray(arr)
 
@@ -151,7 +151,7 @@ def reference_integrate(x0: np.ndarray, u: np.ndarray, params: MothParams, grid:
 def simulate(x0, u, *, params: MothParams | None = None, method: str = "fast",
              horizon: float | None = None, t_eval=None, rtol: float | None = None,
              atol: float | None = None, fallback: bool = True,
-             workers: int | None = None) -> SimResult:
+             workers: int | None = None, max_steps: int | None = None) -> SimResult:
     """Integrate a batch of trajectories with controls held constant.
 
     Args:
@@ -166,6 +166,8 @@ def simulate(x0, u, *, params: MothParams | None = None, method: str = "fast",
             reference 1e-12/1e-12).
         fallback: recompute uncertified fast trajectories with the reference (else FAILED).
         workers: threads (default: all cores).
+        max_steps: step limit per trajectory for the fast method (default 20000); a trajectory
+            that needs more is uncertified (then recomputed or FAILED, see ``fallback``).
 
     Returns:
         :class:`SimResult`; with a single (8,) state, xf is (8,) and status a 0-d array.
@@ -201,7 +203,7 @@ def simulate(x0, u, *, params: MothParams | None = None, method: str = "fast",
         from ._rosenbrock import fast_integrate
 
         xs, status, info = fast_integrate(x0, u, p, grid_int, rtol=rtol, atol=atol,
-                                          fallback=fallback, workers=workers)
+                                          fallback=fallback, workers=workers, max_steps=max_steps)
     else:
         raise ValueError(f"simulate: unknown method {method!r}; use 'fast' or 'reference'")
     xf = xs[:, -1, :]
