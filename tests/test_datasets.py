@@ -1,4 +1,4 @@
-"""Dataset generation (layout, determinism, resume after SIGKILL/SIGINT), validation, the reader, bad input."""
+"""Dataset generation (layout, determinism, resume after SIGKILL/SIGINT), validation, reader, bad input."""
 
 from __future__ import annotations
 
@@ -242,7 +242,8 @@ def test_existing_output_needs_overwrite(tmp_path, capsys):
 
 def test_overrides_recorded(tmp_path):
     out = tmp_path / "o.h5"
-    assert main(cli_args(out, n=40, extra=["--scale", "1.5", "--param", "g=981", "--range", "tau=-10,10"])) == 0
+    extra = ["--scale", "1.5", "--param", "g=981", "--range", "tau=-10,10"]
+    assert main(cli_args(out, n=40, extra=extra)) == 0
     with open_dataset(out) as ds:
         assert ds.params == MothParams().scaled(1.5).replace(g=981.0)
         assert ds.ranges.tau == (-10.0, 10.0)
