@@ -1,1 +1,70 @@
-"""nets: JAX (and PyTorch) networks that learn the moth's inverse map, pruning and Monte Carlo."""
+"""nets: JAX (and PyTorch) networks that learn the moth's inverse map, pruning and Monte Carlo.
+
+Main entry points: :class:`MLPConfig`, :class:`TrainConfig`, :class:`PruneConfig`,
+:class:`MonteCarloConfig`; :func:`init_stacked` (P networks), :func:`train_phase`,
+:func:`run_sequence` (dense training then prune-and-retrain), :func:`run_montecarlo`,
+:func:`analyze`.  The PyTorch backend is ``nets.torch_backend`` (imported on demand; needs torch).
+"""
+
+from ._analysis import analyze, format_report, input_connections, layer_table, optimal_counts, optimal_levels
+from ._data import load_data
+from ._io import RunWriter, load_networks, read_level, read_run, save_networks
+from ._mlp import (
+    MLPConfig,
+    MLPParams,
+    apply,
+    apply_stacked,
+    init_params,
+    init_stacked,
+    mse,
+    network_keys,
+    ones_masks,
+)
+from ._montecarlo import MonteCarloConfig, run_montecarlo
+from ._prune import DEFAULT_SCHEDULE, PruneConfig, apply_masks, magnitude_masks, mask_counts, prune_count
+from ._sequence import SequenceResult, Splits, run_sequence, train_dense
+from ._train import PhaseLog, TrainConfig, TrainState, check_xy, evaluate, init_state, restart, train_phase
+
+__all__ = [
+    "DEFAULT_SCHEDULE",
+    "MLPConfig",
+    "MLPParams",
+    "MonteCarloConfig",
+    "PhaseLog",
+    "PruneConfig",
+    "RunWriter",
+    "SequenceResult",
+    "Splits",
+    "TrainConfig",
+    "TrainState",
+    "analyze",
+    "apply",
+    "apply_masks",
+    "apply_stacked",
+    "check_xy",
+    "evaluate",
+    "format_report",
+    "init_params",
+    "init_stacked",
+    "init_state",
+    "input_connections",
+    "layer_table",
+    "load_data",
+    "load_networks",
+    "magnitude_masks",
+    "mask_counts",
+    "mse",
+    "network_keys",
+    "ones_masks",
+    "optimal_counts",
+    "optimal_levels",
+    "prune_count",
+    "read_level",
+    "read_run",
+    "restart",
+    "run_montecarlo",
+    "run_sequence",
+    "save_networks",
+    "train_dense",
+    "train_phase",
+]

@@ -1,0 +1,159 @@
+"""Magnitude pruning with an absolute sparsity schedule.
+
+For a target sparsity s and a group of N entries (one weight matrix when layer-wise, all weight
+matrices of a network when global), exactly n = floor(s * N + 0.5) entries are pruned: the n
+smallest |w|, ties broken by flat index (stable argsort), already-pruned entries first so that a
+mask never regrows under the masked paradigm.  Biases, when pruned, use their own count and
+ranking (one bias vector per group, or all biases pooled when global) - not the weight threshold,
+which was a bug in one version of the authors' code.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._mlp import MLPParams
+
+__all__ = ["DEFAULT_SCHEDULE", "PruneConfig", "prune_count", "magnitude_masks", "apply_masks", "mask_counts"]
+
+DEFAULT_SCHEDULE: tuple[float, ...] = (
+    0.15,
+    0.25,
+    0.35,
+    0.45,
+    0.55,
+    0.65,
+    0.75,
+    0.85,
+    0.90,
+    0.91,
+    0.92,
+    0.93,
+    0.94,
+    0.95,
+    0.96,
+    0.97,
+    0.98,
+)
+_MODES = ("masked", "manual")
+_SCOPES = ("layer", "global")
+
+
+@dataclass(frozen=True)
+class PruneConfig:
+    """Sequential pruning protocol.
+
+    schedule: absolute sparsity targets in (0, 1), strictly increasing (the paper's 0.15 ... 0.98).
+    mode: "masked" (binary masks in the forward pass and on gradients/updates; pruned weights stay 0)
+        or "manual" (zero the n smallest after every epoch; weights may regrow in between).
+    prune_biases: prune bias vectors too, with their own ranking (Keras toolkit: never).
+    scope: "layer" (each matrix to the target) or "global" (one ranking over all weight matrices).
+    reset_optimizer: fresh Adam state at each level (the pruned network is retrained from scratch
+        optimiser-wise); False keeps the moments.
+    level_epochs: epochs of retraining per level, each with the early stop (paper: 1).
+    """
+
+    schedule: tuple[float, ...] = DEFAULT_SCHEDULE  # the paper's absolute targets
+    mode: str = "masked"  # TF Model Optimization Toolkit style
+    prune_biases: bool = False  # the Keras toolkit never prunes biases
+    scope: str = "layer"  # layer-wise magnitude (paper)
+    reset_optimizer: bool = True
+    level_epochs: int = 1  # paper: one epoch with the early stop
+
+    def __post_init__(self) -> None:
+        sched = tuple(float(s) for s in self.schedule)
+        if not sched or any(not (0.0 < s < 1.0) for s in sched):
+            raise ValueError(f"PruneConfig.schedule: needs values in (0, 1), got {self.schedule}")
+        if any(b <= a for a, b in zip(sched, sched[1:], strict=False)):
+            raise ValueError(f"PruneConfig.schedule: must be strictly increasing, got {sched}")
+        object.__setattr__(self, "schedule", sched)
+        if self.mode not in _MODES:
+            raise ValueError(f"PruneConfig.mode: one of {_MODES}, got {self.mode!r}")
+        if self.scope not in _SCOPES:
+            raise ValueError(f"PruneConfig.scope: one of {_SCOPES}, got {self.scope!r}")
+        if int(self.level_epochs) < 1:
+            raise ValueError(f"PruneConfig.level_epochs: must be >= 1, got {self.level_epochs}")
+
+
+def prune_count(sparsity: float, n: int) -> int:
+    """Entries to prune: floor(s * n + 0.5), i.e. round half up."""
+    return int(np.floor(float(sparsity) * int(n) + 0.5))
+
+
+@partial(jax.jit, static_argnames=("n",))
+def _group_mask(values: jax.Array, mask: jax.Array, n: int) -> jax.Array:
+    """values, mask (P, N) -> new mask (P, N) with exactly n zeros per row (previously pruned first)."""
+    key = jnp.where(mask > 0, jnp.abs(values), -1.0)
+    order = jnp.argsort(key, axis=1, stable=True)[:, :n]
+    rows = jnp.arange(values.shape[0])[:, None]
+    return jnp.ones_like(values).at[rows, order].set(0.0)
+
+
+def _prune_groups(arrays, masks, sparsity: float, scope: str, keep_pruned: bool):
+    """arrays/masks: lists of (P, ...) -> new masks (float32 0/1)."""
+    P = arrays[0].shape[0]
+    flat = [jnp.reshape(a, (P, -1)).astype(jnp.float32) for a in arrays]
+    fm = [
+        jnp.reshape(m, (P, -1)).astype(jnp.float32) if keep_pruned else jnp.ones_like(f)
+        for f, m in zip(flat, masks, strict=False)
+    ]
+    if scope == "layer":
+        out = [_group_mask(f, m, prune_count(sparsity, f.shape[1])) for f, m in zip(flat, fm, strict=False)]
+    else:
+        cat = jnp.concatenate(flat, axis=1)
+        cm = jnp.concatenate(fm, axis=1)
+        nm = _group_mask(cat, cm, prune_count(sparsity, cat.shape[1]))
+        splits = np.cumsum([f.shape[1] for f in flat])[:-1]
+        out = jnp.split(nm, splits, axis=1)
+    return tuple(jnp.reshape(o, a.shape) for o, a in zip(out, arrays, strict=False))
+
+
+def magnitude_masks(
+    params: MLPParams,
+    masks: MLPParams | None,
+    sparsity: float,
+    *,
+    prune_biases: bool = False,
+    scope: str = "layer",
+    keep_pruned: bool = True,
+) -> MLPParams:
+    """Masks for P stacked networks at an absolute sparsity.
+
+    params, masks: stacked, weights (P, n_in, n_out), biases (P, n_out); masks None = dense.
+    keep_pruned: rank already-masked entries first so masks only shrink (masked paradigm); False ranks
+        on |w| alone (manual paradigm, where masks are recomputed from the current weights).
+    Returns float32 0/1 masks; bias masks are all ones unless prune_biases.
+    """
+    if scope not in _SCOPES:
+        raise ValueError(f"scope: one of {_SCOPES}, got {scope!r}")
+    if not (0.0 <= sparsity < 1.0):
+        raise ValueError(f"sparsity must be in [0, 1), got {sparsity}")
+    if masks is None:
+        masks = jax.tree_util.tree_map(jnp.ones_like, params)
+    wm = _prune_groups(list(params.weights), list(masks.weights), sparsity, scope, keep_pruned)
+    if prune_biases:
+        bm = _prune_groups(list(params.biases), list(masks.biases), sparsity, scope, keep_pruned)
+    else:
+        bm = tuple(jnp.ones_like(b, dtype=jnp.float32) for b in params.biases)
+    return MLPParams(wm, bm)
+
+
+def apply_masks(params: MLPParams, masks: MLPParams) -> MLPParams:
+    """params * masks (zeroes pruned entries exactly)."""
+    return jax.tree_util.tree_map(lambda p, m: p * m.astype(p.dtype), params, masks)
+
+
+def mask_counts(masks: MLPParams) -> dict[str, np.ndarray]:
+    """Remaining (unmasked) entries per network and layer: {"weights": (P, L) int, "biases": (P, L) int}."""
+
+    def cnt(ms):
+        return np.stack([np.asarray(m).reshape(m.shape[0], -1).sum(axis=1) for m in ms], axis=1).astype(
+            np.int64
+        )
+
+    return {"weights": cnt(masks.weights), "biases": cnt(masks.biases)}
