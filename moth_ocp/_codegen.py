@@ -13,8 +13,9 @@ element ``k`` of lane ``j`` is ``in_i[k*LANES + j]``; outputs likewise (dense, c
 from __future__ import annotations
 
 import casadi as ca
+import numpy as np
 
-__all__ = ["sx_to_lane_c"]
+__all__ = ["sx_to_lane_c", "sx_to_python", "python_function"]
 
 
 def _binary(sym: str):
@@ -96,3 +97,81 @@ def sx_to_lane_c(f: ca.Function, name: str, lanes_macro: str = "LANES") -> str:
             raise ValueError(f"sx_to_lane_c: unsupported CasADi operation code {op} in {f.name()}")
     lines.append("}")
     return "\n".join(lines).replace("= inf;", "= INFINITY;").replace("= nan;", "= NAN;")
+
+
+_PY_FUNCS = {ca.OP_SQRT: "math.sqrt", ca.OP_SIN: "math.sin", ca.OP_COS: "math.cos",
+             ca.OP_TAN: "math.tan", ca.OP_EXP: "math.exp", ca.OP_LOG: "math.log",
+             ca.OP_ATAN: "math.atan", ca.OP_FABS: "abs"}
+
+
+def sx_to_python(f: ca.Function, name: str) -> str:
+    """Python source of ``def name(in0, ..., out0, ...)``: scalar code for SX Function ``f``.
+
+    Inputs are 1-D sequences, outputs preallocated 1-D arrays (dense, column-major).  Meant for
+    ``numba.njit`` (the seed pipeline's compiled right-hand side in the benchmark) and for
+    checking the generated C against CasADi.
+    """
+    if not f.is_a("SXFunction"):
+        raise TypeError(f"sx_to_python: {f.name()} is not an SX function")
+    args = [f"in{i}" for i in range(f.n_in())] + [f"out{i}" for i in range(f.n_out())]
+    lines = [f"def {name}({', '.join(args)}):"]
+    bin_ops = {ca.OP_ADD: "+", ca.OP_SUB: "-", ca.OP_MUL: "*", ca.OP_DIV: "/", ca.OP_LT: "<",
+               ca.OP_LE: "<=", ca.OP_EQ: "==", ca.OP_NE: "!="}
+    for k in range(f.n_instructions()):
+        op, o, i = f.instruction_id(k), f.instruction_output(k), f.instruction_input(k)
+        w = [f"w{a}" for a in i]
+        if op == ca.OP_INPUT:
+            rhs = f"in{i[0]}[{i[1]}]"
+        elif op == ca.OP_OUTPUT:
+            lines.append(f"    out{o[0]}[{o[1]}] = w{i[0]}")
+            continue
+        elif op == ca.OP_CONST:
+            c = float(f.instruction_constant(k))
+            rhs = repr(c) if np.isfinite(c) else f"float('{c}')"
+        elif op in bin_ops:
+            rhs = f"(1.0 if {w[0]} {bin_ops[op]} {w[1]} else 0.0)" \
+                if op in (ca.OP_LT, ca.OP_LE, ca.OP_EQ, ca.OP_NE) else f"{w[0]} {bin_ops[op]} {w[1]}"
+        elif op in _PY_FUNCS:
+            rhs = f"{_PY_FUNCS[op]}({w[0]})"
+        elif op == ca.OP_ASSIGN:
+            rhs = w[0]
+        elif op == ca.OP_NEG:
+            rhs = f"-{w[0]}"
+        elif op == ca.OP_TWICE:
+            rhs = f"2.0 * {w[0]}"
+        elif op == ca.OP_SQ:
+            rhs = f"{w[0]} * {w[0]}"
+        elif op == ca.OP_INV:
+            rhs = f"1.0 / {w[0]}"
+        elif op in (ca.OP_POW, ca.OP_CONSTPOW):
+            rhs = f"{w[0]} ** {w[1]}"
+        elif op == ca.OP_ATAN2:
+            rhs = f"math.atan2({w[0]}, {w[1]})"
+        elif op == ca.OP_FMIN:
+            rhs = f"min({w[0]}, {w[1]})"
+        elif op == ca.OP_FMAX:
+            rhs = f"max({w[0]}, {w[1]})"
+        elif op == ca.OP_SIGN:
+            rhs = f"(1.0 if {w[0]} > 0 else (-1.0 if {w[0]} < 0 else 0.0))"
+        elif op == ca.OP_NOT:
+            rhs = f"(1.0 if {w[0]} == 0.0 else 0.0)"
+        elif op == ca.OP_AND:
+            rhs = f"(1.0 if ({w[0]} != 0.0 and {w[1]} != 0.0) else 0.0)"
+        elif op == ca.OP_OR:
+            rhs = f"(1.0 if ({w[0]} != 0.0 or {w[1]} != 0.0) else 0.0)"
+        elif op == ca.OP_IF_ELSE_ZERO:
+            rhs = f"({w[1]} if {w[0]} != 0.0 else 0.0)"
+        else:
+            raise ValueError(f"sx_to_python: unsupported CasADi operation code {op} in {f.name()}")
+        lines.append(f"    w{o[0]} = {rhs}")
+    lines.append("    return None")
+    return "\n".join(lines)
+
+
+def python_function(f: ca.Function, name: str):
+    """Compile :func:`sx_to_python`'s source with ``exec`` into a plain Python function."""
+    import math
+
+    namespace: dict = {"math": math}
+    exec(compile(sx_to_python(f, name), f"<sx_to_python {f.name()}>", "exec"), namespace)
+    return namespace[name]
