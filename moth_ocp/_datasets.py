@@ -7,9 +7,11 @@ File layout (``format = "moth_ocp.dataset"``, ``format_version = 1``)::
     /xf      (N, 8) float64   states after one wing stroke (params.dt); NaN where FAILED
     /status  (N,)   int8      Status.OK = 0, FALLBACK = 1, FAILED = 2 (FAILED rows are kept)
 
-Every dataset is chunked (``H5_CHUNK_ROWS`` rows), shuffled and gzip-compressed; root attributes
-hold the format, column names and units, params and ranges (JSON), seed, n_rows, the integrator
-method and tolerances, the sampler, the status counts and the package version.  No timestamps are
+Every dataset is chunked (``H5_CHUNK_ROWS`` rows), shuffled and gzip-compressed (level 1: about
+as small as level 4 on these floats, twice as fast); root attributes hold the format, column
+names and units, params and ranges (JSON), seed, n_rows, the integrator method and tolerances
+(``atol`` is in units of ``atol_scale`` per state), the sampler, the status counts and the package
+version.  No timestamps are
 stored anywhere, so the same command gives a byte-identical file.
 
 Sampling (independent of chunking and workers): rows are drawn in fixed blocks of
@@ -65,7 +67,19 @@ H5_CHUNK_ROWS = 16384  # HDF5 chunk rows (fixed, so the file does not depend on 
 DEFAULT_CHUNK_SIZE = 16384  # rows per work chunk (journal granularity)
 JOURNAL_SUFFIX = ".parts"
 METHODS = ("fast", "reference")
-DEFAULT_TOLERANCES = {"fast": (1e-9, 1e-9), "reference": (REFERENCE_RTOL, REFERENCE_ATOL)}
+
+
+def _default_tolerances(method: str) -> tuple[float, float, list[float]]:
+    """(rtol, atol, atol_scale) of a method: the fast method's atol is per unit of its STATE_SCALE."""
+    if method == "reference":
+        return REFERENCE_RTOL, REFERENCE_ATOL, [1.0] * 8
+    try:
+        from ._rosenbrock import FAST_ATOL, FAST_RTOL, STATE_SCALE
+    except ImportError as e:
+        raise ValueError(f"integration method 'fast' is unavailable ({e}); "
+                         "use method 'reference'") from None
+    return FAST_RTOL, FAST_ATOL, [float(v) for v in STATE_SCALE]
+
 _STATUS_NAMES = {int(s): s.name for s in Status}
 _DATASETS = {"x0": 8, "u": 3, "xf": 8}
 _READ_SLAB = 65536  # rows per read when streaming a file
@@ -90,7 +104,8 @@ class DatasetSpec:
 
     n: number of rows (>= 1).  seed: 0 <= seed < 2**63.  params/ranges: model and sampling box
     (defaults Table S1/S3).  method: "fast" or "reference".  rtol/atol: integrator tolerances
-    (None: DEFAULT_TOLERANCES[method]).
+    (None: the method's defaults).  atol_scale (set at construction, 8 values): the unit of atol
+    for each state (fast: its STATE_SCALE; reference: 1, i.e. state units).
     """
 
     n: int
@@ -100,6 +115,7 @@ class DatasetSpec:
     method: str = "fast"
     rtol: float | None = None
     atol: float | None = None
+    atol_scale: tuple = field(default=(), init=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "n", _int_field("DatasetSpec", "n", self.n, 1))
@@ -110,7 +126,9 @@ class DatasetSpec:
             raise TypeError(f"DatasetSpec.ranges must be a SamplingRanges, got {type(self.ranges).__name__}")
         if self.method not in METHODS:
             raise ValueError(f"DatasetSpec.method must be one of {METHODS}, got {self.method!r}")
-        for name, default in zip(("rtol", "atol"), DEFAULT_TOLERANCES[self.method], strict=True):
+        *defaults, self_scale = _default_tolerances(self.method)
+        object.__setattr__(self, "atol_scale", tuple(self_scale))
+        for name, default in zip(("rtol", "atol"), defaults, strict=True):
             v = getattr(self, name)
             v = default if v is None else v
             try:
@@ -128,7 +146,8 @@ class DatasetSpec:
         return {"format": FORMAT, "format_version": FORMAT_VERSION, "package_version": __version__,
                 "n_rows": self.n, "seed": self.seed, "params": self.params.to_dict(),
                 "ranges": self.ranges.to_dict(), "method": self.method, "rtol": self.rtol,
-                "atol": self.atol, "sampler": SAMPLER, "sampling_block": SAMPLING_BLOCK,
+                "atol": self.atol, "atol_scale": list(self.atol_scale), "sampler": SAMPLER,
+                "sampling_block": SAMPLING_BLOCK,
                 "horizon_s": self.params.dt}
 
 
@@ -314,15 +333,6 @@ class GenerateResult:
     already_complete: bool = False
 
 
-def _check_method_available(method: str) -> None:
-    if method == "fast":
-        try:
-            from . import _rosenbrock  # noqa: F401
-        except ImportError as e:
-            raise ValueError(f"integration method 'fast' is unavailable ({e}); "
-                             "use method 'reference'") from None
-
-
 def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK_SIZE, workers: int = 1,
                      threads: int = 1, overwrite: bool = False, progress: bool = False,
                      log: Callable[[str], None] | None = None) -> GenerateResult:
@@ -349,7 +359,6 @@ def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK
         raise FileNotFoundError(f"output directory {directory} does not exist (output {path})")
     if os.path.isdir(path):
         raise ValueError(f"output {path} is a directory")
-    _check_method_available(spec.method)
     identity = spec.identity()
     manifest = dict(identity, chunk_size=chunk_size)
     mhash = _manifest_hash(manifest)
@@ -485,7 +494,8 @@ def _root_attrs(spec: DatasetSpec, identity: dict) -> dict:
         "format": FORMAT, "format_version": FORMAT_VERSION, "package_version": identity["package_version"],
         "n_rows": spec.n, "seed": spec.seed, "params": json.dumps(identity["params"]),
         "ranges": json.dumps(identity["ranges"]), "method": spec.method, "rtol": spec.rtol,
-        "atol": spec.atol, "horizon_s": spec.params.dt, "sampler": SAMPLER, "sampling_block": SAMPLING_BLOCK,
+        "atol": spec.atol, "atol_scale": list(spec.atol_scale), "horizon_s": spec.params.dt,
+        "sampler": SAMPLER, "sampling_block": SAMPLING_BLOCK,
         "state_names": list(STATE_NAMES), "state_units": list(STATE_UNITS),
         "control_names": list(CONTROL_NAMES), "control_units": list(CONTROL_UNITS),
         "status_codes": json.dumps({v: k for k, v in _STATUS_NAMES.items()}),
@@ -505,7 +515,7 @@ def _assemble(path, journal, spec, identity, chunk_size, nchunks, mhash, progres
         bar = tqdm(total=n, unit="row", unit_scale=True, file=sys.stderr, desc="writing", dynamic_ncols=True)
     try:
         with h5py.File(tmp, "w") as f:
-            kw = dict(compression="gzip", compression_opts=4, shuffle=True, track_times=False)
+            kw = dict(compression="gzip", compression_opts=1, shuffle=True, track_times=False)
             dsets = {k: f.create_dataset(k, shape=(n, c), dtype=np.float64, chunks=(H, c), **kw)
                      for k, c in _DATASETS.items()}
             dsets["status"] = f.create_dataset("status", shape=(n,), dtype=np.int8, chunks=(H,), **kw)
@@ -610,7 +620,9 @@ class Dataset:
         return {"format": FORMAT, "format_version": int(self.attrs["format_version"]),
                 "package_version": self.package_version, "n_rows": self.n_rows, "seed": self.seed,
                 "params": self.params.to_dict(), "ranges": self.ranges.to_dict(), "method": self.method,
-                "rtol": self.rtol, "atol": self.atol, "sampler": str(self.attrs.get("sampler")),
+                "rtol": self.rtol, "atol": self.atol,
+                "atol_scale": [float(v) for v in np.atleast_1d(self.attrs.get("atol_scale", []))],
+                "sampler": str(self.attrs.get("sampler")),
                 "sampling_block": int(self.attrs.get("sampling_block", -1)),
                 "horizon_s": float(self.attrs["horizon_s"])}
 
@@ -985,7 +997,7 @@ def load_network_data(path, *, test_fraction: float = 0.1, val_fraction: float =
                              f"{test_fraction}, val_fraction {val_fraction})")
 
         def features(s, e):
-            sel = cert[(cert >= s) & (cert < e)]
+            sel = cert[np.searchsorted(cert, s):np.searchsorted(cert, e)]
             x0, u, xf = ds.x0[s:e], ds.u[s:e], ds.xf[s:e]
             loc = sel - s
             x0, u, xf = x0[loc], u[loc], xf[loc]

@@ -73,7 +73,7 @@ def test_layout_and_attrs(base):
         assert a["format"] == "moth_ocp.dataset" and a["format_version"] == 1
         assert a["n_rows"] == N and a["seed"] == SEED and a["method"] == "reference"
         assert a["rtol"] == TOL and a["atol"] == TOL and a["package_version"] == "0.1.0"
-        assert list(a["state_units"]) == list(STATE_UNITS)
+        assert list(a["state_units"]) == list(STATE_UNITS) and list(a["atol_scale"]) == [1.0] * 8
         assert json.loads(a["params"]) == MothParams().to_dict()
         assert json.loads(a["ranges"]) == SamplingRanges().to_dict()
         assert json.loads(a["status_counts"])["FAILED"] == 0
@@ -238,6 +238,13 @@ def test_existing_output_needs_overwrite(tmp_path, capsys):
     assert main(cli_args(out, n=60, extra=["--overwrite"])) == 0
     with open_dataset(out) as ds:
         assert ds.n_rows == 60
+
+
+def test_progress_bar_and_log(tmp_path, capsys):
+    msgs = []
+    generate_dataset(tmp_path / "p.h5", spec(n=30), chunk_size=10, progress=True, log=msgs.append)
+    err = capsys.readouterr().err
+    assert "integrating" in err and "writing" in err and "30" in err
 
 
 def test_overrides_recorded(tmp_path):
