@@ -196,10 +196,19 @@ def _job_setup(identity: dict, chunk_size: int, threads: int) -> None:
                 ranges=SamplingRanges.from_dict(identity["ranges"]))
 
 
-def _worker_init(identity: dict, chunk_size: int, threads: int) -> None:
+def _watch_parent(parent_pid: int) -> None:
+    """Exit as soon as the parent is gone (SIGKILL leaves the pool's workers blocked forever)."""
+    while os.getppid() == parent_pid:
+        time.sleep(0.5)
+    os._exit(3)
+
+
+def _worker_init(identity: dict, chunk_size: int, threads: int, parent_pid: int) -> None:
     import signal
+    import threading
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops the pool
+    threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True, name="watch-parent").start()
     _job_setup(identity, chunk_size, threads)
 
 
@@ -471,7 +480,7 @@ def _run_chunks(todo, identity, chunk_size, workers, threads, journal, mhash, n,
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     ex = ProcessPoolExecutor(min(workers, len(todo)), mp_context=mp.get_context("spawn"),
-                             initializer=_worker_init, initargs=(identity, chunk_size, threads))
+                             initializer=_worker_init, initargs=(identity, chunk_size, threads, os.getpid()))
     clean = False
     try:
         pending, queue = set(), list(reversed(todo))

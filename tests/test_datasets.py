@@ -121,8 +121,28 @@ def _env():
     return env
 
 
-def _interrupt(tmp_path, out, sig, n=2000, workers=1, min_parts=3):
-    """Start the CLI, wait until some chunks are journaled, send ``sig``; return the exit code."""
+def _children(pid: int) -> list[int]:
+    kids = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            kids += [int(k) for k in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _interrupt(tmp_path, out, sig, n=2000, workers=1, min_parts=3, kids=None):
+    """Start the CLI, wait until some chunks are journaled, send ``sig``; return the exit code.
+
+    ``kids``: a list that receives the pids of the CLI's child processes at the time of the signal.
+    """
     journal = Path(str(out) + ".parts")
     p = subprocess.Popen([sys.executable, "-m", "moth_ocp.cli", *cli_args(out, n=n, workers=workers)],
                          cwd=tmp_path, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -133,6 +153,8 @@ def _interrupt(tmp_path, out, sig, n=2000, workers=1, min_parts=3):
                 break
             time.sleep(0.01)
         assert p.poll() is None, f"finished before it could be interrupted: {p.communicate()}"
+        if kids is not None and os.path.isdir("/proc"):
+            kids += _children(p.pid)
         p.send_signal(sig)
         _, err = p.communicate(timeout=60)
     finally:
@@ -142,18 +164,27 @@ def _interrupt(tmp_path, out, sig, n=2000, workers=1, min_parts=3):
     return p.returncode, err.decode()
 
 
-def test_resume_after_sigkill_gives_identical_file(tmp_path):
+@pytest.mark.parametrize("workers", [1, 2])
+def test_resume_after_sigkill_gives_identical_file(tmp_path, workers):
     n = 2000
     ref = tmp_path / "ref.h5"
     generate_dataset(ref, spec(n=n), chunk_size=500)
     out = tmp_path / "out.h5"
-    rc, _ = _interrupt(tmp_path, out, signal.SIGKILL, n=n)
+    kids: list[int] = []
+    rc, _ = _interrupt(tmp_path, out, signal.SIGKILL, n=n, workers=workers, kids=kids)
     assert rc == -signal.SIGKILL
+    if workers > 1 and os.path.isdir("/proc"):  # the orphaned workers notice and exit
+        assert kids
+        deadline = time.monotonic() + 20
+        while any(_alive(k) for k in kids) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(_alive(k) for k in kids), "worker processes outlived the killed parent"
     journal = Path(str(out) + ".parts")
     assert not out.exists() and journal.is_dir()
     n_parts = len(list(journal.glob("part-*.npz")))
     assert 3 <= n_parts < n // 50
-    r = subprocess.run([sys.executable, "-m", "moth_ocp.cli", *cli_args(out, n=n)[:-1]], cwd=tmp_path,
+    r = subprocess.run([sys.executable, "-m", "moth_ocp.cli", *cli_args(out, n=n, workers=3 - workers)[:-1]],
+                       cwd=tmp_path,
                        env=_env(), capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert "resuming" in r.stderr and f"{n_parts} resumed" in r.stdout
