@@ -152,7 +152,7 @@ def run_montecarlo(
                 pc,
                 eval_train=mc.eval_train,
                 on_level=writer.write_level,
-                progress=bar.update if bar else None,
+                progress=bar.update if bar is not None else None,
             )
             meta = dict(manifest, network_ids=ids.tolist(), seconds=time.time() - t0, levels=L)
             writer.finish(res, meta)
@@ -160,7 +160,7 @@ def run_montecarlo(
             writer.abort()
             raise
         finally:
-            if bar:
+            if bar is not None:
                 bar.close()
         med = float(np.nanmedian(res.val_loss[:, 0]))
         print(

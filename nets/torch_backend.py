@@ -170,7 +170,7 @@ def train_torch(
             loss = torch.mean((model(Xt[idx]) - Yt[idx]) ** 2)
             loss.backward()
             opt.step()
-            losses.append(float(loss))
+            losses.append(float(loss.detach()))
             c = len(losses)
             if cfg.early_stopping and c > cfg.min_batches and c % cfg.check_every == 0:
                 last = np.mean(losses[-W:])
