@@ -478,6 +478,7 @@ def _run_chunks(todo, identity, chunk_size, workers, threads, journal, mhash, n,
         return
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
 
     ex = ProcessPoolExecutor(min(workers, len(todo)), mp_context=mp.get_context("spawn"),
                              initializer=_worker_init, initargs=(identity, chunk_size, threads, os.getpid()))
@@ -491,6 +492,9 @@ def _run_chunks(todo, identity, chunk_size, workers, threads, journal, mhash, n,
             for fut in finished:
                 store(fut.result())
         clean = True
+    except BrokenProcessPool:
+        raise ChildProcessError("a worker process died (killed, or out of memory?); the finished chunks "
+                                "are kept: run the same command again to resume") from None
     finally:
         if not clean:  # interrupted or failed: stop the workers now, not after their current chunk
             for p in list((getattr(ex, "_processes", None) or {}).values()):

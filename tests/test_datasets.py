@@ -131,6 +131,13 @@ def _children(pid: int) -> list[int]:
     return kids
 
 
+def _cmdline(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return b""
+
+
 def _alive(pid: int) -> bool:
     try:
         return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
@@ -199,6 +206,34 @@ def test_resume_after_ctrl_c_with_workers(tmp_path):
     assert rc == 130 and "resume" in err
     assert not out.exists()
     assert main(cli_args(out, n=n, workers=2)) == 0
+    ref = tmp_path / "ref.h5"
+    generate_dataset(ref, spec(n=n), chunk_size=1000)
+    assert sha(out) == sha(ref)
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs /proc to find the worker processes")
+def test_dead_worker_is_a_clear_error_and_resumable(tmp_path):
+    n = 2000
+    out = tmp_path / "out.h5"
+    journal = Path(str(out) + ".parts")
+    p = subprocess.Popen([sys.executable, "-m", "moth_ocp.cli", *cli_args(out, n=n, workers=2)],
+                         cwd=tmp_path, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and p.poll() is None:
+            if journal.is_dir() and len(list(journal.glob("part-*.npz"))) >= 2:
+                break
+            time.sleep(0.01)
+        workers = [k for k in _children(p.pid) if b"spawn_main" in _cmdline(k)]
+        assert workers and p.poll() is None
+        os.kill(workers[0], signal.SIGKILL)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 2 and "worker process died" in err.decode()
+    assert main(cli_args(out, n=n)) == 0
     ref = tmp_path / "ref.h5"
     generate_dataset(ref, spec(n=n), chunk_size=1000)
     assert sha(out) == sha(ref)
