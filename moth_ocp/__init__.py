@@ -5,6 +5,20 @@ Units are CGS (cm, g, s) and radians everywhere.  States are (x, xdot, y, ydot, 
 phi, phidot); controls are (F, alpha, tau), constant over one 0.02 s wing stroke.
 """
 
+from ._datasets import (
+    Dataset,
+    DatasetSpec,
+    GenerateResult,
+    NetworkData,
+    ValidationReport,
+    generate_dataset,
+    load_network_data,
+    load_scalers,
+    open_dataset,
+    sample_inputs,
+    save_scalers,
+    validate_dataset,
+)
 from ._features import (
     INPUT_NAMES,
     OUTPUT_NAMES,
@@ -27,6 +41,9 @@ from ._simulate import SimResult, Status, simulate
 __version__ = "0.1.0"
 
 __all__ = [
+    "Dataset", "DatasetSpec", "GenerateResult", "NetworkData", "ValidationReport", "generate_dataset",
+    "load_network_data", "load_scalers", "open_dataset", "sample_inputs", "save_scalers",
+    "validate_dataset",
     "CONTROL_NAMES", "CONTROL_UNITS", "INPUT_NAMES", "NU", "NX", "OUTPUT_NAMES", "STATE_NAMES",
     "STATE_UNITS", "MinMaxScaler", "MothModel", "MothParams", "SamplingRanges", "SimResult",
     "Status", "build_model", "controls_from_outputs", "network_inputs", "network_outputs",
