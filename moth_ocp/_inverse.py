@@ -21,7 +21,7 @@ states are NLP variables; Ipopt solves the NLP with exact first and second deriv
 The initial stage states come from a fixed-step Rodas4 (linearly implicit, L-stable) pass over
 the same mesh with the initial-guess controls, so Ipopt starts nearly feasible.
 
-With the default mesh (52 steps) the transcription agrees with the CVODES reference to a few 1e-9
+With the default mesh (73 steps) the transcription agrees with the CVODES reference to a few 1e-9
 cm / rad in the final position on the reference trajectories.
 """
 
@@ -31,7 +31,6 @@ import math
 import os
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -195,7 +194,7 @@ class InverseSettings:
 
     h0: float = 1e-6
     growth: float = 1.6
-    hmax: float = 5e-4
+    hmax: float = 3.5e-4
     position_scale: float = 1e-3
     residual_tol: float = 1e-8
     tol: float = 1e-14
@@ -443,6 +442,13 @@ def _as_batch(name: str, a, ncol: int, n: int | None, colnames) -> np.ndarray:
     return arr
 
 
+def _solve_rows(jobs, rows: list[int]) -> list[tuple]:
+    """Solve the given rows in this process (one Ipopt instance per thread)."""
+    p, b, s, T, X0, TG, VT, VW, G = jobs
+    solver = _solver_for(p, b, s, T)
+    return [solver.solve(X0[i], TG[i], VT[i], VW, None if G is None else G[i]) for i in rows]
+
+
 def solve_inverse(x0, target, *, params: MothParams | None = None,
                   bounds: InverseBounds | None = None, settings: InverseSettings | None = None,
                   initial_guess=None, velocity_target=None, velocity_weights=None,
@@ -464,7 +470,8 @@ def solve_inverse(x0, target, *, params: MothParams | None = None,
             the position terms weigh (1 / position_scale)^2 = 1e6 per cm^2 or rad^2).
         horizon: s (default params.dt = 0.02).
         verify: recompute the final state and residual with the CVODES reference integrator.
-        workers: threads for a batch (default all cores); each thread owns its Ipopt instance.
+        workers: processes for a batch (default all cores); each owns its Ipopt instance
+            (Ipopt's MUMPS is not thread-safe, so threads are not used).
 
     Returns:
         :class:`InverseResult`; rows are independent of the batch composition and of ``workers``.
@@ -505,19 +512,20 @@ def solve_inverse(x0, target, *, params: MothParams | None = None,
     if not math.isfinite(T) or T <= 0:
         raise ValueError(f"solve_inverse: horizon must be a positive number of seconds, got {horizon!r}")
 
-    out = [None] * n
-
-    def one(i: int) -> None:
-        solver = _solver_for(p, b, s, T)
-        out[i] = solver.solve(X0[i], TG[i], VT[i], VW, None if G is None else G[i])
-
+    jobs = (p, b, s, T, X0, TG, VT, VW, G)
     workers = workers or min(os.cpu_count() or 1, 8)
-    if workers > 1 and n > 1:
-        with ThreadPoolExecutor(workers) as ex:
-            list(ex.map(one, range(n)))
+    workers = max(1, min(int(workers), n))
+    if workers > 1:
+        # Processes, not threads: Ipopt's MUMPS linear solver is not thread-safe.
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        chunks = np.array_split(np.arange(n), workers)
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
+            parts = list(ex.map(_solve_rows, [jobs] * workers, [c.tolist() for c in chunks]))
+        out = [row for part in parts for row in part]
     else:
-        for i in range(n):
-            one(i)
+        out = _solve_rows(jobs, list(range(n)))
     cols = list(zip(*out, strict=True))
     controls = np.array(cols[0]).reshape(n, 3)
     xf = np.array(cols[1]).reshape(n, NX)
