@@ -21,7 +21,7 @@ states are NLP variables; Ipopt solves the NLP with exact first and second deriv
 The initial stage states come from a fixed-step Rodas4 (linearly implicit, L-stable) pass over
 the same mesh with the initial-guess controls, so Ipopt starts nearly feasible.
 
-With the default mesh (73 steps) the transcription agrees with the CVODES reference to a few 1e-9
+With the default mesh (69 steps) the transcription agrees with the CVODES reference to a few 1e-9
 cm / rad in the final position on the reference trajectories.
 """
 

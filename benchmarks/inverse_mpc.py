@@ -1,0 +1,111 @@
+"""Benchmark of issue 3: inverse-control solves and flower-tracking MPC vs the sampling baseline.
+
+    .venv/bin/python -m benchmarks.inverse_mpc [--n 200] [--strokes 500] [--samples 2500]
+
+Inverse problems are generated here: states and controls drawn from Table S3 (SamplingRanges),
+final states by simulate(method="reference"); the residual is re-measured with the reference.
+Prints p50/p90/p99 solve time, success rate and control error; then runs the flower task with the
+Ipopt MPC and the sampler and prints RMS tracking error (y, x, theta) and compute time per stroke.
+JSON goes to benchmarks/results/inverse_mpc.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from moth_ocp import mpc
+from moth_ocp._inverse import solve_inverse
+from moth_ocp._params import SamplingRanges
+from moth_ocp._simulate import simulate
+
+
+def inverse_problems(n: int, seed: int):
+    rng = np.random.default_rng(seed)
+    r = SamplingRanges()
+    lo, hi = (np.array(b) for b in r.state_bounds())
+    x0 = lo + (hi - lo) * rng.random((n, 8))
+    clo, chi = (np.array(b) for b in r.control_bounds())
+    u = clo + (chi - clo) * rng.random((n, 3))
+    sim = simulate(x0, u, method="reference")
+    ok = sim.ok
+    return x0[ok], u[ok], sim.xf[ok]
+
+
+def bench_inverse(n: int, seed: int, workers: int) -> dict:
+    x0, u, xf = inverse_problems(n, seed)
+    t0 = time.perf_counter()
+    res = solve_inverse(x0, xf[:, [0, 2, 4, 6]], workers=workers, verify=True)
+    wall = time.perf_counter() - t0
+    rng_ = np.array([44300.0, 2 * math.pi, 2e5])
+    d = (res.controls - u) / rng_
+    d[:, 1] = ((res.controls[:, 1] - u[:, 1] + math.pi) % (2 * math.pi) - math.pi) / (2 * math.pi)
+    err = np.abs(d).max(axis=1)
+    uniq = res.unique
+    t = res.solve_time
+    out = {"n": int(len(x0)), "workers": workers, "wall_s": wall,
+           "solve_time_ms": {"p50": float(np.median(t) * 1e3), "p90": float(np.percentile(t, 90) * 1e3),
+                             "p99": float(np.percentile(t, 99) * 1e3), "max": float(t.max() * 1e3)},
+           "success_rate": float(res.success.mean()), "unique_rate": float(uniq.mean()),
+           "iterations_median": float(np.median(res.iterations)),
+           "control_error_rel_max_unique": float(err[uniq].max()) if uniq.any() else None,
+           "control_error_rel_p99_unique": float(np.percentile(err[uniq], 99)) if uniq.any() else None,
+           "within_1e-6_unique": float(np.mean(err[uniq] < 1e-6)) if uniq.any() else None,
+           "residual_reference_max": float(res.residual.max()),
+           "residual_reference_p99": float(np.percentile(res.residual, 99)),
+           "statuses": {s: int(np.sum(res.status == s)) for s in set(res.status)}}
+    tm = out["solve_time_ms"]
+    print(f"inverse: n={out['n']}  p50 {tm['p50']:.1f} ms  p90 {tm['p90']:.1f}"
+          f"  p99 {tm['p99']:.1f} ms  success {out['success_rate']:.2%}  unique "
+          f"{out['unique_rate']:.2%}  control err max {out['control_error_rel_max_unique']:.2e}  "
+          f"residual(ref) max {out['residual_reference_max']:.2e}")
+    return out
+
+
+def bench_mpc(strokes: int, samples: int, horizon: int, seed: int) -> dict:
+    task = mpc.flower_task(duration=strokes * 0.02)
+    out = {}
+    for name, ctrl in (("ipopt_mpc", mpc.MPCController(settings=mpc.MPCSettings(horizon=horizon))),
+                       ("sampling", mpc.SamplingController(settings=mpc.SamplingSettings(n_samples=samples,
+                                                                                          seed=seed)))):
+        t0 = time.perf_counter()
+        res = mpc.run_closed_loop(task, ctrl, strokes=strokes)
+        s = res.summary()
+        s["wall_s"] = time.perf_counter() - t0
+        out[name] = s
+        print(f"{name:10s}: RMS y {s['rms_y_cm']:.4f} cm  x {s['rms_x_cm']:.4f} cm  theta "
+              f"{s['rms_theta_rad']:.4f} rad  compute/stroke median {s['stroke_time_median_s'] * 1e3:.1f} ms"
+              f"  p90 {s['stroke_time_p90_s'] * 1e3:.1f} ms")
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--n", type=int, default=200, help="inverse problems")
+    ap.add_argument("--workers", type=int, default=1, help="processes for the inverse batch")
+    ap.add_argument("--strokes", type=int, default=500, help="flower-task strokes (500 = 10 s)")
+    ap.add_argument("--samples", type=int, default=2500)
+    ap.add_argument("--horizon", type=int, default=4)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default=str(Path(__file__).with_name("results") / "inverse_mpc.json"))
+    a = ap.parse_args(argv)
+    result = {"machine": {"cpus": os.cpu_count(), "platform": platform.platform()}, "args": vars(a)}
+    if a.n > 0:
+        result["inverse"] = bench_inverse(a.n, a.seed, a.workers)
+    if a.strokes > 0:
+        result["flower"] = bench_mpc(a.strokes, a.samples, a.horizon, a.seed)
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.out).write_text(json.dumps(result, indent=2))
+    print(f"-> {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
