@@ -18,6 +18,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "prune": ("nets._cli", "sequential magnitude pruning of trained networks"),
     "montecarlo": ("nets._cli", "Monte Carlo study over random initialisations"),
     "analyze": ("nets._cli", "optimal sparsity and layer analysis of a Monte Carlo run"),
+    "serve": ("moth_ocp._cli_serve", "HTTP API: simulate, inverse and dataset jobs"),
 }
 
 
