@@ -18,7 +18,9 @@ def dataset(tmp_path_factory):
     from moth_ocp._datasets import DatasetSpec, generate_dataset
 
     out = tmp_path_factory.mktemp("data") / "d.h5"
-    generate_dataset(out, DatasetSpec(n=500, seed=3, method="reference", rtol=1e-8, atol=1e-8), chunk_size=500)
+    generate_dataset(
+        out, DatasetSpec(n=500, seed=3, method="reference", rtol=1e-8, atol=1e-8), chunk_size=500
+    )
     return out
 
 
@@ -28,14 +30,43 @@ def test_train_prune_montecarlo_analyze(dataset, tmp_path, capsys):
     with h5py.File(nets) as f:
         assert f["W0"].shape == (2, 10, 8) and f.attrs["format"] == "nets.networks"
     run = tmp_path / "run.h5"
-    assert main(["prune", "--data", str(dataset), "--trained", str(nets), "--schedule", "0.5,0.9",
-                 "--out", str(run), *NET]) == 0
+    assert (
+        main(
+            [
+                "prune",
+                "--data",
+                str(dataset),
+                "--trained",
+                str(nets),
+                "--schedule",
+                "0.5,0.9",
+                "--out",
+                str(run),
+                *NET,
+            ]
+        )
+        == 0
+    )
     with h5py.File(run) as f:
         assert f["loss/val"].shape == (2, 3) and f["masks/W1"].shape == (2, 3, 8, 8)
         assert int(f["masks/W1"][0, 2].sum()) == 64 - round(0.9 * 64)
     mc = tmp_path / "mc"
-    args = ["montecarlo", "--data", str(dataset), "--networks", "3", "--parallel", "2", "--seed", "1",
-            "--schedule", "0.5,0.9", "--out", str(mc), *NET]
+    args = [
+        "montecarlo",
+        "--data",
+        str(dataset),
+        "--networks",
+        "3",
+        "--parallel",
+        "2",
+        "--seed",
+        "1",
+        "--schedule",
+        "0.5,0.9",
+        "--out",
+        str(mc),
+        *NET,
+    ]
     assert main(args) == 0
     files = sorted(p.name for p in mc.glob("batch_*.h5"))
     assert files == ["batch_00000.h5", "batch_00001.h5"]
@@ -45,7 +76,7 @@ def test_train_prune_montecarlo_analyze(dataset, tmp_path, capsys):
     assert "done, skipped" in capsys.readouterr().err
     assert (mc / "batch_00000.h5").stat().st_mtime_ns == stamp
     # other settings in the same directory are refused, naming the field
-    assert main([*args[:-len(NET)], "--hidden", "8,9", "--batch-size", "32", "--max-epochs", "1"]) == 2
+    assert main([*args[: -len(NET)], "--hidden", "8,9", "--batch-size", "32", "--max-epochs", "1"]) == 2
     assert "mlp.sizes" in capsys.readouterr().err
     assert main(["analyze", str(mc), "--threshold", "1.0"]) == 0
     a = json.loads((mc / "analysis.json").read_text())

@@ -32,13 +32,24 @@ MLP = MLPConfig(sizes=(10, 16, 16, 7))
 def test_networks_round_trip_without_pickle(tmp_path, suffix):
     p = init_stacked(network_keys(3, np.arange(4)), MLP)
     m = magnitude_masks(p, None, 0.6, prune_biases=True)
-    meta = {"mlp": {"sizes": list(MLP.sizes), "activation": "tanh", "init": "normal", "init_scale": 0.2,
-                    "bias_init": 0.0}, "note": "x"}
+    meta = {
+        "mlp": {
+            "sizes": list(MLP.sizes),
+            "activation": "tanh",
+            "init": "normal",
+            "init_scale": 0.2,
+            "bias_init": 0.0,
+        },
+        "note": "x",
+    }
     path = save_networks(tmp_path / f"n{suffix}", p, m, meta, extra={"batch_loss": np.ones((5, 4))})
     q, mq, meta2, extra = load_networks(path, with_extra=True)
     assert meta2 == meta and extra["batch_loss"].shape == (5, 4)
-    for a, b in zip(p.weights + p.biases + m.weights + m.biases, q.weights + q.biases + mq.weights + mq.biases,
-                    strict=True):
+    for a, b in zip(
+        p.weights + p.biases + m.weights + m.biases,
+        q.weights + q.biases + mq.weights + mq.biases,
+        strict=True,
+    ):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     if suffix == ".npz":
         with np.load(path, allow_pickle=False) as z:  # would raise on any object (pickled) array
@@ -55,14 +66,16 @@ def test_networks_round_trip_without_pickle(tmp_path, suffix):
 
 def test_optimal_sparsity_rule_on_a_constructed_table():
     t = 1e-3
-    loss = np.array([
-        [5e-4, 6e-4, 8e-4, 2e-3, 5e-3],   # last level under: 2
-        [5e-4, 2e-3, 9e-4, 3e-3, 1e-2],   # not contiguous: most pruned under is 2
-        [2e-3, 3e-3, 4e-3, 5e-3, 6e-3],   # never: excluded (-1)
-        [1e-3, 1e-3, 1e-3, 1e-3, 1e-3],   # at threshold counts: 4
-        [5e-4, np.nan, 7e-4, np.nan, np.nan],  # NaN never counts: 2
-        [5e-4, 2e-3, 2e-3, 2e-3, 2e-3],   # only dense: 0
-    ])
+    loss = np.array(
+        [
+            [5e-4, 6e-4, 8e-4, 2e-3, 5e-3],  # last level under: 2
+            [5e-4, 2e-3, 9e-4, 3e-3, 1e-2],  # not contiguous: most pruned under is 2
+            [2e-3, 3e-3, 4e-3, 5e-3, 6e-3],  # never: excluded (-1)
+            [1e-3, 1e-3, 1e-3, 1e-3, 1e-3],  # at threshold counts: 4
+            [5e-4, np.nan, 7e-4, np.nan, np.nan],  # NaN never counts: 2
+            [5e-4, 2e-3, 2e-3, 2e-3, 2e-3],  # only dense: 0
+        ]
+    )
     lv = optimal_levels(loss, t)
     assert lv.tolist() == [2, 2, -1, 4, 2, 0]
     assert optimal_counts(lv, 5).tolist() == [1, 0, 3, 0, 1]
@@ -76,8 +89,15 @@ def _fake_run(path, ids, sparsity, val, rng):
     for lvl, s in enumerate(sparsity):
         m = magnitude_masks(p, m, s) if s > 0 else magnitude_masks(p, None, 0.0)
         w.write_level(lvl, p, m)
-    res = SequenceResult(np.asarray(sparsity), val * 0.9, val, val * 1.1, np.ones((P, L), np.int64),
-                         np.zeros((P, L), bool), [rng.random((7, P)).astype(np.float32) for _ in range(L)])
+    res = SequenceResult(
+        np.asarray(sparsity),
+        val * 0.9,
+        val,
+        val * 1.1,
+        np.ones((P, L), np.int64),
+        np.zeros((P, L), bool),
+        [rng.random((7, P)).astype(np.float32) for _ in range(L)],
+    )
     return w.finish(res, {"data": {"input_names": [f"in{j}" for j in range(10)]}})
 
 
@@ -120,11 +140,21 @@ def test_dataset_reader_rejects_bad_files(tmp_path):
         return path
 
     with pytest.raises(ValueError, match="'x0' must have 8 columns"):
-        _fallback(write(tmp_path / "a.h5", x0cols=7), test_fraction=0.1, val_fraction=0.2, max_rows=None,
-                  dtype=np.float32)
+        _fallback(
+            write(tmp_path / "a.h5", x0cols=7),
+            test_fraction=0.1,
+            val_fraction=0.2,
+            max_rows=None,
+            dtype=np.float32,
+        )
     with pytest.raises(ValueError, match="non-finite 'xf'.*row 17, column 2"):
-        _fallback(write(tmp_path / "b.h5", nan_row=17), test_fraction=0.1, val_fraction=0.2, max_rows=None,
-                  dtype=np.float32)
+        _fallback(
+            write(tmp_path / "b.h5", nan_row=17),
+            test_fraction=0.1,
+            val_fraction=0.2,
+            max_rows=None,
+            dtype=np.float32,
+        )
     # through the public entry point (the foundation's reader when present): still a clear ValueError
     from nets import load_data
 

@@ -69,7 +69,9 @@ def test_exact_counts_every_level_with_ties_and_monotone_masks():
         m = new
     # deterministic tie-breaking
     again = magnitude_masks(p, None, 0.55)
-    np.testing.assert_array_equal(np.asarray(again.weights[1]), np.asarray(magnitude_masks(p, None, 0.55).weights[1]))
+    np.testing.assert_array_equal(
+        np.asarray(again.weights[1]), np.asarray(magnitude_masks(p, None, 0.55).weights[1])
+    )
 
 
 def test_biases_use_their_own_ranking():

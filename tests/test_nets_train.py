@@ -62,7 +62,9 @@ def test_parallel_equals_one_by_one():
         s1, l1 = train_phase(init_state(p1, ones_masks(p1), TC), X, Y, MLP, TC, max_epochs=3)
         assert l1.n_steps[0] == log.n_steps[j]
         np.testing.assert_allclose(l1.losses[:, 0], log.losses[: len(l1.losses), j], rtol=2e-5, atol=1e-7)
-        for a, b in zip(jax.tree_util.tree_leaves(s1.params), jax.tree_util.tree_leaves(st.params), strict=True):
+        for a, b in zip(
+            jax.tree_util.tree_leaves(s1.params), jax.tree_util.tree_leaves(st.params), strict=True
+        ):
             np.testing.assert_allclose(np.asarray(a)[0], np.asarray(b)[j], rtol=1e-5, atol=1e-6)
 
 
@@ -101,7 +103,7 @@ def test_early_stop_rule_matches_the_paper_formula():
         losses = log.losses[:n, j]
         assert not np.isnan(losses).any() and np.isnan(log.losses[n:, j]).all()
         checks = [c for c in range(TC.min_batches + 1, n + 1) if c % TC.check_every == 0]
-        ratios = [losses[c - 2 * W:c - W].mean() / losses[c - W:c].mean() for c in checks]
+        ratios = [losses[c - 2 * W : c - W].mean() / losses[c - W : c].mean() for c in checks]
         if log.stopped[j]:
             assert ratios[-1] < TC.min_ratio and all(r >= TC.min_ratio for r in ratios[:-1])
         else:
@@ -131,8 +133,10 @@ def test_bad_input_is_reported():
         train_phase(init_state(p, ones_masks(p), TC), X[:10], Y[:10], MLP, TC, max_epochs=1)
 
 
-@pytest.mark.parametrize("field,value", [("learning_rate", 0.0), ("batch_size", 0), ("min_batches", 10),
-                                         ("min_ratio", float("nan"))])
+@pytest.mark.parametrize(
+    "field,value",
+    [("learning_rate", 0.0), ("batch_size", 0), ("min_batches", 10), ("min_ratio", float("nan"))],
+)
 def test_config_validation_names_the_field(field, value):
     with pytest.raises(ValueError, match=f"TrainConfig.{field}"):
         TrainConfig(**{field: value})
