@@ -245,7 +245,10 @@ _NETS: dict = {}
 def _pool_init() -> None:
     import signal
 
+    from ._jobs import _watch_parent
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _watch_parent()  # a SIGKILLed server leaves no compute process behind
     from ._simulate import simulate
 
     simulate(np.zeros((1, 8)), np.zeros((1, 3)), workers=1)  # load the compiled integrator now
@@ -408,7 +411,12 @@ class _Compute:
 
     def stop(self) -> None:
         if self.pool is not None:
+            procs = list((getattr(self.pool, "_processes", None) or {}).values())
             self.pool.shutdown(wait=False, cancel_futures=True)
+            for p in procs:  # do not wait for a long computation nobody will read
+                p.terminate()
+            for p in procs:
+                p.join(5)
             self.pool = None
 
     async def run(self, fn, *args):

@@ -263,6 +263,19 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as fh:
+                    if int(fh.read().split(")")[-1].split()[1]) == pid:
+                        out.append(int(d))
+            except (OSError, ValueError, IndexError):
+                pass
+    return out
+
+
 def test_restart_mid_job(tmp_path):
     """SIGKILL the server while a job runs; the restarted server resumes it to the identical file."""
     from moth_ocp._datasets import DatasetSpec, generate_dataset
@@ -293,12 +306,14 @@ def test_restart_mid_job(tmp_path):
             assert r.status_code == 409 and "running" in r.json()["detail"]
         first = (data / "logs" / f"{job_id}.log").read_text().splitlines()[0]
         job_pid = int(first.split("process ")[1].split()[0])
+        children = _children(proc.pid)  # the job process and the compute pool
+        assert job_pid in children and len(children) >= 2, children
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
         deadline = time.monotonic() + 10
-        while _alive(job_pid) and time.monotonic() < deadline:
+        while any(_alive(p) for p in children) and time.monotonic() < deadline:
             time.sleep(0.1)
-        assert not _alive(job_pid), "the job process outlived its server"
+        assert not [p for p in children if _alive(p)], "processes outlived their server"
 
         proc = start_server(str(data), port, ["--compute-workers", "1"], env=env, log=log)
         with httpx.Client(base_url=url, headers=auth, timeout=60.0) as c:
