@@ -83,9 +83,10 @@ def run_montecarlo(
     *,
     data_info: dict | None = None,
     progress: bool = True,
-    log=sys.stderr,
+    log=None,
 ) -> list[Path]:
-    """Run (or resume) the study; returns the batch file paths."""
+    """Run (or resume) the study; returns the batch file paths.  log: text stream (default sys.stderr)."""
+    log = sys.stderr if log is None else log
     check_xy(splits.X_train, splits.Y_train, mlp, "training split")
     check_xy(splits.X_val, splits.Y_val, mlp, "validation split")
     out = Path(out_dir)
