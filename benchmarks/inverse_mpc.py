@@ -61,6 +61,20 @@ def bench_inverse(n: int, seed: int, workers: int) -> dict:
            "residual_reference_max": float(res.residual.max()),
            "residual_reference_p99": float(np.percentile(res.residual, 99)),
            "statuses": {s: int(np.sum(res.status == s)) for s in set(res.status)}}
+    # latency: the same problems solved one at a time (what a single query costs)
+    single = []
+    for i in range(min(len(x0), 100)):
+        t1 = time.perf_counter()
+        solve_inverse(x0[i], xf[i, [0, 2, 4, 6]], workers=1)
+        single.append(time.perf_counter() - t1)
+    single = np.array(single)
+    out["single_problem_ms"] = {"n": int(single.size), "p50": float(np.median(single) * 1e3),
+                                "p90": float(np.percentile(single, 90) * 1e3),
+                                "p99": float(np.percentile(single, 99) * 1e3)}
+    out["solved_by_shooting"] = int(res.info.get("solved_by_shooting", 0))
+    sp = out["single_problem_ms"]
+    print(f"inverse, one problem at a time: p50 {sp['p50']:.2f} ms  p90 {sp['p90']:.2f} ms  "
+          f"p99 {sp['p99']:.2f} ms  (shooting solved {out['solved_by_shooting']} of {out['n']})")
     tm = out["solve_time_ms"]
     print(f"inverse: n={out['n']}  p50 {tm['p50']:.1f} ms  p90 {tm['p90']:.1f}"
           f"  p99 {tm['p99']:.1f} ms  success {out['success_rate']:.2%}  unique "

@@ -21,6 +21,13 @@ states are NLP variables; Ipopt solves the NLP with exact first and second deriv
 The initial stage states come from a fixed-step Rodas4 (linearly implicit, L-stable) pass over
 the same mesh with the initial-guess controls, so Ipopt starts nearly feasible.
 
+By default every problem is first given to the shooting solver (:mod:`moth_ocp._shooting`:
+projected Levenberg-Marquardt over the 3 controls, each iteration one call of the compiled Rodas4
+kernel with forward-difference neighbours in its SIMD lanes; a few milliseconds per problem).
+What it does not solve to tolerance (unreachable targets, stalls) goes on to the Ipopt
+collocation NLP below, warm-started from the shooting's best point; ``method="collocation"``
+uses Ipopt alone.
+
 With the default mesh (69 steps) the transcription agrees with the CVODES reference to a few 1e-9
 cm / rad in the final position on the reference trajectories.
 """
@@ -38,6 +45,7 @@ import numpy as np
 
 from ._model import NU, NX, build_model
 from ._params import MothParams
+from ._shooting import ShootingSettings, shooting_solve
 from ._simulate import check_batch
 
 __all__ = ["InverseBounds", "InverseSettings", "InverseResult", "solve_inverse", "radau_mesh",
@@ -74,6 +82,7 @@ _R4_C = {(1, 0): -5.6688, (2, 0): -2.430093356833875, (2, 1): -0.206359915709191
 _R4_M = (1.221224509226641, 6.019134481288629, 12.53708332932087, -0.6878860361058950, 1.0, 1.0)
 
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+SHOOTING_STATUS = "Shooting_Converged"  # status of problems solved by the shooting solver
 
 
 def radau_mesh(horizon: float, h0: float, growth: float, hmax: float) -> np.ndarray:
@@ -183,6 +192,11 @@ class InverseBounds:
 class InverseSettings:
     """Transcription and solver settings.
 
+    method: "shooting" (default: Gauss-Newton single shooting on the compiled Rodas4 kernel,
+        :mod:`moth_ocp._shooting`, milliseconds per problem; problems it does not solve go on to
+        the Ipopt collocation solver) or "collocation" (Ipopt only).  Velocity targets always use
+        the collocation solver.
+    shooting: :class:`~moth_ocp._shooting.ShootingSettings` of the shooting solver.
     h0, growth, hmax: graded Radau mesh (s): first step, growth factor, largest step.
     position_scale: residual unit in the objective (cm or rad); only scales the NLP.
     residual_tol: success threshold on max |pos(T) - target| (cm / rad), transcription value.
@@ -192,6 +206,8 @@ class InverseSettings:
     F_zero_tol: F / F_max below which alpha is undetermined (solution reported non-unique).
     """
 
+    method: str = "shooting"
+    shooting: ShootingSettings = field(default_factory=ShootingSettings)
     h0: float = 1e-6
     growth: float = 1.6
     hmax: float = 3.5e-4
@@ -206,6 +222,11 @@ class InverseSettings:
     F_zero_tol: float = 1e-9
 
     def __post_init__(self) -> None:
+        if self.method not in ("shooting", "collocation"):
+            raise ValueError("InverseSettings.method must be 'shooting' or 'collocation', "
+                             f"got {self.method!r}")
+        if not isinstance(self.shooting, ShootingSettings):
+            raise TypeError("InverseSettings.shooting must be a ShootingSettings")
         for name in ("h0", "growth", "hmax", "position_scale", "residual_tol", "tol", "acceptable_tol",
                      "mu_init", "rank_tol", "F_zero_tol"):
             v = getattr(self, name)
@@ -228,11 +249,12 @@ class InverseResult:
     controls: (N, 3) (F [g cm/s^2], alpha [rad] in [0, 2 pi), tau [g cm^2/s^2]).
     final_state: (N, 8) state at T from the transcription (or the reference when verify=True).
     residual: (N,) max |pos(T) - target| over (x, y, theta, phi), cm / rad.
-    status: (N,) Ipopt return status strings of the accepted start.
-    success: (N,) Ipopt converged and residual <= residual_tol.
+    status: (N,) "Shooting_Converged" for problems the shooting solver solved, else the Ipopt
+        return status string of the accepted collocation start.
+    success: (N,) converged and residual <= residual_tol.
     outcome: (N,) "solved", "unreachable" (converged, residual above tolerance: best
         least-squares controls) or "failed" (no start converged).
-    iterations: (N,) Ipopt iterations, summed over the starts tried.
+    iterations: (N,) shooting iterations (kernel calls) plus Ipopt iterations over the starts tried.
     starts: (N,) number of starts tried.
     solve_time: (N,) wall time per problem, s.
     unique: (N,) the solution is locally unique: F above F_zero_tol * F_max (else alpha is
@@ -442,6 +464,14 @@ def _as_batch(name: str, a, ncol: int, n: int | None, colnames) -> np.ndarray:
     return arr
 
 
+def _gravity_guess(p: MothParams, b: InverseBounds, X0: np.ndarray) -> np.ndarray:
+    """(N, 3) (Fx, Fy, tau): a force that cancels the weight, mid-range torque."""
+    weight = min(max((p.m1 + p.m2) * p.g, b.F[0]), b.F[1])
+    alpha = np.pi / 2 - X0[:, 4]
+    tau = np.full(len(X0), 0.5 * (b.tau[0] + b.tau[1]))
+    return np.stack([weight * np.cos(alpha), weight * np.sin(alpha), tau], axis=1)
+
+
 def _solve_rows(jobs, rows: list[int]) -> list[tuple]:
     """Solve the given rows in this process (one Ipopt instance per thread)."""
     p, b, s, T, X0, TG, VT, VW, G = jobs
@@ -512,25 +542,62 @@ def solve_inverse(x0, target, *, params: MothParams | None = None,
     if not math.isfinite(T) or T <= 0:
         raise ValueError(f"solve_inverse: horizon must be a positive number of seconds, got {horizon!r}")
 
-    jobs = (p, b, s, T, X0, TG, VT, VW, G)
     workers = workers or min(os.cpu_count() or 1, 8)
     workers = max(1, min(int(workers), n))
-    if workers > 1:
-        # Processes, not threads: Ipopt's MUMPS linear solver is not thread-safe.
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
+    out: list = [None] * n
+    use_shooting = s.method == "shooting" and not np.any(VW > 0)
+    rest = np.arange(n)
+    n_shooting = 0
+    if use_shooting:
+        W0 = G if G is not None else _gravity_guess(p, b, X0)
+        sh = shooting_solve(X0, TG, W0, params=p, F_bounds=b.F, tau_bounds=b.tau, horizon=T,
+                            settings=s.shooting, threads=workers)
+        tmax = max(abs(b.tau[0]), abs(b.tau[1]), 1.0)
+        for i in np.flatnonzero(sh["solved"]):
+            # sensitivity to the scaled (Fx/F_max, Fy/F_max, tau/tau_max), as the collocation path
+            jac = sh["jac"][i] * np.array([1.0, 1.0, tmax / (0.5 * (b.tau[1] - b.tau[0]))])
+            sv = np.linalg.svd(jac, compute_uv=False)
+            cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else np.inf
+            F = float(sh["controls"][i, 0])
+            unique = bool(F > s.F_zero_tol * b.F[1] and np.isfinite(cond) and 1.0 / cond > s.rank_tol)
+            out[i] = (sh["controls"][i], sh["xf"][i], float(sh["residual"][i]), SHOOTING_STATUS, True,
+                      "solved", int(sh["iterations"][i]), 1, float(sh["time"][i]), unique, cond)
+        rest = np.flatnonzero(~sh["solved"])
+        n_shooting = n - rest.size
+        if rest.size:  # warm-start the collocation solver from the shooting's best point
+            c = sh["controls"][rest]
+            G = np.zeros((n, 3)) if G is None else G.copy()
+            G[rest] = np.stack([c[:, 0] * np.cos(c[:, 1]), c[:, 0] * np.sin(c[:, 1]), c[:, 2]], axis=1)
+    if rest.size:
+        jobs = (p, b, s, T, X0, TG, VT, VW, G)
+        nw = max(1, min(workers, rest.size))
+        if nw > 1:
+            # Processes, not threads: Ipopt's MUMPS linear solver is not thread-safe.
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
 
-        chunks = np.array_split(np.arange(n), workers)
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
-            parts = list(ex.map(_solve_rows, [jobs] * workers, [c.tolist() for c in chunks]))
-        out = [row for part in parts for row in part]
-    else:
-        out = _solve_rows(jobs, list(range(n)))
+            chunks = np.array_split(rest, nw)
+            with ProcessPoolExecutor(nw, mp_context=mp.get_context("spawn")) as ex:
+                parts = list(ex.map(_solve_rows, [jobs] * nw, [c.tolist() for c in chunks]))
+            solved_rows = [row for part in parts for row in part]
+        else:
+            solved_rows = _solve_rows(jobs, rest.tolist())
+        extra_iters = sh["iterations"][rest] if use_shooting else np.zeros(rest.size, dtype=np.int64)
+        extra_time = sh["time"][rest] if use_shooting else np.zeros(rest.size)
+        for k, i in enumerate(rest):
+            row = list(solved_rows[k])
+            row[6] += int(extra_iters[k])
+            row[8] += float(extra_time[k])
+            out[i] = tuple(row)
     cols = list(zip(*out, strict=True))
     controls = np.array(cols[0]).reshape(n, 3)
     xf = np.array(cols[1]).reshape(n, NX)
     resid = np.array(cols[2], dtype=np.float64)
-    info = {"mesh_steps": len(_solver_for(p, b, s, T).steps), "verified": bool(verify)}
+    info = {"method": s.method if use_shooting or s.method == "collocation" else "collocation",
+            "solved_by_shooting": int(n_shooting), "collocation_rows": int(rest.size),
+            "verified": bool(verify)}
+    if rest.size:
+        info["mesh_steps"] = len(_solver_for(p, b, s, T).steps)
     if verify:
         from ._simulate import simulate
 
