@@ -27,6 +27,7 @@ from ._features import (
     network_inputs,
     network_outputs,
 )
+from ._inverse import InverseBounds, InverseResult, InverseSettings, solve_inverse
 from ._model import NU, NX, MothModel, build_model
 from ._params import (
     CONTROL_NAMES,
@@ -36,6 +37,7 @@ from ._params import (
     MothParams,
     SamplingRanges,
 )
+from ._shooting import ShootingSettings
 from ._simulate import SimResult, Status, simulate
 
 __version__ = "0.1.0"
@@ -44,6 +46,7 @@ __all__ = [
     "Dataset", "DatasetSpec", "GenerateResult", "NetworkData", "ValidationReport", "generate_dataset",
     "load_network_data", "load_scalers", "open_dataset", "sample_inputs", "save_scalers",
     "validate_dataset",
+    "InverseBounds", "InverseResult", "InverseSettings", "ShootingSettings", "solve_inverse",
     "CONTROL_NAMES", "CONTROL_UNITS", "INPUT_NAMES", "NU", "NX", "OUTPUT_NAMES", "STATE_NAMES",
     "STATE_UNITS", "MinMaxScaler", "MothModel", "MothParams", "SamplingRanges", "SimResult",
     "Status", "build_model", "controls_from_outputs", "network_inputs", "network_outputs",
