@@ -125,7 +125,8 @@ def main(argv=None) -> int:
     print(f"fast / seed odeint: {res['ratios']['fast_over_seed_odeint']:.0f}x;  fast / CVODES 1e-8: "
           f"{res['ratios']['fast_over_cvodes_1e-8']:.0f}x;  uncertified {res['fast']['uncertified']} of "
           f"{args.n_fast} (fallback {res['fast']['fallback']}, failed {res['fast']['failed']});  "
-          f"fresh-sample error vs CVODES 1e-12: {res['fast']['max_scaled_error_fresh_2000_vs_cvodes_1e-12']:.2e}")
+          "fresh-sample error vs CVODES 1e-12: "
+          f"{res['fast']['max_scaled_error_fresh_2000_vs_cvodes_1e-12']:.2e}")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(res, indent=2))
     print(f"wrote {args.out}")

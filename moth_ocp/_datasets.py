@@ -1020,7 +1020,7 @@ def load_network_data(path, *, test_fraction: float = 0.1, val_fraction: float =
                     r, c = np.argwhere(nf)[0]
                     cname = (CONTROL_NAMES if name == "u" else STATE_NAMES)[c]
                     raise ValueError(f"{path}: row {int(sel[r])}, {name} column {c} ({cname}): non-finite "
-                                     f"value {a[r, c]!r} on a certified row")
+                                     f"value {float(a[r, c])!r} on a certified row")
             return sel, network_inputs(x0, xf), network_outputs(u, xf)
 
         # pass 1: fit the scalers on the training rows only

@@ -128,7 +128,8 @@ class MinMaxScaler:
         """(N, d) scaled -> (N, d) physical."""
         a = np.asarray(a, dtype=np.float64)
         if a.shape[-1] != self.lo.size:
-            raise ValueError(f"MinMaxScaler.inverse_transform: expected {self.lo.size} columns, got {a.shape}")
+            raise ValueError(f"MinMaxScaler.inverse_transform: expected {self.lo.size} columns, "
+                             f"got {a.shape}")
         return (a + 0.5) * self._span + self.lo
 
     def to_json(self) -> str:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 
 __all__ = ["MothParams", "SamplingRanges", "STATE_NAMES", "STATE_UNITS", "CONTROL_NAMES",
            "CONTROL_UNITS"]

@@ -23,7 +23,6 @@ from nets import (
     read_run,
     save_networks,
 )
-from nets._data import _fallback
 
 MLP = MLPConfig(sizes=(10, 16, 16, 7))
 
@@ -127,38 +126,25 @@ def test_run_files_and_analysis(tmp_path):
 
 
 def test_dataset_reader_rejects_bad_files(tmp_path):
-    def write(path, x0cols=8, nan_row=None):
-        rng = np.random.default_rng(0)
-        with h5py.File(path, "w") as f:
-            f.attrs["format"] = "moth_ocp.dataset"
-            x0 = rng.normal(size=(50, x0cols))
-            xf = rng.normal(size=(50, 8))
-            if nan_row is not None:
-                xf[nan_row, 2] = np.nan
-            f["x0"], f["u"], f["xf"] = x0, rng.normal(size=(50, 3)), xf
-            f["status"] = np.zeros(50, np.int8)
-        return path
+    import shutil
 
-    with pytest.raises(ValueError, match="'x0' must have 8 columns"):
-        _fallback(
-            write(tmp_path / "a.h5", x0cols=7),
-            test_fraction=0.1,
-            val_fraction=0.2,
-            max_rows=None,
-            dtype=np.float32,
-        )
-    with pytest.raises(ValueError, match="non-finite 'xf'.*row 17, column 2"):
-        _fallback(
-            write(tmp_path / "b.h5", nan_row=17),
-            test_fraction=0.1,
-            val_fraction=0.2,
-            max_rows=None,
-            dtype=np.float32,
-        )
-    # through the public entry point (the foundation's reader when present): still a clear ValueError
+    import moth_ocp as mo
     from nets import load_data
 
-    with pytest.raises(ValueError):
-        load_data(tmp_path / "a.h5")
+    good = tmp_path / "good.h5"
+    mo.generate_dataset(good, mo.DatasetSpec(n=300, seed=1))
+    cols7, nan17 = tmp_path / "a.h5", tmp_path / "b.h5"
+    shutil.copy(good, cols7)
+    shutil.copy(good, nan17)
+    with h5py.File(cols7, "a") as f:  # wrong columns
+        x = f["x0"][:, :7]
+        del f["x0"]
+        f["x0"] = x
+    with h5py.File(nan17, "a") as f:  # a NaN on a certified row
+        f["xf"][17, 2] = np.nan
+    with pytest.raises(ValueError, match=r"'x0' has shape \(300, 7\), expected \(300, 8\)"):
+        load_data(cols7)
+    with pytest.raises(ValueError, match="row 17, xf column 2"):
+        load_data(nan17)
     with pytest.raises(FileNotFoundError):
         load_data(tmp_path / "missing.h5")
