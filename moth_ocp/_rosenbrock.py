@@ -28,7 +28,7 @@ import casadi as ca
 import numpy as np
 
 from ._codegen import sx_to_lane_c
-from ._model import NU, NX, build_model
+from ._model import NX, build_model
 from ._params import MothParams
 
 __all__ = ["fast_integrate", "FAST_RTOL", "FAST_ATOL", "STATE_SCALE", "compile_kernel"]

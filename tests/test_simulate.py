@@ -165,9 +165,10 @@ def test_scipy_radau_cross_check(reference_set):
     d = reference_set
     f = m.rhs
     for i in (0, 7):
-        sol = solve_ivp(lambda t, x: np.array(f(x, d["u"][i])).ravel(), (0, 0.02), d["x0"][i],
+        ui = d["u"][i]
+        sol = solve_ivp(lambda t, x, ui=ui: np.array(f(x, ui)).ravel(), (0, 0.02), d["x0"][i],
                         method="Radau", rtol=1e-10, atol=1e-10,
-                        jac=lambda t, x: np.array(m.jac(x, d["u"][i])[0]))
+                        jac=lambda t, x, ui=ui: np.array(m.jac(x, ui)[0]))
         fast = mo.simulate(d["x0"][i], d["u"][i]).xf
         scale = np.abs(d["xf"]).max(axis=0)
         assert np.all(np.abs(sol.y[:, -1] - d["xf"][i]) / scale < 1e-7)
