@@ -19,7 +19,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", help="HDF5 dataset (x0, xf[, u, status]) or CSV of problems")
     parser.add_argument("-o", "--output", required=True, help="output HDF5 file")
     parser.add_argument("--limit", type=int, default=None, help="solve only the first N problems")
-    parser.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
+    parser.add_argument("--workers", type=int, default=None, help="threads/processes (default: all cores)")
+    parser.add_argument("--method", choices=("shooting", "collocation"), default="shooting",
+                        help="shooting on the compiled integrator with Ipopt-collocation fallback "
+                             "(default), or Ipopt collocation only")
     parser.add_argument("--F-max", type=float, default=44300.0, help="upper bound on F, g cm/s^2")
     parser.add_argument("--tau-max", type=float, default=1e5, help="bound on |tau|, g cm^2/s^2")
     parser.add_argument("--verify", action="store_true",
@@ -64,11 +67,12 @@ def run(args: argparse.Namespace) -> int:
     import h5py
     import numpy as np
 
-    from ._inverse import InverseBounds, solve_inverse
+    from ._inverse import InverseBounds, InverseSettings, solve_inverse
 
     x0, target, u = _read(args.input, args.limit)
     bounds = InverseBounds(F=(0.0, args.F_max), tau=(-args.tau_max, args.tau_max))
-    res = solve_inverse(x0, target, bounds=bounds, workers=args.workers, verify=args.verify)
+    res = solve_inverse(x0, target, bounds=bounds, settings=InverseSettings(method=args.method),
+                        workers=args.workers, verify=args.verify)
     with h5py.File(args.output, "w") as f:
         f["x0"] = x0
         f["target"] = target

@@ -12,7 +12,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("moth_ocp._cli_demo", "run the main pipeline on a small embedded default"),
     "generate": ("moth_ocp._cli_generate", "generate an HDF5 dataset of trajectories"),
     "validate": ("moth_ocp._cli_generate", "check an HDF5 dataset and print a summary"),
-    "inverse": ("moth_ocp._cli_inverse", "solve inverse-control problems with Ipopt"),
+    "inverse": ("moth_ocp._cli_inverse", "solve inverse-control problems (shooting + Ipopt collocation)"),
     "mpc": ("moth_ocp._cli_mpc", "closed-loop MPC (Ipopt or the sampling baseline)"),
     "train": ("nets._cli", "train dense networks on a dataset"),
     "prune": ("nets._cli", "sequential magnitude pruning of trained networks"),
@@ -23,7 +23,9 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 
 
 def _build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="moth-ocp", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="moth-ocp", description="Optimal control of hawkmoth flight and sparse neural controllers "
+        "learnt from it.  `moth-ocp COMMAND --help` describes each command.")
     parser.add_argument("--version", action="store_true", help="print the version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (modname, helptext) in SUBCOMMANDS.items():
