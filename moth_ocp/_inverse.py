@@ -506,6 +506,12 @@ def solve_inverse(x0, target, *, params: MothParams | None = None,
     Returns:
         :class:`InverseResult`; rows are independent of the batch composition and of ``workers``.
 
+    A target is only reachable to the precision it was computed with: final states from the fast
+    integrator (rtol 3e-7) lie about 1e-8 - 1e-7 cm off the exact reachable set, so with the
+    default ``residual_tol`` = 1e-8 such targets come back "unreachable" (best least-squares
+    controls, correct to about 1e-7).  Pass ``settings=InverseSettings(residual_tol=1e-6)`` for
+    them, or generate the targets with ``method="reference"``.
+
     Raises:
         ValueError: wrong shapes or non-finite inputs (naming the argument, row and column).
     """
@@ -551,7 +557,7 @@ def solve_inverse(x0, target, *, params: MothParams | None = None,
     if use_shooting:
         W0 = G if G is not None else _gravity_guess(p, b, X0)
         sh = shooting_solve(X0, TG, W0, params=p, F_bounds=b.F, tau_bounds=b.tau, horizon=T,
-                            settings=s.shooting, threads=workers)
+                            residual_tol=s.residual_tol, settings=s.shooting, threads=workers)
         tmax = max(abs(b.tau[0]), abs(b.tau[1]), 1.0)
         for i in np.flatnonzero(sh["solved"]):
             # sensitivity to the scaled (Fx/F_max, Fy/F_max, tau/tau_max), as the collocation path
@@ -570,7 +576,8 @@ def solve_inverse(x0, target, *, params: MothParams | None = None,
             G[rest] = np.stack([c[:, 0] * np.cos(c[:, 1]), c[:, 0] * np.sin(c[:, 1]), c[:, 2]], axis=1)
     if rest.size:
         jobs = (p, b, s, T, X0, TG, VT, VW, G)
-        nw = max(1, min(workers, rest.size))
+        # a few leftover problems are solved here: starting processes costs seconds
+        nw = max(1, min(workers, rest.size)) if rest.size >= 4 * workers else 1
         if nw > 1:
             # Processes, not threads: Ipopt's MUMPS linear solver is not thread-safe.
             import multiprocessing as mp

@@ -34,7 +34,8 @@ POS_IDX = [0, 2, 4, 6]
 class ShootingSettings:
     """Settings of the shooting solver.
 
-    residual_tol: success threshold on max |pos(T) - target| (cm / rad).
+    residual_fraction: the shooting solver aims at this fraction of the caller's residual
+        tolerance, so that the residual re-measured with the CVODES reference stays below it.
     loose_rtol, tight_rtol: integrator tolerances far from / near the solution (switch when the
         residual falls below ``switch_residual``).
     fd_step: forward-difference step in the scaled variables.
@@ -42,7 +43,7 @@ class ShootingSettings:
     lm_init: initial Levenberg-Marquardt damping (relative to diag(J^T J)).
     """
 
-    residual_tol: float = 3e-9
+    residual_fraction: float = 0.3
     loose_rtol: float = 1e-8
     tight_rtol: float = 1e-11
     switch_residual: float = 1e-4
@@ -51,7 +52,7 @@ class ShootingSettings:
     lm_init: float = 1e-8
 
     def __post_init__(self) -> None:
-        for name in ("residual_tol", "loose_rtol", "tight_rtol", "switch_residual", "fd_step", "lm_init"):
+        for name in ("residual_fraction", "loose_rtol", "tight_rtol", "switch_residual", "fd_step", "lm_init"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ValueError(f"ShootingSettings.{name} must be a positive number, got {v!r}")
@@ -83,13 +84,15 @@ def _controls(w: np.ndarray, fmax: float, tau_c: float, tau_h: float) -> np.ndar
 
 def shooting_solve(X0: np.ndarray, TG: np.ndarray, W0: np.ndarray, *, params: MothParams,
                    F_bounds: tuple[float, float], tau_bounds: tuple[float, float], horizon: float,
-                   settings: ShootingSettings | None = None, threads: int = 1) -> dict:
+                   residual_tol: float = 1e-8, settings: ShootingSettings | None = None,
+                   threads: int = 1) -> dict:
     """Solve N problems at once.
 
     Args:
         X0: (N, 8) initial states; TG: (N, 4) targets (x_f, y_f, theta_f, phi_f);
         W0: (N, 3) initial (Fx, Fy, tau) in physical units (g cm/s^2, g cm^2/s^2).
         F_bounds, tau_bounds: (low, high) of |F| and tau.
+        residual_tol: solved when max |pos(T) - target| <= residual_fraction * residual_tol (cm / rad).
 
     Returns a dict of (N,) / (N, k) arrays: controls (F, alpha, tau), xf (N, 8), residual,
     solved (bool), iterations, jac (N, 4, 3) d pos / d w at the solution, time (s, amortised).
@@ -98,6 +101,7 @@ def shooting_solve(X0: np.ndarray, TG: np.ndarray, W0: np.ndarray, *, params: Mo
     from ._simulate import Status
 
     s = ShootingSettings() if settings is None else settings
+    goal = s.residual_fraction * float(residual_tol)
     n = X0.shape[0]
     fmax = float(F_bounds[1])
     flo = float(F_bounds[0]) / fmax
@@ -164,7 +168,7 @@ def shooting_solve(X0: np.ndarray, TG: np.ndarray, W0: np.ndarray, *, params: Mo
             iters[group] += 1
             spent[group] += (time.perf_counter() - t0) / m
         # convergence: only a residual from a tight integration counts
-        done_now = active & (resid <= s.residual_tol) & tight_eval
+        done_now = active & (resid <= goal) & tight_eval
         solved[done_now] = True
         active[done_now] = False
         stalled = active & (lam > 1e8)
