@@ -40,6 +40,7 @@ _OPS: dict[int, tuple[int, object]] = {
     ca.OP_EXP: (1, lambda a: f"exp({a})"),
     ca.OP_LOG: (1, lambda a: f"log({a})"),
     ca.OP_ATAN: (1, lambda a: f"atan({a})"),
+    ca.OP_TANH: (1, lambda a: f"tanh({a})"),
     ca.OP_ATAN2: (2, lambda a, b: f"atan2({a}, {b})"),
     ca.OP_POW: (2, lambda a, b: f"pow({a}, {b})"),
     ca.OP_CONSTPOW: (2, lambda a, b: f"pow({a}, {b})"),
@@ -101,7 +102,7 @@ def sx_to_lane_c(f: ca.Function, name: str, lanes_macro: str = "LANES") -> str:
 
 _PY_FUNCS = {ca.OP_SQRT: "math.sqrt", ca.OP_SIN: "math.sin", ca.OP_COS: "math.cos",
              ca.OP_TAN: "math.tan", ca.OP_EXP: "math.exp", ca.OP_LOG: "math.log",
-             ca.OP_ATAN: "math.atan", ca.OP_FABS: "abs"}
+             ca.OP_ATAN: "math.atan", ca.OP_TANH: "math.tanh", ca.OP_FABS: "abs"}
 
 
 def sx_to_python(f: ca.Function, name: str) -> str:

@@ -12,6 +12,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("moth_ocp._cli_demo", "run the main pipeline on a small embedded default"),
     "generate": ("moth_ocp._cli_generate", "generate an HDF5 dataset of trajectories"),
     "validate": ("moth_ocp._cli_generate", "check an HDF5 dataset and print a summary"),
+    "report": ("moth_ocp._cli_report", "write the report (markdown, HTML, figures) from a results folder"),
     "inverse": ("moth_ocp._cli_inverse", "solve inverse-control problems (shooting + Ipopt collocation)"),
     "mpc": ("moth_ocp._cli_mpc", "closed-loop MPC (Ipopt or the sampling baseline)"),
     "train": ("nets._cli", "train dense networks on a dataset"),
