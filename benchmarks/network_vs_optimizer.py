@@ -1,0 +1,98 @@
+"""Network versus optimizer (issue 5): accuracy, physical error, latency, warm start.
+
+    .venv/bin/python -m benchmarks.network_vs_optimizer [--results demo_output] [--max-batch 1000000]
+
+1. On a results folder of `moth-ocp demo` (its dataset.h5 and montecarlo/batch_00000.h5):
+   moth_ocp._compare.compare - control and physical errors per pruning level, the Monte Carlo's
+   optimally sparse networks, the optimizer (cold and warm-started) on the same test problems,
+   and latency of the chosen pruned network against its dense one.
+2. The paper's architecture 10-400-400-400-16-7 at 93 % layer-wise magnitude sparsity (random
+   initialisation, pruned by nets.magnitude_masks; timing does not depend on the weight values,
+   but the exact compaction depends on where the zeros are): JAX dense and masked, torch, the
+   sparse C kernels and the dense C kernel, single query and batches up to --max-batch.
+Prints a summary and writes benchmarks/results/network_vs_optimizer.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def paper_architecture(max_batch: int, t_opt: float | None, min_time: float, sparsity: float) -> dict:
+    import jax
+
+    from moth_ocp._compare import CompareConfig, _latency, _Net
+    from nets import MLPConfig, init_stacked, magnitude_masks, network_keys, ones_masks
+
+    mlp = MLPConfig()
+    params = init_stacked(network_keys(0, [0]), mlp)
+    masks = magnitude_masks(params, None, sparsity)
+    params_p = jax.tree_util.tree_map(lambda p, m: p * m, params, masks)
+    dense = _Net(jax.device_get(params), jax.device_get(ones_masks(params)), mlp, "dense", 0.0)
+    pruned = _Net(jax.device_get(params_p), jax.device_get(masks), mlp, f"pruned {sparsity:.2f}", sparsity)
+
+    class Data:
+        X_test = np.random.default_rng(0).uniform(-0.5, 0.5, (max(max_batch, 2000), 10)).astype(np.float32)
+
+    cfg = CompareConfig(batch_sizes=tuple(sorted({1, 128, 10_000, max_batch})), min_time=min_time,
+                        n_physical=0, n_optimizer=0)
+    return _latency(pruned, dense, Data, cfg, t_opt, print)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--results", default=str(ROOT / "demo_output"), help="a `moth-ocp demo` output folder")
+    ap.add_argument("--max-batch", type=int, default=1_000_000, help="largest batch (default 1000000)")
+    ap.add_argument("--n-physical", type=int, default=500)
+    ap.add_argument("--n-optimizer", type=int, default=50)
+    ap.add_argument("--min-time", type=float, default=0.5, help="seconds per timing")
+    ap.add_argument("--sparsity", type=float, default=0.93, help="paper-architecture sparsity (0.93)")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "network_vs_optimizer.json"))
+    args = ap.parse_args(argv)
+    from moth_ocp._compare import CompareConfig, compare
+
+    res_dir = Path(args.results)
+    out: dict = {"command": "python -m benchmarks.network_vs_optimizer " + " ".join(sys.argv[1:]),
+                 "machine": {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine(),
+                             "load_average_at_start": os.getloadavg()}}
+    t0 = time.perf_counter()
+    ds, run = res_dir / "dataset.h5", res_dir / "montecarlo" / "batch_00000.h5"
+    t_opt = None
+    if ds.exists() and run.exists():
+        cfg = CompareConfig(n_physical=args.n_physical, n_optimizer=args.n_optimizer,
+                            batch_sizes=tuple(sorted({1, 128, 10_000, args.max_batch})),
+                            montecarlo=str(res_dir / "montecarlo"), min_time=args.min_time)
+        out["trained"] = compare(ds, run, cfg, command=out["command"], log=print)
+        t_opt = out["trained"].get("optimizer", {}).get("solve_time", {}).get("mean_abs")
+    else:
+        print(f"{res_dir}: no dataset.h5 / montecarlo/batch_00000.h5 (run `moth-ocp demo` first); "
+              "only the paper-architecture timing is run", file=sys.stderr)
+    print(f"paper architecture 10-400-400-400-16-7 at sparsity {args.sparsity}")
+    out["paper_architecture"] = paper_architecture(args.max_batch, t_opt, args.min_time, args.sparsity)
+    out["seconds"] = time.perf_counter() - t0
+    p = Path(args.out)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(json.dumps(out, indent=1, default=float))
+    for key in ("trained", "paper_architecture"):
+        lat = out.get(key, {}).get("latency") if key == "trained" else out[key]
+        if lat:
+            print(f"\n[{key}] " + json.dumps(lat["summary"], indent=1, default=float))
+    if "trained" in out and "optimizer" in out["trained"]:
+        ws = out["trained"]["optimizer"]["warm_start"]
+        print("[optimizer warm start] " + json.dumps(ws, default=float))
+    print(f"-> {p}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
