@@ -37,6 +37,8 @@ def add_arguments_generate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=_count, default=None,
                    help="worker processes (default: all cores; 1 = in this process)")
     p.add_argument("--threads", type=_count, default=1, help="integrator threads per worker (default 1)")
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
+                   help="run the chunks on this Dask scheduler's cluster (the file is the same)")
     p.add_argument("--chunk-size", type=_count, default=None,
                    help="rows per work chunk, the unit of resumption (default 16384)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
@@ -119,7 +121,7 @@ def run_generate(args: argparse.Namespace) -> int:
     log = (lambda msg: None) if quiet else (lambda msg: print(f"moth-ocp generate: {msg}", file=sys.stderr))
     progress = not quiet and sys.stderr.isatty()
     res = generate_dataset(args.out, spec, chunk_size=chunk, workers=workers, threads=args.threads,
-                           overwrite=args.overwrite, progress=progress, log=log)
+                           overwrite=args.overwrite, progress=progress, log=log, scheduler=args.scheduler)
     if not quiet:
         counts = ", ".join(f"{k} {v}" for k, v in res.counts.items())
         if res.already_complete:

@@ -344,11 +344,13 @@ class GenerateResult:
 
 def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK_SIZE, workers: int = 1,
                      threads: int = 1, overwrite: bool = False, progress: bool = False,
-                     log: Callable[[str], None] | None = None) -> GenerateResult:
+                     log: Callable[[str], None] | None = None, scheduler=None) -> GenerateResult:
     """Sample, integrate and write (or resume writing) the dataset ``spec`` to ``path`` (HDF5).
 
     chunk_size: rows per work chunk (journal granularity; does not change the file).
     workers: processes integrating chunks (1: in this process); threads: threads per worker.
+    scheduler: a Dask scheduler address (``tcp://HOST:8786``) or Client: chunks run on that cluster
+    instead (``workers`` is then unused; see ``_dask``); the file is the same.
     overwrite: replace an existing output and discard a journal of a different job.
     progress: show a tqdm bar on stderr.  log: callable for one-line messages.
 
@@ -450,7 +452,8 @@ def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK
             bar = tqdm(total=spec.n, initial=int(done_rows), unit="traj", unit_scale=True, file=sys.stderr,
                        desc="integrating", dynamic_ncols=True)
         try:
-            _run_chunks(todo, identity, chunk_size, workers, threads, journal, mhash, spec.n, bar)
+            _run_chunks(todo, identity, chunk_size, workers, threads, journal, mhash, spec.n, bar,
+                        scheduler)
         finally:
             if bar is not None:
                 bar.close()
@@ -461,7 +464,8 @@ def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK
     return GenerateResult(path, spec.n, counts, nchunks, len(done), len(todo), time.perf_counter() - t_start)
 
 
-def _run_chunks(todo, identity, chunk_size, workers, threads, journal, mhash, n, bar) -> None:
+def _run_chunks(todo, identity, chunk_size, workers, threads, journal, mhash, n, bar,
+                scheduler=None) -> None:
     def store(res):
         index, xf, status, digest = res
         rows = _chunk_rows(index, chunk_size, n)
@@ -470,6 +474,11 @@ def _run_chunks(todo, identity, chunk_size, workers, threads, journal, mhash, n,
             bar.update(rows[1] - rows[0])
 
     if not todo:
+        return
+    if scheduler is not None:  # a Dask cluster computes the chunks; they are stored here as below
+        from ._dask import run_chunks_dask
+
+        run_chunks_dask(scheduler, todo, identity, chunk_size, threads, store)
         return
     if workers == 1 or len(todo) == 1:
         _job_setup(identity, chunk_size, threads)
