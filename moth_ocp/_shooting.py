@@ -44,8 +44,8 @@ class ShootingSettings:
     """
 
     residual_fraction: float = 0.3
-    loose_rtol: float = 1e-8
-    tight_rtol: float = 1e-11
+    loose_rtol: float = 1e-7
+    tight_rtol: float = 1e-10
     switch_residual: float = 1e-4
     fd_step: float = 1e-6
     max_iter: int = 40
