@@ -310,6 +310,12 @@ def add_arguments_montecarlo(p):
         "--no-train-eval", action="store_true", help="skip whole-training-split evaluation per level"
     )
     p.add_argument("--out", required=True, help="output directory (rerun to resume)")
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="tcp://HOST:8786",
+        help="run the batches on this Dask cluster (--data and --out on a filesystem the workers share)",
+    )
 
 
 def run_montecarlo(args) -> int:
@@ -327,7 +333,15 @@ def run_montecarlo(args) -> int:
     mlp, tc = _configs(args, splits.X_train.shape[1], splits.Y_train.shape[1])
     pc = _prune_config(args)
     t = time.time()
-    paths = run(splits, args.out, mlp, tc, pc, mc, data_info=info)
+    if getattr(args, "scheduler", None):
+        from moth_ocp._dask import montecarlo_dask
+
+        data_args = {"path": args.data, "test_fraction": args.test_fraction,
+                     "val_fraction": args.val_fraction, "max_rows": args.max_rows}
+        paths = montecarlo_dask(args.scheduler, data_args, args.out, mlp, tc, pc, mc, splits=splits,
+                                data_info=info)
+    else:
+        paths = run(splits, args.out, mlp, tc, pc, mc, data_info=info)
     print(
         f"{len(paths)} batch file(s) in {args.out} ({time.time() - t:.1f} s); "
         f"`moth-ocp analyze {args.out}` summarises them"

@@ -84,8 +84,12 @@ def run_montecarlo(
     data_info: dict | None = None,
     progress: bool = True,
     log=None,
+    batches=None,
 ) -> list[Path]:
-    """Run (or resume) the study; returns the batch file paths.  log: text stream (default sys.stderr)."""
+    """Run (or resume) the study; returns the batch file paths.  log: text stream (default sys.stderr).
+
+    batches: compute only these batch indices (None: all); ``moth_ocp._dask`` runs one per task.
+    """
     log = sys.stderr if log is None else log
     check_xy(splits.X_train, splits.Y_train, mlp, "training split")
     check_xy(splits.X_val, splits.Y_val, mlp, "validation split")
@@ -121,6 +125,8 @@ def run_montecarlo(
     for b in range(mc.n_batches):
         path = out / f"batch_{b:05d}.h5"
         paths.append(path)
+        if batches is not None and b not in batches:
+            continue
         ids = mc.batch_ids(b)
         if path.exists():
             try:
