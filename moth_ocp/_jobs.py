@@ -302,15 +302,13 @@ class JobRunner:
 
     def _launch(self, job: Job) -> None:
         cmd = [sys.executable, "-m", "moth_ocp._jobs", self.store.data_dir, job.id,
-               "--workers", str(self.workers), "--threads", str(self.threads)]
+               "--workers", str(self.workers), "--threads", str(self.threads), "--nice", str(self.nice)]
         if self.scheduler:
             cmd += ["--scheduler", self.scheduler]
         log = open(os.path.join(self.store.data_dir, "logs", f"{job.id}.log"), "ab")  # noqa: SIM115
-        nice = self.nice
         try:
-            self.procs[job.id] = subprocess.Popen(
-                cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, close_fds=True,
-                preexec_fn=(lambda: os.nice(nice)) if nice else None)
+            self.procs[job.id] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log,
+                                                  stderr=subprocess.STDOUT, close_fds=True)
         finally:
             log.close()
         self.store.mark_running(job.id)
@@ -405,7 +403,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--scheduler", default=None)
+    ap.add_argument("--nice", type=int, default=0, help="niceness increment of this process")
     args = ap.parse_args(argv)
+    if args.nice > 0:
+        os.nice(args.nice)
     _watch_parent()
     print(f"job {args.job_id}: process {os.getpid()} started {time.strftime('%Y-%m-%d %H:%M:%S')}",
           file=sys.stderr, flush=True)
