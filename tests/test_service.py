@@ -12,6 +12,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -199,14 +200,26 @@ def test_inverse_network(client, server):
     assert bad.status_code == 422 and "network_index 2" in bad.json()["error"]
 
 
-def test_inverse_optimizer(client):
+def test_inverse_optimizer(client, server):
     from moth_ocp import simulate
 
     x0, _ = _box(1, seed=11)
     u = np.array([[30000.0, 1.5, 2000.0]])
     xf = simulate(x0, u, method="reference").xf
     target = xf[:, [0, 2, 4, 6]]
-    r = client.post("/inverse", json={"x0": x0.tolist(), "target": target.tolist()})
+    out = {}
+    th = threading.Thread(target=lambda: out.setdefault("r", httpx.post(
+        server["url"] + "/inverse", json={"x0": x0.tolist(), "target": target.tolist()}, timeout=120.0)))
+    th.start()
+    slowest = 0.0
+    while th.is_alive():  # /health answers while the optimizer runs in the compute pool
+        t = time.perf_counter()
+        assert client.get("/health").status_code == 200
+        slowest = max(slowest, time.perf_counter() - t)
+        time.sleep(0.05)
+    th.join()
+    assert slowest < 2.0, slowest
+    r = out["r"]
     assert r.status_code == 200, r.text
     doc = r.json()
     assert doc["solver"] == "optimizer" and doc["success"] == [True], doc
