@@ -18,8 +18,8 @@ Transcription: direct collocation with the 3-stage Radau IIA method (order 5, st
 L-stable) on a graded mesh -- short steps first for the fast initial transient of the relative
 angular velocity (the spring-damper, eigenvalues up to 6.5e4 1/s), then uniform steps.  All stage
 states are NLP variables; Ipopt solves the NLP with exact first and second derivatives (CasADi SX).
-The initial stage states come from a fixed-step Rodas4 (linearly implicit, L-stable) pass over
-the same mesh with the initial-guess controls, so Ipopt starts nearly feasible.
+The initial stage states come from the fast integrator (adaptive Rodas4, :mod:`moth_ocp._rosenbrock`)
+sampled on the mesh with the initial-guess controls, so Ipopt starts nearly feasible.
 
 By default every problem is first given to the shooting solver (:mod:`moth_ocp._shooting`:
 projected Levenberg-Marquardt over the 3 controls, each iteration one call of the compiled Rodas4
@@ -45,11 +45,11 @@ import numpy as np
 
 from ._model import NU, NX, build_model
 from ._params import MothParams
-from ._shooting import ShootingSettings, shooting_solve
+from ._shooting import ShootingSettings, position_sensitivity, shooting_solve
 from ._simulate import check_batch
 
 __all__ = ["InverseBounds", "InverseSettings", "InverseResult", "solve_inverse", "radau_mesh",
-           "force_vector_rhs", "rodas4_map"]
+           "force_vector_rhs"]
 
 POS_IDX = (0, 2, 4, 6)  # x, y, theta, phi
 VEL_IDX = (1, 3, 5, 7)  # xdot, ydot, thetadot, phidot
@@ -64,22 +64,6 @@ RADAU_A = np.array([
     [(296.0 + 169.0 * _SQ6) / 1800.0, (88.0 + 7.0 * _SQ6) / 360.0, (-2.0 - 3.0 * _SQ6) / 225.0],
     [(16.0 - _SQ6) / 36.0, (16.0 + _SQ6) / 36.0, 1.0 / 9.0],
 ])
-
-# Rodas4 (Hairer & Wanner, Solving ODEs II, sec. IV.7), in the form
-# (1/(h gamma) - J) k_i = f(x + sum_j a_ij k_j) + sum_j (c_ij / h) k_j,  x1 = x + sum_j m_j k_j.
-_R4_GAMMA = 0.25
-_R4_A = {(1, 0): 1.544, (2, 0): 0.9466785280815826, (2, 1): 0.2557011698983284,
-         (3, 0): 3.314825187068521, (3, 1): 2.896124015972201, (3, 2): 0.9986419139977817,
-         (4, 0): 1.221224509226641, (4, 1): 6.019134481288629, (4, 2): 12.53708332932087,
-         (4, 3): -0.6878860361058950}
-_R4_A.update({(5, j): _R4_A[(4, j)] for j in range(4)})
-_R4_A[(5, 4)] = 1.0
-_R4_C = {(1, 0): -5.6688, (2, 0): -2.430093356833875, (2, 1): -0.2063599157091915,
-         (3, 0): -0.1073529058151375, (3, 1): -9.594562251023355, (3, 2): -20.47028614809616,
-         (4, 0): 7.496443313967647, (4, 1): -10.24680431464352, (4, 2): -33.99990352819905,
-         (4, 3): 11.70890893206160, (5, 0): 8.083246795921522, (5, 1): -7.981132988064893,
-         (5, 2): -31.52159432874371, (5, 3): 16.31930543123136, (5, 4): -6.058818238834054}
-_R4_M = (1.221224509226641, 6.019134481288629, 12.53708332932087, -0.6878860361058950, 1.0, 1.0)
 
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 SHOOTING_STATUS = "Shooting_Converged"  # status of problems solved by the shooting solver
@@ -114,52 +98,6 @@ def force_vector_rhs(params: MothParams) -> ca.Function:
     ft = m.rhs(x, ca.vertcat(0.0, 0.0, v[2]))
     xdot = ft + v[0] * ex + v[1] * ey
     return ca.Function("moth_rhs_fv", [x, v], [xdot], ["x", "v"], ["xdot"])
-
-
-def rodas4_map(params: MothParams, steps: np.ndarray, name: str = "rodas4_map") -> ca.Function:
-    """Fixed-step Rodas4 over ``steps`` (s) as one SX Function ``(x0[8], v[3]) -> xs[8, n+1]``.
-
-    v = (Fx, Fy, tau).  Linearly implicit and L-stable: suited to the stiff spring-damper without
-    Newton iterations.  The linear systems use the structure x' = (qdot, qddot): with
-    G = I/(h gamma) - J and J_qq = 0, J_qv = I, only a 4x4 system in the velocities is solved.
-    Used for initial guesses, the MPC's prediction model and batch rollouts.
-    """
-    f = force_vector_rhs(params)
-    x = ca.SX.sym("x", NX)
-    v = ca.SX.sym("v", NU)
-    fx = f(x, v)
-    fj = ca.Function("fj", [x, v], [fx, ca.jacobian(fx, x)])
-    iq, iv = list(POS_IDX), list(VEL_IDX)
-    x0 = ca.SX.sym("x0", NX)
-    xk = x0
-    out = [x0]
-    for h in steps:
-        h = float(h)
-        f0, jac = fj(xk, v)
-        jvq, jvv = jac[iv, iq], jac[iv, iv]
-        hg = h * _R4_GAMMA
-        q, r = ca.qr(ca.SX.eye(4) / hg - jvv - hg * jvq)
-        ks: list[ca.SX] = []
-        for i in range(6):
-            if i == 0:
-                fi = f0
-            else:
-                yi = xk
-                for j in range(i):
-                    yi = yi + _R4_A[(i, j)] * ks[j]
-                fi = f(yi, v)
-            rhs = fi
-            for j in range(i):
-                rhs = rhs + (_R4_C[(i, j)] / h) * ks[j]
-            rq, rv = rhs[iq], rhs[iv]
-            dv = ca.solve(r, q.T @ (rv + hg * (jvq @ rq)))
-            k = ca.SX.zeros(NX)
-            k[iq] = hg * (rq + dv)
-            k[iv] = dv
-            ks.append(k)
-        xk = xk + sum(_R4_M[j] * ks[j] for j in range(6))
-        out.append(xk)
-    return ca.Function(name, [x0, v], [ca.horzcat(*out)], ["x0", "v"], ["xs"])
 
 
 # ----------------------------------------------------------------------------------------------
@@ -339,21 +277,13 @@ class _InverseSolver:
         self.ubx = np.full(NU + 24 * n, np.inf)
         self.lbx[:3] = [-1.0, -1.0, bounds.tau[0] / tmax]
         self.ubx[:3] = [1.0, 1.0, bounds.tau[1] / tmax]
-        # Initial guess of the stage states: Rodas4 on the same mesh, linear interpolation to stages.
-        self.rodas = rodas4_map(params, self.steps, "moth_inverse_guess")
+        # Initial guess of the stage states: the fast integrator on the mesh, interpolated to stages.
         self.t_mesh = np.concatenate([[0.0], np.cumsum(self.steps)])
         self.t_stage = np.concatenate([self.t_mesh[k] + RADAU_C * h for k, h in enumerate(self.steps)])
-        self.sens = self._sensitivity_function(f)
 
-    def _sensitivity_function(self, f: ca.Function) -> ca.Function:
-        """d pos(T) / d w of the Rodas4 pass (w = scaled force vector, tau), for the rank test."""
-        x0 = ca.SX.sym("x0", NX)
-        w = ca.SX.sym("w", NU)
-        coarse = radau_mesh(float(self.t_mesh[-1]), 2e-6, 2.0, 2e-3)
-        xs = rodas4_map(self.params, coarse, "moth_inverse_sens_map")(x0, w * self.vscale)
-        pos = xs[list(POS_IDX), -1]
-        return ca.Function("moth_inverse_sensitivity", [x0, w], [ca.jacobian(pos, w)], ["x0", "w"],
-                           ["dpos_dw"])
+    def sens(self, x0: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """d pos(T) / d w (4, 3) at scaled controls w, for the rank test (fast integrator)."""
+        return position_sensitivity(x0, w * self.vscale, self.vscale, self.params, float(self.t_mesh[-1]))
 
     def guesses(self, x0: np.ndarray, guess_v: np.ndarray | None) -> list[np.ndarray]:
         """Initial scaled force vectors / torques: the user's, gravity-cancelling, four directions."""
@@ -384,7 +314,12 @@ class _InverseSolver:
         return cleaned
 
     def initial_states(self, x0: np.ndarray, w: np.ndarray) -> np.ndarray:
-        xs = np.array(self.rodas(x0, w * self.vscale))  # (8, n+1)
+        from ._rosenbrock import fast_integrate
+
+        v = w * self.vscale
+        u = np.array([[math.hypot(v[0], v[1]), math.atan2(v[1], v[0]), v[2]]])
+        traj, _, _ = fast_integrate(x0[None, :], u, self.params, self.t_mesh[1:], workers=1)
+        xs = np.vstack([x0[None, :], traj[0]]).T  # (8, n+1)
         if not np.all(np.isfinite(xs)):
             xs = np.repeat(x0[:, None], self.n + 1, axis=1)
         st = np.empty((NX, 3 * self.n))
@@ -424,7 +359,7 @@ class _InverseSolver:
         alpha = math.atan2(v[1], v[0]) % (2.0 * math.pi)
         success = bool(converged and resid <= s.residual_tol)
         outcome = "solved" if success else ("unreachable" if converged else "failed")
-        jac = np.array(self.sens(x0, wv))
+        jac = self.sens(x0, wv)
         sv = np.linalg.svd(jac / np.array([1.0, 1.0, 1.0, 1.0])[:, None], compute_uv=False)
         cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else np.inf
         unique = bool(F > s.F_zero_tol * self.bounds.F[1] and np.isfinite(cond) and 1.0 / cond > s.rank_tol)

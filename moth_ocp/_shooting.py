@@ -25,7 +25,7 @@ import numpy as np
 from ._model import NX
 from ._params import MothParams
 
-__all__ = ["ShootingSettings", "shooting_solve"]
+__all__ = ["ShootingSettings", "shooting_solve", "position_sensitivity"]
 
 POS_IDX = [0, 2, 4, 6]
 
@@ -52,7 +52,8 @@ class ShootingSettings:
     lm_init: float = 1e-8
 
     def __post_init__(self) -> None:
-        for name in ("residual_fraction", "loose_rtol", "tight_rtol", "switch_residual", "fd_step", "lm_init"):
+        for name in ("residual_fraction", "loose_rtol", "tight_rtol", "switch_residual", "fd_step",
+                     "lm_init"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ValueError(f"ShootingSettings.{name} must be a positive number, got {v!r}")
@@ -190,3 +191,19 @@ def shooting_solve(X0: np.ndarray, TG: np.ndarray, W0: np.ndarray, *, params: Mo
     controls = _controls(w, fmax, tau_c, tau_h)
     return {"controls": controls, "xf": xf, "residual": resid, "solved": solved & have_jac,
             "iterations": iters, "jac": jac, "time": spent}
+
+
+def position_sensitivity(x0: np.ndarray, v: np.ndarray, scale: np.ndarray, params: MothParams,
+                         horizon: float, *, rtol: float = 1e-10, step: float = 1e-6) -> np.ndarray:
+    """d (x, y, theta, phi)(T) / d (v / scale) as (4, 3), by forward differences in four lanes.
+
+    x0 (8,); v (3,) = (Fx, Fy, tau) in g cm/s^2 and g cm^2/s^2; scale (3,) their units.
+    """
+    from ._rosenbrock import fast_integrate
+
+    pts = v[None, :] + step * np.vstack([np.zeros(3), np.diag(scale)])  # (4, 3)
+    U = np.stack([np.hypot(pts[:, 0], pts[:, 1]), np.arctan2(pts[:, 1], pts[:, 0]), pts[:, 2]], axis=1)
+    xs, _, _ = fast_integrate(np.repeat(x0[None, :], 4, axis=0), U, params, np.array([horizon]),
+                              rtol=rtol, atol=rtol, fallback=True, workers=1)
+    pos = xs[:, -1, POS_IDX]
+    return ((pos[1:] - pos[0]) / step).T
