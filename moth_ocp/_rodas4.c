@@ -135,7 +135,8 @@ static void rodas_step(Work *w, const double *atol, double rtol) {
   for (i = 0; i < NX; ++i)
     for (j = 0; j < LANES; ++j) {
       double ynew = w->y[i][j] + k[5][i][j];
-      double sc = atol[i] + rtol * fmax(fabs(w->x[i][j]), fabs(ynew));
+      double ax = fabs(w->x[i][j]), ay = fabs(ynew);
+      double sc = atol[i] + rtol * (ax > ay ? ax : ay);
       double e = fabs(k[5][i][j]) / sc;
       w->y[i][j] = ynew;
       w->err[j] = e > w->err[j] ? e : w->err[j];
@@ -219,7 +220,7 @@ long moth_rodas4(long n, const double *X0, const double *U, int nt, const double
       }
       /* step-size control, exponent 1/4 for the order-3 estimate */
       if (e == e && e < INFINITY) {
-        fct = e > 0.0 ? 0.9 * pow(e, -0.25) : 6.0;
+        fct = e > 0.0 ? 0.9 / sqrt(sqrt(e)) : 6.0; /* 0.9 e^(-1/4) */
         if (fct > (accept ? 6.0 : 1.0)) fct = accept ? 6.0 : 1.0;
         if (fct < 0.2) fct = 0.2;
       } else {
