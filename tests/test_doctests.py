@@ -1,0 +1,12 @@
+"""The docstring examples run (they are part of the documentation)."""
+
+import doctest
+import importlib
+
+import pytest
+
+
+@pytest.mark.parametrize("name", ["moth_ocp._params", "moth_ocp._features", "moth_ocp._model"])
+def test_docstring_examples(name):
+    result = doctest.testmod(importlib.import_module(name))
+    assert result.attempted > 0 and result.failed == 0
