@@ -25,13 +25,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default), or Ipopt collocation only")
     parser.add_argument("--F-max", type=float, default=44300.0, help="upper bound on F, g cm/s^2")
     parser.add_argument("--tau-max", type=float, default=1e5, help="bound on |tau|, g cm^2/s^2")
+    parser.add_argument("--residual-tol", type=float, default=None,
+                        help="success threshold on the final-position residual, cm / rad (default: "
+                             "1e-6 for datasets made by the fast integrator, whose targets are only that "
+                             "precise, else 1e-8)")
     parser.add_argument("--verify", action="store_true",
                         help="recompute final states and residuals with the CVODES reference")
 
 
 def _read(path: str, limit):
+    """(x0, target, u or None, method that made the targets or None)."""
     import numpy as np
 
+    method = None
     if path.lower().endswith(".csv"):
         with open(path, encoding="utf-8") as fh:
             header = [h.strip() for h in fh.readline().strip().split(",")]
@@ -55,12 +61,14 @@ def _read(path: str, limit):
             xf = f["xf"][:]
             u = f["u"][:] if "u" in f else None
             keep = f["status"][:] != 2 if "status" in f else np.ones(len(x0), dtype=bool)
+            method = f.attrs.get("method")
+            method = method.decode() if isinstance(method, bytes) else method
         x0, target = x0[keep], xf[keep][:, [0, 2, 4, 6]]
         u = None if u is None else u[keep]
     if limit is not None:
         x0, target = x0[:limit], target[:limit]
         u = None if u is None else u[:limit]
-    return x0, target, u
+    return x0, target, u, method
 
 
 def run(args: argparse.Namespace) -> int:
@@ -69,9 +77,13 @@ def run(args: argparse.Namespace) -> int:
 
     from ._inverse import InverseBounds, InverseSettings, solve_inverse
 
-    x0, target, u = _read(args.input, args.limit)
+    x0, target, u, made_by = _read(args.input, args.limit)
     bounds = InverseBounds(F=(0.0, args.F_max), tau=(-args.tau_max, args.tau_max))
-    res = solve_inverse(x0, target, bounds=bounds, settings=InverseSettings(method=args.method),
+    tol = args.residual_tol
+    if tol is None:
+        tol = 1e-6 if made_by == "fast" else 1e-8
+    res = solve_inverse(x0, target, bounds=bounds,
+                        settings=InverseSettings(method=args.method, residual_tol=tol),
                         workers=args.workers, verify=args.verify)
     with h5py.File(args.output, "w") as f:
         f["x0"] = x0
@@ -84,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
         f["status"] = np.array([s.encode() for s in res.status], dtype="S40")
         f["outcome"] = np.array([s.encode() for s in res.outcome], dtype="S16")
         f.attrs["verified"] = bool(args.verify)
+        f.attrs["residual_tol"] = tol
         f.attrs["units"] = "controls: F g*cm/s^2, alpha rad, tau g*cm^2/s^2; residual cm / rad"
     n = len(res)
     t = res.solve_time
