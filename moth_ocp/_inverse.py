@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import math
 import os
-import threading
 import time
 from dataclasses import dataclass, field
 
@@ -46,7 +45,7 @@ import numpy as np
 from ._model import NU, NX, build_model
 from ._params import MothParams
 from ._shooting import ShootingSettings, position_sensitivity, shooting_solve
-from ._simulate import check_batch
+from ._simulate import check_batch, per_thread
 
 __all__ = ["InverseBounds", "InverseSettings", "InverseResult", "solve_inverse", "radau_mesh",
            "force_vector_rhs"]
@@ -367,18 +366,8 @@ class _InverseSolver:
                 time.perf_counter() - t0, unique, cond)
 
 
-_TLS = threading.local()
-
-
 def _solver_for(params, bounds, settings, horizon) -> _InverseSolver:
-    cache = getattr(_TLS, "inverse", None)
-    if cache is None:
-        cache = _TLS.inverse = {}
-    key = (params, bounds, settings, horizon)
-    s = cache.get(key)
-    if s is None:
-        s = cache[key] = _InverseSolver(params, bounds, settings, horizon)
-    return s
+    return per_thread(_InverseSolver, params, bounds, settings, horizon)
 
 
 def _as_batch(name: str, a, ncol: int, n: int | None, colnames) -> np.ndarray:
@@ -387,13 +376,7 @@ def _as_batch(name: str, a, ncol: int, n: int | None, colnames) -> np.ndarray:
         arr = arr[None, :]
     if arr.ndim != 2 or arr.shape[1] != ncol:
         raise ValueError(f"{name}: expected shape ({ncol},) or (N, {ncol}), got {np.shape(a)}")
-    if arr.dtype.kind in "fiu" and arr.dtype != np.bool_:
-        bad = ~np.isfinite(arr.astype(np.float64))
-        if bad.any():
-            r, c = np.argwhere(bad)[0]
-            raise ValueError(f"{name}: non-finite value {arr[r, c]!r} at row {r}, column {c} ({colnames[c]})"
-                             f" ({int(bad.sum())} non-finite entries in all)")
-    arr = check_batch(name, arr, ncol)
+    arr = check_batch(name, arr, ncol, colnames)
     if n is not None and arr.shape[0] != n:
         raise ValueError(f"{name}: has {arr.shape[0]} rows but x0 has {n}")
     return arr

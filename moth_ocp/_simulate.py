@@ -22,7 +22,7 @@ import numpy as np
 from ._model import NU, NX, build_model
 from ._params import STATE_NAMES, MothParams
 
-__all__ = ["Status", "SimResult", "simulate", "check_batch", "reference_integrate"]
+__all__ = ["Status", "SimResult", "simulate", "check_batch", "reference_integrate", "per_thread"]
 
 REFERENCE_RTOL = 1e-12
 REFERENCE_ATOL = 1e-12
@@ -61,8 +61,12 @@ class SimResult:
         return self.status != Status.FAILED
 
 
-def check_batch(name: str, a, ncol: int) -> np.ndarray:
-    """Validate a float batch (N, ncol): shape, dtype and finiteness; errors name row and column."""
+def check_batch(name: str, a, ncol: int, colnames=None) -> np.ndarray:
+    """Validate a float batch (N, ncol): shape, dtype and finiteness; errors name row and column.
+
+    colnames: names of the columns for the messages (default: the state or control names when
+    ncol is 8 or 3).
+    """
     try:
         arr = np.asarray(a)
     except Exception as e:  # pragma: no cover - numpy raises many types
@@ -75,7 +79,7 @@ def check_batch(name: str, a, ncol: int) -> np.ndarray:
     bad = ~np.isfinite(arr)
     if bad.any():
         r, c = np.argwhere(bad)[0]
-        cols = STATE_NAMES if ncol == NX else ("F", "alpha", "tau") if ncol == NU else None
+        cols = colnames or (STATE_NAMES if ncol == NX else ("F", "alpha", "tau") if ncol == NU else None)
         cname = f" ({cols[c]})" if cols else ""
         raise ValueError(f"{name}: non-finite value {float(arr[r, c])!r} at row {r}, column {c}{cname}"
                          f" ({int(bad.sum())} non-finite entries in all)")
@@ -101,18 +105,23 @@ def _cvodes(params: MothParams, grid: tuple[float, ...], rtol: float, atol: floa
                          list(grid), opts)
 
 
-_TLS = threading.local()  # one CVODES instance per thread: a casadi Function's memory is not shared
+_TLS = threading.local()
 
 
-def _cvodes_cached(params, grid, rtol, atol):
-    cache = getattr(_TLS, "cvodes", None)
+def per_thread(factory, *key):
+    """``factory(*key)``, built once per thread and key.
+
+    A casadi Function's working memory is not shared between threads, so every thread gets its
+    own CVODES / Ipopt instance.
+    """
+    cache = getattr(_TLS, "cache", None)
     if cache is None:
-        cache = _TLS.cvodes = {}
-    key = (params, grid, rtol, atol)
-    f = cache.get(key)
-    if f is None:
-        f = cache[key] = _cvodes(params, grid, rtol, atol)
-    return f
+        cache = _TLS.cache = {}
+    k = (factory, *key)
+    obj = cache.get(k)
+    if obj is None:
+        obj = cache[k] = factory(*key)
+    return obj
 
 
 def reference_integrate(x0: np.ndarray, u: np.ndarray, params: MothParams, grid: np.ndarray,
@@ -126,7 +135,7 @@ def reference_integrate(x0: np.ndarray, u: np.ndarray, params: MothParams, grid:
     status = np.zeros(n, dtype=np.int8)
 
     def one(i: int) -> None:
-        f = _cvodes_cached(*key)
+        f = per_thread(_cvodes, *key)
         try:
             r = f(x0=x0[i], p=u[i])
             out = np.array(r["xf"]).reshape(NX, T).T
