@@ -232,9 +232,8 @@ def run_prune(args) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    from ._io import RunWriter, load_networks, mlp_from_meta
+    from ._io import load_networks, mlp_from_meta, run_sequence_to_file
     from ._mlp import init_stacked, network_keys
-    from ._sequence import run_sequence
     from ._train import check_xy
 
     splits, info = _load(args)
@@ -258,36 +257,23 @@ def run_prune(args) -> int:
         dense_trained = False
     check_xy(splits.X_train, splits.Y_train, mlp, "training split")
     sparsity = np.array((0.0,) + pc.schedule)
-    writer = RunWriter(args.out, mlp, ids, sparsity, store_weights=not args.no_weights)
     t = time.time()
     bar = _bar(f"prune {len(ids)} nets")
+    meta = {
+        "config": {
+            "mlp": dataclasses.asdict(mlp),
+            "train": dataclasses.asdict(tc),
+            "prune": dataclasses.asdict(pc),
+        },
+        "data": info,
+        "network_ids": ids.tolist(),
+        "init_file": args.init_file,
+        "seed": args.seed,
+    }
     try:
-        res = run_sequence(
-            params,
-            splits,
-            mlp,
-            tc,
-            pc,
-            dense_trained=dense_trained,
-            on_level=writer.write_level,
-            progress=bar.update,
-        )
-        meta = {
-            "config": {
-                "mlp": dataclasses.asdict(mlp),
-                "train": dataclasses.asdict(tc),
-                "prune": dataclasses.asdict(pc),
-            },
-            "data": info,
-            "network_ids": ids.tolist(),
-            "init_file": args.init_file,
-            "seed": args.seed,
-            "seconds": time.time() - t,
-        }
-        writer.finish(res, meta)
-    except BaseException:
-        writer.abort()
-        raise
+        res = run_sequence_to_file(args.out, params, ids, splits, mlp, tc, pc, meta,
+                                   store_weights=not args.no_weights, progress=bar.update,
+                                   dense_trained=dense_trained)
     finally:
         bar.close()
     print("sparsity  median val loss")

@@ -254,3 +254,30 @@ def read_level(path, level: int, rows=None) -> tuple[MLPParams, MLPParams]:
             tuple(get(f"masks/b{i}", True) for i in range(n)),
         )
     return params, masks
+
+
+def run_sequence_to_file(path, params: MLPParams, ids, splits, mlp: MLPConfig, tc, pc, meta: dict, *,
+                         store_weights: bool = True, progress=None, **sequence_options):
+    """:func:`nets.run_sequence` with every level written to the run file ``path`` as it finishes.
+
+    ids: (P,) network ids; meta: JSON-able metadata stored with the run (``seconds`` is added).
+    sequence_options go to ``run_sequence`` (dense_trained, eval_train).  On any error or
+    interrupt the partial file is removed, so a run file on disk is always complete.
+    Returns the :class:`SequenceResult`.
+    """
+    import time
+
+    from ._sequence import run_sequence
+
+    sparsity = np.array((0.0,) + tuple(pc.schedule))
+    writer = RunWriter(path, mlp, ids, sparsity, store_weights=store_weights)
+    t0 = time.time()
+    try:
+        res = run_sequence(params, splits, mlp, tc, pc, on_level=writer.write_level, progress=progress,
+                           **sequence_options)
+        writer.finish(res, dict(meta, seconds=time.time() - t0))
+    except BaseException:
+        writer.abort()
+        raise
+    return res
+

@@ -21,10 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ._io import RunWriter, read_run
+from ._io import read_run, run_sequence_to_file
 from ._mlp import MLPConfig, init_stacked, network_keys
 from ._prune import PruneConfig
-from ._sequence import Splits, run_sequence
+from ._sequence import Splits
 from ._train import TrainConfig, check_xy
 
 __all__ = ["MonteCarloConfig", "run_montecarlo", "batch_paths", "configs_to_json"]
@@ -120,7 +120,6 @@ def run_montecarlo(
         tmp.write_text(json.dumps(manifest, indent=1))
         tmp.replace(mpath)
     L = 1 + len(pc.schedule)
-    sparsity = np.array((0.0,) + pc.schedule)
     paths = []
     for b in range(mc.n_batches):
         path = out / f"batch_{b:05d}.h5"
@@ -139,7 +138,6 @@ def run_montecarlo(
             print(f"batch {b}: unreadable or foreign file, recomputing", file=log)
         t0 = time.time()
         params = init_stacked(network_keys(mc.seed, ids), mlp)
-        writer = RunWriter(path, mlp, ids, sparsity, store_weights=mc.store_weights)
         bar = None
         if progress:
             from tqdm import tqdm
@@ -151,21 +149,13 @@ def run_montecarlo(
                 leave=False,
             )
         try:
-            res = run_sequence(
-                params,
-                splits,
-                mlp,
-                tc,
-                pc,
-                eval_train=mc.eval_train,
-                on_level=writer.write_level,
+            res = run_sequence_to_file(
+                path, params, ids, splits, mlp, tc, pc,
+                dict(manifest, network_ids=ids.tolist(), levels=L),
+                store_weights=mc.store_weights,
                 progress=bar.update if bar is not None else None,
+                eval_train=mc.eval_train,
             )
-            meta = dict(manifest, network_ids=ids.tolist(), seconds=time.time() - t0, levels=L)
-            writer.finish(res, meta)
-        except BaseException:
-            writer.abort()
-            raise
         finally:
             if bar is not None:
                 bar.close()
