@@ -17,7 +17,7 @@ def init_worker() -> None:
     import numba
 
     import moth_ocp as mo
-    from moth_ocp._codegen import python_function
+    from moth_ocp.integrate import python_function
 
     m = mo.build_model()
     core = numba.njit(cache=False)(python_function(m.rhs, "moth_rhs"))

@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from moth_ocp import mpc
-from moth_ocp._inverse import solve_inverse
-from moth_ocp._params import SamplingRanges
-from moth_ocp._simulate import simulate
+from moth_ocp.integrate import simulate
+from moth_ocp.model import SamplingRanges
+from moth_ocp.ocp import solve_inverse
 
 
 def inverse_problems(n: int, seed: int):

@@ -3,7 +3,7 @@
     .venv/bin/python -m benchmarks.network_vs_optimizer [--results demo_output] [--max-batch 1000000]
 
 1. On a results folder of `moth-ocp demo` (its dataset.h5 and montecarlo/batch_00000.h5):
-   moth_ocp._compare.compare - control and physical errors per pruning level, the Monte Carlo's
+   moth_ocp.study.compare - control and physical errors per pruning level, the Monte Carlo's
    optimally sparse networks, the optimizer (cold and warm-started) on the same test problems,
    and latency of the chosen pruned network against its dense one.
 2. The paper's architecture 10-400-400-400-16-7 at 93 % layer-wise magnitude sparsity (random
@@ -31,7 +31,9 @@ ROOT = Path(__file__).resolve().parent.parent
 def paper_architecture(max_batch: int, t_opt: float | None, min_time: float, sparsity: float) -> dict:
     import jax
 
-    from moth_ocp._compare import CompareConfig, _latency, _Net
+    from moth_ocp.study import CompareConfig
+    from moth_ocp.study import Net as _Net
+    from moth_ocp.study import latency as _latency
     from nets import MLPConfig, init_stacked, magnitude_masks, network_keys, ones_masks
 
     mlp = MLPConfig()
@@ -59,7 +61,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sparsity", type=float, default=0.93, help="paper-architecture sparsity (0.93)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "network_vs_optimizer.json"))
     args = ap.parse_args(argv)
-    from moth_ocp._compare import CompareConfig, compare
+    from moth_ocp.study import CompareConfig, compare
 
     res_dir = Path(args.results)
     out: dict = {"command": "python -m benchmarks.network_vs_optimizer " + " ".join(sys.argv[1:]),

@@ -171,7 +171,7 @@ def study(args) -> dict:
 
     data_path = args.data
     if data_path is None:
-        from moth_ocp._datasets import DatasetSpec, generate_dataset
+        from moth_ocp.data import DatasetSpec, generate_dataset
 
         data_path = Path(tempfile.mkdtemp()) / "study.h5"
         print(f"generating {args.rows} rows -> {data_path}", file=sys.stderr)

@@ -3,44 +3,47 @@ data pipeline for learning sparse neural controllers from it (Zahn et al. 2022).
 
 Units are CGS (cm, g, s) and radians everywhere.  States are (x, xdot, y, ydot, theta, thetadot,
 phi, phidot); controls are (F, alpha, tau), constant over one 0.02 s wing stroke.
+
+The names below are re-exported from the subpackages that own them (see the README's
+"Architecture"): ``model``, ``integrate``, ``ocp``, ``control`` (also as ``moth_ocp.mpc``),
+``data``, ``inference``, ``study``, ``distributed``, ``service`` and ``cli``.
 """
 
-from ._datasets import (
+from ._version import __version__
+from .data import (
+    INPUT_NAMES,
+    OUTPUT_NAMES,
     Dataset,
     DatasetSpec,
     GenerateResult,
+    MinMaxScaler,
     NetworkData,
     ValidationReport,
+    controls_from_outputs,
     generate_dataset,
     load_network_data,
     load_scalers,
+    network_inputs,
+    network_outputs,
     open_dataset,
     sample_inputs,
     save_scalers,
     validate_dataset,
 )
-from ._features import (
-    INPUT_NAMES,
-    OUTPUT_NAMES,
-    MinMaxScaler,
-    controls_from_outputs,
-    network_inputs,
-    network_outputs,
-)
-from ._inverse import InverseBounds, InverseResult, InverseSettings, solve_inverse
-from ._model import NU, NX, MothModel, build_model
-from ._params import (
+from .integrate import SimResult, Status, simulate
+from .model import (
     CONTROL_NAMES,
     CONTROL_UNITS,
+    NU,
+    NX,
     STATE_NAMES,
     STATE_UNITS,
+    MothModel,
     MothParams,
     SamplingRanges,
+    build_model,
 )
-from ._shooting import ShootingSettings
-from ._simulate import SimResult, Status, simulate
-
-__version__ = "0.1.0"
+from .ocp import InverseBounds, InverseResult, InverseSettings, ShootingSettings, solve_inverse
 
 __all__ = [
     "Dataset", "DatasetSpec", "GenerateResult", "NetworkData", "ValidationReport", "generate_dataset",

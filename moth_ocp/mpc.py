@@ -1,11 +1,12 @@
 """Public MPC API (do-mpc style: model, controller and simulator are separate objects).
 
-See :mod:`moth_ocp._mpc` for the implementation.
+The implementation lives in :mod:`moth_ocp.control`; this module keeps the old import path.
 """
 
-from ._mpc import (
+from .control import (
     FLOWER_FREQUENCIES,
     ClosedLoopResult,
+    Controller,
     MPCController,
     MPCSettings,
     PlantSimulator,
@@ -20,6 +21,6 @@ from ._mpc import (
     run_closed_loop,
 )
 
-__all__ = ["FLOWER_FREQUENCIES", "ClosedLoopResult", "MPCController", "MPCSettings", "PlantSimulator",
-           "PredictionModel", "SamplingController", "SamplingSettings", "SimulatorSettings", "Task",
-           "flower_task", "hover_task", "rest_state", "run_closed_loop"]
+__all__ = ["FLOWER_FREQUENCIES", "ClosedLoopResult", "Controller", "MPCController", "MPCSettings",
+           "PlantSimulator", "PredictionModel", "SamplingController", "SamplingSettings",
+           "SimulatorSettings", "Task", "flower_task", "hover_task", "rest_state", "run_closed_loop"]

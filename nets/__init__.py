@@ -7,8 +7,15 @@ Main entry points: :class:`MLPConfig`, :class:`TrainConfig`, :class:`PruneConfig
 """
 
 from ._analysis import analyze, format_report, input_connections, layer_table, optimal_counts, optimal_levels
-from ._data import load_data
-from ._io import RunWriter, load_networks, read_level, read_run, save_networks
+from ._io import (
+    RunWriter,
+    load_networks,
+    mlp_from_meta,
+    read_level,
+    read_run,
+    run_sequence_to_file,
+    save_networks,
+)
 from ._mlp import (
     MLPConfig,
     MLPParams,
@@ -23,6 +30,7 @@ from ._mlp import (
 from ._montecarlo import MonteCarloConfig, run_montecarlo
 from ._prune import DEFAULT_SCHEDULE, PruneConfig, apply_masks, magnitude_masks, mask_counts, prune_count
 from ._sequence import SequenceResult, Splits, run_sequence, train_dense
+from ._sequence import _eval_all as eval_all
 from ._train import PhaseLog, TrainConfig, TrainState, check_xy, evaluate, init_state, restart, train_phase
 
 __all__ = [
@@ -42,6 +50,7 @@ __all__ = [
     "apply_masks",
     "apply_stacked",
     "check_xy",
+    "eval_all",
     "evaluate",
     "format_report",
     "init_params",
@@ -49,9 +58,9 @@ __all__ = [
     "init_state",
     "input_connections",
     "layer_table",
-    "load_data",
     "load_networks",
     "magnitude_masks",
+    "mlp_from_meta",
     "mask_counts",
     "mse",
     "network_keys",
@@ -64,6 +73,7 @@ __all__ = [
     "restart",
     "run_montecarlo",
     "run_sequence",
+    "run_sequence_to_file",
     "save_networks",
     "train_dense",
     "train_phase",

@@ -25,7 +25,6 @@ __all__ = [
     "apply_stacked",
     "mse",
     "network_keys",
-    "n_weights",
 ]
 
 _ACTIVATIONS = {"tanh": jnp.tanh, "arctan": jnp.arctan}
@@ -75,11 +74,6 @@ class MLPConfig:
 
     def weight_shapes(self) -> list[tuple[int, int]]:
         return [(self.sizes[i], self.sizes[i + 1]) for i in range(self.n_layers)]
-
-
-def n_weights(cfg: MLPConfig) -> list[int]:
-    """Number of entries of each weight matrix, e.g. [4000, 160000, 160000, 6400, 112]."""
-    return [a * b for a, b in cfg.weight_shapes()]
 
 
 def network_keys(seed: int, ids) -> jax.Array:

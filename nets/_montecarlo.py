@@ -27,7 +27,7 @@ from ._prune import PruneConfig
 from ._sequence import Splits
 from ._train import TrainConfig, check_xy
 
-__all__ = ["MonteCarloConfig", "run_montecarlo", "batch_paths", "configs_to_json"]
+__all__ = ["MonteCarloConfig", "run_montecarlo", "configs_to_json"]
 
 
 @dataclass(frozen=True)
@@ -59,10 +59,6 @@ def configs_to_json(**cfgs) -> dict:
     return {k: dataclasses.asdict(v) for k, v in cfgs.items()}
 
 
-def batch_paths(out_dir) -> list[Path]:
-    return sorted(Path(out_dir).glob("batch_*.h5"))
-
-
 def _diff(a, b, prefix=""):
     out = []
     if isinstance(a, dict) and isinstance(b, dict):
@@ -88,7 +84,7 @@ def run_montecarlo(
 ) -> list[Path]:
     """Run (or resume) the study; returns the batch file paths.  log: text stream (default sys.stderr).
 
-    batches: compute only these batch indices (None: all); ``moth_ocp._dask`` runs one per task.
+    batches: compute only these batch indices (None: all); ``moth_ocp.distributed`` runs one per task.
     """
     log = sys.stderr if log is None else log
     check_xy(splits.X_train, splits.Y_train, mlp, "training split")

@@ -1,0 +1,16 @@
+"""Building blocks shared by the subpackages (no model or numerics knowledge here).
+
+Validation helpers (errors name the field, row and column), the C build with its disk cache
+(used by the Rodas4 kernel and the sparse network kernels), atomic files and file locks, the
+watch-parent thread of worker processes, and the per-thread cache of CasADi instances.
+Semi-public: for moth_ocp's own subpackages and tests; not part of the user API.
+"""
+
+from ._cbuild import build_shared_library, cache_dir
+from ._files import FileLock, atomic_write, fsync_dir
+from ._process import watch_parent
+from ._threads import per_thread
+from ._validate import check_batch, check_finite, int_field
+
+__all__ = ["FileLock", "atomic_write", "build_shared_library", "cache_dir", "check_batch", "check_finite",
+           "fsync_dir", "int_field", "per_thread", "watch_parent"]

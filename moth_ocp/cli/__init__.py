@@ -1,0 +1,71 @@
+"""`moth-ocp` command line.  Each subcommand lives in its own module with ``add_arguments(parser)``
+and ``run(args) -> int``; modules are imported only when their subcommand runs."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> (module, one-line help)
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("moth_ocp.cli._demo", "run the main pipeline on a small embedded default"),
+    "generate": ("moth_ocp.cli._generate", "generate an HDF5 dataset of trajectories"),
+    "validate": ("moth_ocp.cli._generate", "check an HDF5 dataset and print a summary"),
+    "report": ("moth_ocp.cli._report", "write the report (markdown, HTML, figures) from a results folder"),
+    "inverse": ("moth_ocp.cli._inverse", "solve inverse-control problems (shooting + Ipopt collocation)"),
+    "mpc": ("moth_ocp.cli._mpc", "closed-loop MPC (Ipopt or the sampling baseline)"),
+    "train": ("moth_ocp.cli._nets", "train dense networks on a dataset"),
+    "prune": ("moth_ocp.cli._nets", "sequential magnitude pruning of trained networks"),
+    "montecarlo": ("moth_ocp.cli._nets", "Monte Carlo study over random initialisations"),
+    "analyze": ("moth_ocp.cli._nets", "optimal sparsity and layer analysis of a Monte Carlo run"),
+    "serve": ("moth_ocp.cli._serve", "HTTP API: simulate, inverse and dataset jobs"),
+}
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="moth-ocp", description="Optimal control of hawkmoth flight and sparse neural controllers "
+        "learnt from it.  `moth-ocp COMMAND --help` describes each command.")
+    parser.add_argument("--version", action="store_true", help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (modname, helptext) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=helptext, description=helptext)
+        p.set_defaults(_module=modname, _name=name)
+        try:
+            mod = importlib.import_module(modname)
+        except ImportError as e:  # a missing optional dependency only disables its subcommand
+            p.set_defaults(_import_error=f"{name} is unavailable: {e}")
+            continue
+        getattr(mod, f"add_arguments_{name}", getattr(mod, "add_arguments", None))(p)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _build_parser()
+    args = parser.parse_args(argv)
+    if args.version:
+        from .._version import __version__
+
+        print(__version__)
+        return 0
+    if not args.command:
+        parser.print_help()
+        return 2
+    if getattr(args, "_import_error", None):
+        print(f"moth-ocp: {args._import_error}", file=sys.stderr)
+        return 2
+    mod = importlib.import_module(args._module)
+    runner = getattr(mod, f"run_{args._name}", getattr(mod, "run", None))
+    try:
+        return int(runner(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted; run the same command again to resume", file=sys.stderr)
+        return 130
+    except (ValueError, TypeError, FileNotFoundError, OSError) as e:
+        print(f"moth-ocp {args._name}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

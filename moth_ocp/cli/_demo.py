@@ -1,0 +1,137 @@
+"""`moth-ocp demo`: the whole pipeline on a small embedded default, then the report.
+
+Stages (each writes under --out and records its command in OUT/commands.json):
+  1. generate    OUT/dataset.h5                      (`moth-ocp generate`)
+  2. montecarlo  OUT/montecarlo/batch_*.h5           (`moth-ocp montecarlo`: train and prune)
+  3. analyze     OUT/montecarlo/analysis.json        (`moth-ocp analyze`)
+  4. compare     OUT/compare.json                    (network vs optimizer: accuracy, latency, warm start)
+  5. closed loop OUT/closed_loop.json, .npz          (network vs MPC vs sampler, flower and hover)
+  6. report      OUT/report/index.md, index.html     (`moth-ocp report OUT`)
+A rerun skips the stages whose outputs exist (delete a file to redo its stage).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="demo_output", help="output folder (default demo_output)")
+    p.add_argument("--n", type=int, default=40000, help="trajectories to generate (default 40000)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    p.add_argument("--networks", type=int, default=9, help="Monte Carlo networks (default 9, the grid)")
+    p.add_argument("--hidden", default="64,64,64,16",
+                   help="hidden widths (default 64,64,64,16; the paper's 400,400,400,16 needs hours here)")
+    p.add_argument("--max-epochs", type=int, default=40, help="cap on dense epochs (default 40)")
+    p.add_argument("--max-batch", type=int, default=100_000, help="largest latency batch (default 100000)")
+    p.add_argument("--n-physical", type=int, default=200, help="test rows re-simulated per network")
+    p.add_argument("--n-optimizer", type=int, default=20, help="test rows solved by the optimizer")
+    p.add_argument("--flower-duration", type=float, default=1.0, help="closed-loop flower run, s")
+    p.add_argument("--hover-duration", type=float, default=0.4, help="closed-loop hover run, s")
+    p.add_argument("--sampler-samples", type=int, default=1000, help="sampler draws per decision")
+
+
+def _record(out: Path, key: str, argv: list[str]) -> None:
+    path = out / "commands.json"
+    doc = json.loads(path.read_text()) if path.exists() else {}
+    doc[key] = " ".join(argv)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(doc, indent=1))
+    tmp.replace(path)
+
+
+def _write_json(path: Path, doc: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=1, default=float))
+    tmp.replace(path)
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from . import main as cli
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_all = time.perf_counter()
+    times: dict[str, float] = {}
+    ds = out / "dataset.h5"
+    mc = out / "montecarlo"
+    workers = str(args.workers or os.cpu_count() or 1)
+
+    def stage(name, argv, done):
+        t0 = time.perf_counter()
+        if done():
+            print(f"[{name}] exists, skipped")
+        else:
+            print(f"[{name}] moth-ocp {' '.join(argv)}", flush=True)
+            rc = cli(argv)
+            if rc:
+                raise RuntimeError(f"stage {name} failed (exit {rc})")
+        _record(out, name, ["moth-ocp", *argv])
+        times[name] = time.perf_counter() - t0
+
+    stage("generate", ["generate", "--out", str(ds), "--n", str(args.n), "--seed", str(args.seed),
+                       "--workers", workers], lambda: ds.exists())
+    stage("montecarlo", ["montecarlo", "--data", str(ds), "--hidden", args.hidden, "--networks",
+                         str(args.networks), "--parallel", str(args.networks), "--max-epochs",
+                         str(args.max_epochs), "--seed", str(args.seed), "--out", str(mc)],
+          lambda: (mc / "batch_00000.h5").exists())
+    stage("analyze", ["analyze", str(mc), "--out", str(mc / "analysis.json")],
+          lambda: (mc / "analysis.json").exists())
+
+    demo_cmd = "moth-ocp demo " + " ".join(sys.argv[2:]) if len(sys.argv) > 1 and sys.argv[1] == "demo" \
+        else f"moth-ocp demo --out {args.out}"
+    cpath = out / "compare.json"
+    t0 = time.perf_counter()
+    if cpath.exists():
+        print("[compare] exists, skipped")
+    else:
+        from ..study import CompareConfig, compare
+
+        print("[compare] network vs optimizer", flush=True)
+        cfg = CompareConfig(n_physical=args.n_physical, n_optimizer=args.n_optimizer,
+                            batch_sizes=tuple(sorted({1, 128, 10_000, args.max_batch})),
+                            montecarlo=str(mc), min_time=0.2)
+        res = compare(ds, mc / "batch_00000.h5", cfg, command=f"{demo_cmd}  (stage compare)",
+                      predictions_path=out / "predictions.npz", log=print)
+        _write_json(cpath, res)
+    _record(out, "compare", [f"{demo_cmd}  (stage compare: moth_ocp.study.compare)"])
+    times["compare"] = time.perf_counter() - t0
+
+    lpath = out / "closed_loop.json"
+    t0 = time.perf_counter()
+    if lpath.exists():
+        print("[closed loop] exists, skipped")
+    else:
+        from ..study import ClosedLoopConfig, run_closed_loop_study, sparse_predictor
+
+        res = json.loads(cpath.read_text())
+        level = res["chosen_level"]["level"]
+        predict, x_range, label = sparse_predictor(mc / "batch_00000.h5", level, 0)
+        print(f"[closed loop] {label} vs MPC vs sampler", flush=True)
+        cl = ClosedLoopConfig(flower_duration=args.flower_duration, hover_duration=args.hover_duration,
+                              sampler_samples=args.sampler_samples)
+        summary, arrays = run_closed_loop_study(predict, cl, x_range=x_range, label=label, log=print)
+        summary["command"] = f"{demo_cmd}  (stage closed loop: moth_ocp.study.run_closed_loop_study)"
+        np.savez_compressed(out / "closed_loop.npz", **arrays)
+        _write_json(lpath, summary)
+    _record(out, "closed_loop", [f"{demo_cmd}  (stage closed loop)"])
+    times["closed_loop"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    rep = out / "report"
+    rc = cli(["report", str(out), "--out", str(rep)])
+    times["report"] = time.perf_counter() - t0
+    _record(out, "report", ["moth-ocp", "report", str(out), "--out", str(rep)])
+    times["total"] = time.perf_counter() - t_all
+    _write_json(out / "timings.json", times)
+    print("stage times (s): " + ", ".join(f"{k} {v:.0f}" for k, v in times.items()))
+    print(f"report: {rep / 'index.html'} (and index.md)")
+    return rc

@@ -1,0 +1,80 @@
+"""`moth-ocp mpc`: closed-loop control of the moth (Ipopt MPC or the authors' sampling controller).
+
+Writes the closed-loop trajectory, controls, goal, tracking error and per-stroke solve times to
+HDF5, and a PNG of target vs moth.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--task", choices=("flower", "hover"), default="flower")
+    parser.add_argument("--controller", choices=("mpc", "sampling"), default="mpc")
+    parser.add_argument("--strokes", type=int, default=None, help="wing strokes (default: whole task)")
+    parser.add_argument("--duration", type=float, default=10.0, help="task length, s (flower)")
+    parser.add_argument("--horizon", type=int, default=4, help="MPC horizon, strokes")
+    parser.add_argument("--samples", type=int, default=2500, help="samples per decision (sampling)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--mass-factor", type=float, default=1.0,
+                        help="plant densities times this factor (model mismatch: a heavier moth)")
+    parser.add_argument("--noise", type=float, default=0.0,
+                        help="state noise std per period, times (1e-3 cm, 1e-1 cm/s, 1e-3 rad, 1e-1 rad/s)")
+    parser.add_argument("-o", "--output", default="mpc.h5", help="output HDF5 (the PNG goes next to it)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import h5py
+    import numpy as np
+
+    from .. import control as mpc
+    from ..model import MothParams
+
+    if args.task == "flower":
+        task = mpc.flower_task(duration=args.duration)
+    else:
+        task = mpc.hover_task(point=(1.0, 1.0), duration=args.duration)
+    model = mpc.PredictionModel()
+    if args.controller == "mpc":
+        ctrl = mpc.MPCController(model, mpc.MPCSettings(horizon=args.horizon))
+    else:
+        ctrl = mpc.SamplingController(model, mpc.SamplingSettings(n_samples=args.samples, seed=args.seed))
+    plant_params = MothParams()
+    if args.mass_factor != 1.0:
+        plant_params = plant_params.replace(rho_head=plant_params.rho_head * args.mass_factor,
+                                            rho_butt=plant_params.rho_butt * args.mass_factor)
+    noise = tuple(args.noise * s for s in (1e-3, 1e-1, 1e-3, 1e-1, 1e-3, 1e-1, 1e-3, 1e-1))
+    sim = mpc.PlantSimulator(mpc.SimulatorSettings(params=plant_params, noise_std=noise, seed=args.seed))
+    res = mpc.run_closed_loop(task, ctrl, sim, strokes=args.strokes)
+    with h5py.File(args.output, "w") as f:
+        for name in ("t", "x", "u", "goal", "solve_time", "stroke_time"):
+            f[name] = getattr(res, name)
+        f["tracking_error"] = res.x - res.goal
+        f["status"] = np.array([s.encode() for s in res.status], dtype="S40")
+        for k, v in res.summary().items():
+            f.attrs[k] = v
+        f.attrs["task"] = args.task
+    png = args.output.rsplit(".", 1)[0] + ".png"
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    for a, (i, name, unit) in zip(ax, ((2, "y", "cm"), (0, "x", "cm"), (4, "theta", "rad")), strict=True):
+        a.plot(res.t, res.goal[:, i], "k--", label="target")
+        a.plot(res.t, res.x[:, i], label="moth")
+        a.set_ylabel(f"{name} [{unit}]")
+    ax[0].legend()
+    ax[-1].set_xlabel("t [s]")
+    ax[0].set_title(f"{args.task}: {res.controller}")
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+    plt.close(fig)
+    s = res.summary()
+    print(f"{res.controller} on {args.task}: RMS y {s['rms_y_cm']:.4f} cm, x {s['rms_x_cm']:.4f} cm, "
+          f"theta {s['rms_theta_rad']:.4f} rad; compute per stroke median "
+          f"{s['stroke_time_median_s'] * 1e3:.1f} ms"
+          f" -> {args.output}, {png}")
+    return 0

@@ -1,0 +1,358 @@
+"""Dataset generation (streaming, resumable, deterministic) into the HDF5 format described here.
+
+HDF5 datasets of sampled trajectories: generation (streaming, resumable, deterministic) and reading.
+
+File layout (``format = "moth_ocp.dataset"``, ``format_version = 1``)::
+
+    /x0      (N, 8) float64   initial states, STATE_NAMES order, CGS units
+    /u       (N, 3) float64   controls (F [g cm/s^2], alpha [rad], tau [g cm^2/s^2])
+    /xf      (N, 8) float64   states after one wing stroke (params.dt); NaN where FAILED
+    /status  (N,)   int8      Status.OK = 0, FALLBACK = 1, FAILED = 2 (FAILED rows are kept)
+
+Every dataset is chunked (``H5_CHUNK_ROWS`` rows), shuffled and gzip-compressed (level 1: about
+as small as level 4 on these floats, twice as fast); root attributes hold the format, column
+names and units, params and ranges (JSON), seed, n_rows, the integrator method and tolerances
+(``atol`` is in units of ``atol_scale`` per state), the sampler, the status counts and the package
+version.  No timestamps are
+stored anywhere, so the same command gives a byte-identical file.
+
+Sampling (independent of chunking and workers): rows are drawn in fixed blocks of
+``SAMPLING_BLOCK`` rows; block ``b`` comes from ``Generator(PCG64(SeedSequence(seed,
+spawn_key=(b,))))`` (the ``b``-th child of ``SeedSequence(seed).spawn``) as ``U = random((block,
+11))``, and row values are ``low + (high - low) * U`` with columns x0[0..7] then u[0..2] (x0 and y0
+draw numbers too, so changing one range never shifts another column).  Row ``i`` of a seed is the
+same for every N, chunk size and worker count: a dataset of N rows is the prefix of any larger one.
+
+Generation is split into work chunks of ``chunk_size`` rows.  Each finished chunk is written
+atomically (temp file, fsync, ``os.replace``) into a journal directory ``FILE.h5.parts/`` next to
+the output, beside a manifest of the job's settings.  Run again after an interruption (Ctrl-C,
+SIGKILL, power loss), the job checks the manifest, skips finished chunks, and once all are done
+assembles ``FILE.h5.tmp`` slab by slab, fsyncs it, renames it to ``FILE.h5`` and removes the
+journal.  The file never exists half-written under its final name.  Peak memory is a few work
+chunks, whatever N is.
+
+Inputs outside the sampling box (``--range`` overrides) are integrated all the same: the model is
+valid for any finite state and every trajectory carries the integrator's status.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import h5py
+import numpy as np
+
+from .._util import atomic_write, fsync_dir
+from ..integrate import Status
+from ..model import CONTROL_NAMES, CONTROL_UNITS, STATE_NAMES, STATE_UNITS
+from ._hdf5 import open_dataset
+from ._journal import _diff, _Lock, _manifest_hash, _part_path, _read_part, _write_part
+from ._spec import (
+    _DATASETS,
+    _STATUS_NAMES,
+    DEFAULT_CHUNK_SIZE,
+    FORMAT,
+    FORMAT_VERSION,
+    H5_CHUNK_ROWS,
+    JOURNAL_SUFFIX,
+    SAMPLER,
+    SAMPLING_BLOCK,
+    DatasetSpec,
+    _digest,
+    _int_field,
+    sample_inputs,
+)
+from ._worker import _chunk_rows, _job_setup, _work, _worker_init
+
+__all__ = ["GenerateResult", "generate_dataset"]
+
+
+# ---------------------------------------------------------------------------------------------
+# generation
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class GenerateResult:
+    """Outcome of :func:`generate_dataset`: counts per Status name, chunks reused and computed."""
+
+    path: str
+    n_rows: int
+    counts: dict
+    chunks_total: int
+    chunks_resumed: int
+    chunks_computed: int
+    elapsed_s: float
+    already_complete: bool = False
+
+
+def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK_SIZE, workers: int = 1,
+                     threads: int = 1, overwrite: bool = False, progress: bool = False,
+                     log: Callable[[str], None] | None = None, scheduler=None) -> GenerateResult:
+    """Sample, integrate and write (or resume writing) the dataset ``spec`` to ``path`` (HDF5).
+
+    chunk_size: rows per work chunk (journal granularity; does not change the file).
+    workers: processes integrating chunks (1: in this process); threads: threads per worker.
+    scheduler: a Dask scheduler address (``tcp://HOST:8786``) or Client: chunks run on that cluster
+    instead (``workers`` is then unused; see ``_dask``); the file is the same.
+    overwrite: replace an existing output and discard a journal of a different job.
+    progress: show a tqdm bar on stderr.  log: callable for one-line messages.
+
+    Raises FileNotFoundError (missing directory), FileExistsError (complete output without
+    overwrite), ValueError/TypeError (bad arguments, a journal of a different job).
+    """
+    t_start = time.perf_counter()
+    log = log or (lambda msg: None)
+    if not isinstance(spec, DatasetSpec):
+        raise TypeError(f"generate_dataset: spec must be a DatasetSpec, got {type(spec).__name__}")
+    chunk_size = _int_field("generate_dataset", "chunk_size", chunk_size, 1)
+    workers = _int_field("generate_dataset", "workers", workers, 1)
+    threads = _int_field("generate_dataset", "threads", threads, 1)
+    path = os.path.abspath(os.fspath(path))
+    directory = os.path.dirname(path)
+    if not os.path.isdir(directory):
+        raise FileNotFoundError(f"output directory {directory} does not exist (output {path})")
+    if os.path.isdir(path):
+        raise ValueError(f"output {path} is a directory")
+    identity = spec.identity()
+    manifest = dict(identity, chunk_size=chunk_size)
+    mhash = _manifest_hash(manifest)
+    journal = path + JOURNAL_SUFFIX
+    nchunks = -(-spec.n // chunk_size)
+
+    if os.path.exists(path):
+        if os.path.isdir(journal) and _output_matches(path, identity):
+            # killed between the final rename and the journal's removal: finish the cleanup
+            shutil.rmtree(journal, ignore_errors=True)
+            with open_dataset(path) as ds:
+                counts = ds.status_counts()
+            return GenerateResult(path, spec.n, counts, nchunks, nchunks, 0,
+                                  time.perf_counter() - t_start, already_complete=True)
+        if not overwrite:
+            raise FileExistsError(f"output {path} already exists; pass --overwrite (overwrite=True) "
+                                  "to replace it")
+
+    if os.path.exists(journal) and not os.path.isdir(journal):
+        raise ValueError(f"journal path {journal} exists and is not a directory")
+    os.makedirs(journal, exist_ok=True)
+    lock = _Lock(journal)
+    try:
+        mpath = os.path.join(journal, "manifest.json")
+        parts = sorted(f for f in os.listdir(journal) if f.startswith("part-") and f.endswith(".npz"))
+        if os.path.exists(mpath):
+            try:
+                with open(mpath) as fh:
+                    old = json.load(fh)
+            except (OSError, json.JSONDecodeError) as e:
+                raise ValueError(f"journal manifest {mpath} is unreadable ({e}); remove {journal}") from None
+            if old != manifest:
+                diffs = _diff(old, manifest)
+                if not overwrite:
+                    hint = ("; rerun with the original --chunk-size" if [d for d in diffs if
+                                                                         d.startswith("chunk_size")]
+                            and len(diffs) == 1 else "")
+                    raise ValueError(f"{journal} holds an unfinished job with other settings ("
+                                     + "; ".join(diffs) + f"){hint}; rerun with the original settings, "
+                                     "or pass --overwrite to discard it")
+                log(f"discarding the unfinished job in {journal} (settings differ)")
+                for f in os.listdir(journal):
+                    os.remove(os.path.join(journal, f))
+                parts = []
+                old = None
+        else:
+            old = None
+            if parts:
+                raise ValueError(f"journal {journal} has parts but no manifest; remove it to start over")
+        if old is None:
+            atomic_write(mpath, lambda fh: fh.write(json.dumps(manifest, indent=1).encode()))
+        for f in os.listdir(journal):
+            if f.endswith(".tmp"):
+                os.remove(os.path.join(journal, f))
+
+        done: set[int] = set()
+        for f in parts:
+            try:
+                idx = int(f[5:13])
+            except ValueError:
+                continue
+            if idx >= nchunks:
+                continue
+            try:
+                _read_part(journal, idx, _chunk_rows(idx, chunk_size, spec.n), mhash)
+            except ValueError as e:
+                log(f"recomputing: {e}")
+                os.remove(os.path.join(journal, f))
+                continue
+            done.add(idx)
+        todo = [i for i in range(nchunks) if i not in done]
+        if done:
+            log(f"resuming {path}: {len(done)} of {nchunks} chunks already done")
+
+        bar = None
+        if progress and todo:
+            from tqdm import tqdm
+
+            done_rows = sum(b - a for a, b in (_chunk_rows(i, chunk_size, spec.n) for i in done))
+            bar = tqdm(total=spec.n, initial=int(done_rows), unit="traj", unit_scale=True, file=sys.stderr,
+                       desc="integrating", dynamic_ncols=True)
+        try:
+            _run_chunks(todo, identity, chunk_size, workers, threads, journal, mhash, spec.n, bar,
+                        scheduler)
+        finally:
+            if bar is not None:
+                bar.close()
+        counts = _assemble(path, journal, spec, identity, chunk_size, nchunks, mhash, progress)
+        shutil.rmtree(journal, ignore_errors=True)
+    finally:
+        lock.release()
+    return GenerateResult(path, spec.n, counts, nchunks, len(done), len(todo), time.perf_counter() - t_start)
+
+
+def _run_chunks(todo, identity, chunk_size, workers, threads, journal, mhash, n, bar,
+                scheduler=None) -> None:
+    def store(res):
+        index, xf, status, digest = res
+        rows = _chunk_rows(index, chunk_size, n)
+        _write_part(journal, index, rows, xf, status, digest, mhash)
+        if bar is not None:
+            bar.update(rows[1] - rows[0])
+
+    if not todo:
+        return
+    if scheduler is not None:  # a Dask cluster computes the chunks; they are stored here as below
+        from ._cluster import run_chunks_dask
+
+        run_chunks_dask(scheduler, todo, identity, chunk_size, threads, store)
+        return
+    if workers == 1 or len(todo) == 1:
+        _job_setup(identity, chunk_size, threads)
+        for i in todo:
+            store(_work(i))
+        return
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    ex = ProcessPoolExecutor(min(workers, len(todo)), mp_context=mp.get_context("spawn"),
+                             initializer=_worker_init, initargs=(identity, chunk_size, threads, os.getpid()))
+    clean = False
+    try:
+        pending, queue = set(), list(reversed(todo))
+        while queue or pending:
+            while queue and len(pending) < 2 * workers:  # bounded: memory stays a few chunks
+                pending.add(ex.submit(_work, queue.pop()))
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                store(fut.result())
+        clean = True
+    except BrokenProcessPool:
+        raise ChildProcessError("a worker process died (killed, or out of memory?); the finished chunks "
+                                "are kept: run the same command again to resume") from None
+    finally:
+        if not clean:  # interrupted or failed: stop the workers now, not after their current chunk
+            for p in list((getattr(ex, "_processes", None) or {}).values()):
+                p.terminate()
+        ex.shutdown(wait=clean, cancel_futures=True)
+
+
+def _root_attrs(spec: DatasetSpec, identity: dict) -> dict:
+    return {
+        "format": FORMAT, "format_version": FORMAT_VERSION, "package_version": identity["package_version"],
+        "n_rows": spec.n, "seed": spec.seed, "params": json.dumps(identity["params"]),
+        "ranges": json.dumps(identity["ranges"]), "method": spec.method, "rtol": spec.rtol,
+        "atol": spec.atol, "atol_scale": list(spec.atol_scale), "horizon_s": spec.params.dt,
+        "sampler": SAMPLER, "sampling_block": SAMPLING_BLOCK,
+        "state_names": list(STATE_NAMES), "state_units": list(STATE_UNITS),
+        "control_names": list(CONTROL_NAMES), "control_units": list(CONTROL_UNITS),
+        "status_codes": json.dumps({v: k for k, v in _STATUS_NAMES.items()}),
+    }
+
+
+def _assemble(path, journal, spec, identity, chunk_size, nchunks, mhash, progress) -> dict:
+    """Stream the journal into ``path + '.tmp'`` in whole HDF5 chunks, fsync, rename.  Returns counts."""
+    tmp = path + ".tmp"
+    n = spec.n
+    H = min(n, H5_CHUNK_ROWS)
+    counts = np.zeros(3, dtype=np.int64)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n, unit="row", unit_scale=True, file=sys.stderr, desc="writing", dynamic_ncols=True)
+    try:
+        with h5py.File(tmp, "w") as f:
+            kw = dict(compression="gzip", compression_opts=1, shuffle=True, track_times=False)
+            dsets = {k: f.create_dataset(k, shape=(n, c), dtype=np.float64, chunks=(H, c), **kw)
+                     for k, c in _DATASETS.items()}
+            dsets["status"] = f.create_dataset("status", shape=(n,), dtype=np.int8, chunks=(H,), **kw)
+            for k, (names, units) in {"x0": (STATE_NAMES, STATE_UNITS), "xf": (STATE_NAMES, STATE_UNITS),
+                                      "u": (CONTROL_NAMES, CONTROL_UNITS)}.items():
+                dsets[k].attrs["columns"] = list(names)
+                dsets[k].attrs["units"] = list(units)
+            dsets["status"].attrs["codes"] = json.dumps({v: k for k, v in _STATUS_NAMES.items()})
+            buf: dict[str, list] = {k: [] for k in dsets}
+            written = 0
+            buffered = 0
+
+            def flush(upto_all: bool):
+                nonlocal written, buffered
+                while buffered >= H or (upto_all and buffered > 0):
+                    m = min(H, buffered)
+                    for k in dsets:
+                        a = np.concatenate(buf[k])
+                        dsets[k][written:written + m] = a[:m]
+                        buf[k] = [a[m:]]
+                    written += m
+                    buffered -= m
+                    if bar is not None:
+                        bar.update(m)
+
+            for i in range(nchunks):
+                rows = _chunk_rows(i, chunk_size, n)
+                d = _read_part(journal, i, rows, mhash)
+                x0, u = sample_inputs(spec.seed, spec.ranges, *rows)
+                if not np.array_equal(_digest(x0, u), d["digest"]):
+                    raise ValueError(f"journal part {_part_path(journal, i)}: its inputs differ from the "
+                                     "seed's sample (was the journal written by another numpy?)")
+                st = d["status"]
+                bad_status = ~np.isin(st, list(_STATUS_NAMES))
+                if bad_status.any():
+                    r = int(np.flatnonzero(bad_status)[0])
+                    raise ValueError(f"row {rows[0] + r}: invalid status {int(st[r])}")
+                cert = st != Status.FAILED
+                nonfinite = ~np.isfinite(d["xf"]) & cert[:, None]
+                if nonfinite.any():
+                    r, c = np.argwhere(nonfinite)[0]
+                    raise ValueError(f"row {rows[0] + r}, column {c} ({STATE_NAMES[c]}): the integrator "
+                                     "returned a non-finite certified final state")
+                counts += np.bincount(st, minlength=3)[:3]
+                for k, a in (("x0", x0), ("u", u), ("xf", d["xf"]), ("status", st)):
+                    buf[k].append(a)
+                buffered += rows[1] - rows[0]
+                flush(False)
+            flush(True)
+            assert written == n
+            attrs = _root_attrs(spec, identity)
+            attrs["status_counts"] = json.dumps({_STATUS_NAMES[c]: int(counts[c]) for c in range(3)})
+            for k, v in attrs.items():
+                f.attrs[k] = v
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+        fsync_dir(os.path.dirname(path))
+    finally:
+        if bar is not None:
+            bar.close()
+    return {_STATUS_NAMES[c]: int(counts[c]) for c in range(3)}
+
+
+def _output_matches(path: str, identity: dict) -> bool:
+    try:
+        with open_dataset(path) as ds:
+            return ds.identity() == identity
+    except (OSError, ValueError, TypeError):
+        return False

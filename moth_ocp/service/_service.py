@@ -1,0 +1,643 @@
+"""The HTTP API (FastAPI + pydantic): simulate, inverse, dataset jobs.  Start it with ``moth-ocp serve``.
+
+Endpoints (JSON; units CGS and radians, state order STATE_NAMES, controls (F, alpha, tau)):
+
+    GET  /health                 liveness, version, job counts (never waits for a computation)
+    POST /simulate               {x0 (N, 8), u (N, 3), method} -> {xf (N, 8), status (N,)}
+    POST /inverse                {x0 (N, 8), target (N, 4) = (x_f, y_f, theta_f, phi_f), solver,
+                                  network?} -> {controls (N, 3), residual (N,), ...}
+    GET  /networks               names of the stored networks (DIR/networks/*.h5|*.npz)
+    POST /datasets               a DatasetSpec -> 202 {id, state, ...}; the job runs in its own process
+    GET  /datasets               all jobs;  GET /datasets/{id}: state and progress
+    GET  /datasets/{id}/file     the finished HDF5 file (409 while the job is not done)
+    GET  /openapi.json, /docs    the schema
+
+Validation happens at the edge: shapes, finiteness and value ranges (``STATE_LIMITS`` etc.: far
+outside the sampling box, they reject garbage, not physics) and per-request row caps, with 422
+errors that name the field, row and column; request bodies over ``max_body_bytes`` get 413 (the
+Content-Length header and the streamed bytes are both counted).  When a token is configured,
+every endpoint but /health and the schema needs ``Authorization: Bearer <token>``.
+
+CPU-bound work (simulate, inverse) runs in a process pool, dataset jobs in their own processes
+(``_jobs``), so the event loop only parses, validates and answers.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import os
+import re
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from fastapi import Depends, FastAPI, HTTPException, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, JSONResponse
+from pydantic import BaseModel, ConfigDict, Field
+
+__all__ = ["ServiceConfig", "create_app", "STATE_LIMITS", "CONTROL_LIMITS", "TARGET_LIMITS"]
+
+TARGET_NAMES = ("x_f", "y_f", "theta_f", "phi_f")
+# (low, high) accepted at the edge, per column (units as STATE_UNITS / CONTROL_UNITS)
+STATE_LIMITS = {"x": (-1e6, 1e6), "xdot": (-1e5, 1e5), "y": (-1e6, 1e6), "ydot": (-1e5, 1e5),
+                "theta": (-1e3, 1e3), "thetadot": (-1e4, 1e4), "phi": (-1e3, 1e3), "phidot": (-1e4, 1e4)}
+CONTROL_LIMITS = {"F": (0.0, 1e6), "alpha": (-1e3, 1e3), "tau": (-1e7, 1e7)}
+TARGET_LIMITS = {"x_f": (-1e6, 1e6), "y_f": (-1e6, 1e6), "theta_f": (-1e3, 1e3), "phi_f": (-1e3, 1e3)}
+_JOB_ID = re.compile(r"^[0-9a-f]{16}$")
+_NET_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    """Settings of one server.
+
+    data_dir: job table, datasets, logs, networks (see ``_jobs``).  token: bearer token (None: no
+    auth; required by ``moth-ocp serve`` on a non-loopback address).  max_body_bytes: request body
+    cap.  max_simulate_rows / max_reference_rows: rows per /simulate (fast / reference method).
+    max_inverse_rows / max_network_rows: rows per /inverse (optimizer / network).
+    max_dataset_rows: n cap of POST /datasets.  compute_workers: processes of the compute pool.
+    max_pending: computations queued or running at once (beyond: 503).  job_parallel: dataset jobs
+    run at once; job_workers / job_threads / scheduler: passed to generate_dataset.
+    """
+
+    data_dir: str
+    token: str | None = None
+    max_body_bytes: int = 8 * 2**20
+    max_simulate_rows: int = 20000
+    max_reference_rows: int = 2000
+    max_inverse_rows: int = 32
+    max_network_rows: int = 20000
+    max_dataset_rows: int = 20_000_000
+    compute_workers: int = 2
+    max_pending: int = 256
+    job_parallel: int = 1
+    job_workers: int = 1
+    job_threads: int = 1
+    scheduler: str | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("max_body_bytes", "max_simulate_rows", "max_reference_rows", "max_inverse_rows",
+                     "max_network_rows", "max_dataset_rows", "compute_workers", "max_pending",
+                     "job_parallel", "job_workers", "job_threads"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"ServiceConfig.{name} must be a positive integer, got {v!r}")
+        if self.token is not None and (not isinstance(self.token, str) or len(self.token) < 16):
+            raise ValueError("ServiceConfig.token must be a string of at least 16 characters")
+
+
+# ---------------------------------------------------------------------------------------------
+# request / response models
+# ---------------------------------------------------------------------------------------------
+Rows = list[list[float]]
+
+
+class SimulateRequest(BaseModel):
+    """A batch of trajectories: one wing stroke (params.dt = 0.02 s) each, controls held constant."""
+
+    model_config = ConfigDict(extra="forbid")
+    x0: Rows = Field(..., description="(N, 8) initial states (x, xdot, y, ydot, theta, thetadot, phi, phidot)"
+                                      "; cm, cm/s, rad, rad/s")
+    u: Rows = Field(..., description="(N, 3) controls (F [g cm/s^2] >= 0, alpha [rad], tau [g cm^2/s^2])")
+    method: Literal["fast", "reference"] = Field("fast", description="fast Rosenbrock or CVODES reference")
+
+
+class SimulateResponse(BaseModel):
+    xf: list[list[float | None]] = Field(..., description="(N, 8) final states; null where status is FAILED")
+    status: list[int] = Field(..., description="(N,) 0 OK, 1 FALLBACK (certified by the reference), 2 FAILED")
+    counts: dict[str, int]
+    method: str
+
+
+class InverseRequest(BaseModel):
+    """Problems: constant controls that take x0 to the target position after one stroke."""
+
+    model_config = ConfigDict(extra="forbid", protected_namespaces=())
+    x0: Rows = Field(..., description="(N, 8) initial states")
+    target: Rows = Field(..., description="(N, 4) final (x_f [cm], y_f [cm], theta_f [rad], phi_f [rad])")
+    solver: Literal["optimizer", "network"] = Field(
+        "optimizer", description="Ipopt (solve_inverse) or a stored network (then `network` is required)")
+    network: str | None = Field(None, description="name of a stored network file in DATA_DIR/networks")
+    network_index: int = Field(0, ge=0, description="which of the file's stacked networks")
+    initial_guess: Rows | None = Field(None, description="(N, 3) optimizer warm start (F, alpha, tau)")
+
+
+class InverseResponse(BaseModel):
+    controls: list[list[float | None]] = Field(..., description="(N, 3) (F, alpha in [0, 2 pi), tau)")
+    residual: list[float | None] = Field(
+        ..., description="(N,) max |position(T) - target| over (x, y, theta, phi), cm / rad; null if the "
+                         "check simulation failed")
+    success: list[bool] | None = Field(None, description="optimizer only: converged within residual_tol")
+    outcome: list[str] | None = Field(None, description="optimizer only: solved, unreachable or failed")
+    iterations: list[int] | None = None
+    solve_time: list[float] | None = Field(None, description="optimizer only: s per problem")
+    solver: str
+    network: str | None = None
+
+
+class DatasetRequest(BaseModel):
+    """A dataset job (see DatasetSpec): n rows sampled from the (overridable) Table S3 box."""
+
+    model_config = ConfigDict(extra="forbid")
+    n: int = Field(..., ge=1, description="rows")
+    seed: int = Field(0, ge=0, le=2**63 - 1)
+    method: Literal["fast", "reference"] = "fast"
+    rtol: float | None = Field(None, gt=0, lt=1)
+    atol: float | None = Field(None, gt=0, lt=1)
+    chunk_size: int = Field(16384, ge=1, le=1_000_000, description="rows per journal chunk (file unchanged)")
+    params: dict[str, float] = Field(default_factory=dict, description="MothParams overrides")
+    ranges: dict[str, tuple[float, float]] = Field(default_factory=dict, description="SamplingRanges "
+                                                                                     "overrides")
+
+
+class Progress(BaseModel):
+    rows_done: int
+    rows_total: int
+    chunks_done: int
+    chunks_total: int
+    fraction: float
+
+
+class JobResponse(BaseModel):
+    id: str
+    state: Literal["queued", "running", "done", "failed"]
+    created: float
+    started: float | None
+    finished: float | None
+    attempts: int
+    progress: Progress
+    counts: dict[str, int] | None
+    error: str | None
+    spec: dict
+    chunk_size: int
+    file_url: str | None
+
+
+class Health(BaseModel):
+    status: str
+    version: str
+    jobs: dict[str, int]
+    compute_workers: int
+    pending: int
+
+
+# ---------------------------------------------------------------------------------------------
+# edge validation
+# ---------------------------------------------------------------------------------------------
+class EdgeError(Exception):
+    """A bad request value: answered 422 with ``msg`` (naming the field, row and column)."""
+
+    def __init__(self, msg: str, loc: tuple = (), status: int = 422):
+        super().__init__(msg)
+        self.msg, self.loc, self.status = msg, loc, status
+
+
+def _as_array(name: str, rows: Rows, limits: dict[str, tuple[float, float]], n: int | None = None,
+              cap: int | None = None, cap_hint: str = "") -> np.ndarray:
+    """rows -> float64 (N, len(limits)); EdgeError naming the row/column of the first bad value."""
+    names = list(limits)
+    k = len(names)
+    if len(rows) == 0:
+        raise EdgeError(f"{name}: empty batch; give at least one row of {k} values", (name,))
+    if cap is not None and len(rows) > cap:
+        raise EdgeError(f"{name}: {len(rows)} rows exceed the limit of {cap} per request{cap_hint}; "
+                        "split the batch", (name,), 413)
+    if n is not None and len(rows) != n:
+        raise EdgeError(f"{name}: has {len(rows)} rows but x0 has {n}", (name,))
+    for i, r in enumerate(rows):
+        if len(r) != k:
+            raise EdgeError(f"{name}: row {i} has {len(r)} values, expected {k} ({', '.join(names)})",
+                            (name, i))
+    a = np.asarray(rows, dtype=np.float64)
+    bad = ~np.isfinite(a)
+    if bad.any():
+        i, j = (int(v) for v in np.argwhere(bad)[0])
+        raise EdgeError(f"{name}: row {i}, column {j} ({names[j]}): value {float(a[i, j])!r} is not finite "
+                        f"({int(bad.sum())} non-finite values in all)", (name, i, j))
+    lo = np.array([limits[c][0] for c in names])
+    hi = np.array([limits[c][1] for c in names])
+    out = (a < lo) | (a > hi)
+    if out.any():
+        i, j = (int(v) for v in np.argwhere(out)[0])
+        raise EdgeError(f"{name}: row {i}, column {j} ({names[j]}): value {float(a[i, j])!r} is outside the "
+                        f"accepted range [{lo[j]:g}, {hi[j]:g}]", (name, i, j))
+    return a
+
+
+def _nulls(a: np.ndarray) -> list:
+    """Array -> nested lists with None for non-finite values (JSON has no NaN)."""
+    obj = a.astype(object)
+    obj[~np.isfinite(a)] = None
+    return obj.tolist()
+
+
+# ---------------------------------------------------------------------------------------------
+# computations (run in the compute pool's worker processes)
+# ---------------------------------------------------------------------------------------------
+_NETS: dict = {}
+
+
+def _pool_init() -> None:
+    import signal
+
+    from .._util import watch_parent
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    watch_parent(exit_code=70)  # a SIGKILLed server leaves no compute process behind
+    from ..integrate import simulate
+
+    simulate(np.zeros((1, 8)), np.zeros((1, 3)), workers=1)  # load the compiled integrator now
+
+
+def _do_simulate(x0: np.ndarray, u: np.ndarray, method: str) -> tuple[np.ndarray, np.ndarray]:
+    from ..integrate import simulate
+
+    r = simulate(x0, u, method=method, workers=1)
+    return np.asarray(r.xf, dtype=np.float64), np.asarray(r.status, dtype=np.int8)
+
+
+def _positions(x0: np.ndarray, u: np.ndarray) -> np.ndarray:
+    from ..integrate import simulate
+
+    r = simulate(x0, u, workers=1)
+    return np.asarray(r.xf)[:, [0, 2, 4, 6]]
+
+
+def _do_inverse_optimizer(x0: np.ndarray, target: np.ndarray, guess: np.ndarray | None) -> dict:
+    from ..ocp import solve_inverse
+
+    r = solve_inverse(x0, target, initial_guess=guess, workers=1)
+    return {"controls": np.asarray(r.controls, dtype=np.float64),
+            "residual": np.asarray(r.residual, dtype=np.float64),
+            "success": [bool(v) for v in r.success], "outcome": [str(v) for v in r.outcome],
+            "iterations": [int(v) for v in r.iterations], "solve_time": [float(v) for v in r.solve_time]}
+
+
+def _load_network(path: str, index: int):
+    """(weights, biases, activation, x_scaler, y_scaler) of stacked network ``index``; cached by mtime."""
+    key = (path, os.stat(path).st_mtime_ns)
+    entry = _NETS.get(key)
+    if entry is None:
+        from nets import load_networks
+
+        from ..data import MinMaxScaler
+
+        params, masks, meta = load_networks(path)
+        try:
+            data = meta["data"]
+            xs = MinMaxScaler(np.asarray(data["x_scaler"]["lo"]), np.asarray(data["x_scaler"]["hi"]))
+            ys = MinMaxScaler(np.asarray(data["y_scaler"]["lo"]), np.asarray(data["y_scaler"]["hi"]))
+            activation = meta["mlp"]["activation"]
+        except (KeyError, TypeError) as e:
+            raise ValueError(f"network file {os.path.basename(path)} lacks scalers or mlp metadata "
+                             f"({e})") from None
+        ws = [np.asarray(w, np.float64) * np.asarray(m, np.float64)
+              for w, m in zip(params.weights, masks.weights, strict=True)]
+        bs = [np.asarray(b, np.float64) * np.asarray(m, np.float64)
+              for b, m in zip(params.biases, masks.biases, strict=True)]
+        entry = _NETS[key] = (ws, bs, activation, xs, ys)
+    ws, bs, activation, xs, ys = entry
+    P = ws[0].shape[0]
+    if index >= P:
+        raise ValueError(f"network_index {index} is out of range: the file holds {P} network(s)")
+    return [w[index] for w in ws], [b[index] for b in bs], activation, xs, ys
+
+
+def _do_inverse_network(path: str, index: int, x0: np.ndarray, target: np.ndarray) -> dict:
+    from ..data import controls_from_outputs, network_inputs
+
+    ws, bs, activation, xs, ys = _load_network(path, index)
+    if ws[0].shape[0] != xs.lo.size or ws[-1].shape[1] != ys.lo.size:
+        raise ValueError(f"network shapes {ws[0].shape[0]}->{ws[-1].shape[1]} do not match its scalers")
+    act = {"tanh": np.tanh, "arctan": np.arctan}.get(activation)
+    if act is None:
+        raise ValueError(f"unknown activation {activation!r} in the network file")
+    xf = np.zeros_like(x0)
+    xf[:, [0, 2, 4, 6]] = target
+    h = xs.transform(network_inputs(x0, xf))
+    for i, (w, b) in enumerate(zip(ws, bs, strict=True)):
+        h = h @ w + b
+        if i < len(ws) - 1:
+            h = act(h)
+    controls = controls_from_outputs(ys.inverse_transform(h))
+    controls[:, 0] = np.clip(controls[:, 0], *CONTROL_LIMITS["F"])
+    pos = _positions(x0, controls)
+    return {"controls": controls, "residual": np.abs(pos - target).max(axis=1)}
+
+
+# ---------------------------------------------------------------------------------------------
+# middleware
+# ---------------------------------------------------------------------------------------------
+class BodyLimit:
+    """ASGI middleware: 413 for a request body over ``limit`` bytes (Content-Length or streamed)."""
+
+    def __init__(self, app, limit: int):
+        self.app, self.limit = app, limit
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        for k, v in scope.get("headers", []):
+            if k == b"content-length":
+                try:
+                    declared = int(v)
+                except ValueError:
+                    return await _send_json(send, 400, {"error": "invalid Content-Length header"})
+                if declared > self.limit:
+                    return await _send_json(send, 413, self._msg(declared))
+        chunks, total = [], 0
+        while True:  # read the whole body (at most `limit` bytes), counting what actually arrives
+            msg = await receive()
+            if msg["type"] == "http.disconnect":
+                return
+            body = msg.get("body", b"")
+            total += len(body)
+            if total > self.limit:
+                return await _send_json(send, 413, self._msg(total, streamed=True))
+            chunks.append(body)
+            if not msg.get("more_body", False):
+                break
+        data = b"".join(chunks)
+        sent = False
+
+        async def replay():
+            nonlocal sent
+            if not sent:
+                sent = True
+                return {"type": "http.request", "body": data, "more_body": False}
+            return await receive()
+
+        await self.app(scope, replay, send)
+
+    def _msg(self, n: int, streamed: bool = False) -> dict:
+        what = "more than" if streamed else ""
+        return {"error": f"request body of {what} {n} bytes exceeds the limit of {self.limit} bytes; "
+                         "split the batch".replace("of  ", "of ")}
+
+
+async def _send_json(send, status: int, doc: dict) -> None:
+    import json
+
+    body = json.dumps(doc).encode()
+    await send({"type": "http.response.start", "status": status,
+                "headers": [(b"content-type", b"application/json"),
+                            (b"content-length", str(len(body)).encode()), (b"connection", b"close")]})
+    await send({"type": "http.response.body", "body": body})
+
+
+# ---------------------------------------------------------------------------------------------
+# the app
+# ---------------------------------------------------------------------------------------------
+class _Compute:
+    """The process pool, with a bound on queued work and recovery from a crashed worker."""
+
+    def __init__(self, workers: int, max_pending: int):
+        self.workers, self.max_pending = workers, max_pending
+        self.pending = 0
+        self.pool: ProcessPoolExecutor | None = None
+
+    def start(self) -> None:
+        import multiprocessing as mp
+
+        self.pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"),
+                                        initializer=_pool_init)
+        for f in [self.pool.submit(os.getpid) for _ in range(self.workers)]:
+            f.result()
+
+    def stop(self) -> None:
+        if self.pool is not None:
+            procs = list((getattr(self.pool, "_processes", None) or {}).values())
+            self.pool.shutdown(wait=False, cancel_futures=True)
+            for p in procs:  # do not wait for a long computation nobody will read
+                p.terminate()
+            for p in procs:
+                p.join(5)
+            self.pool = None
+
+    async def run(self, fn, *args):
+        if self.pending >= self.max_pending:
+            raise HTTPException(503, f"server busy: {self.pending} computations queued; retry later")
+        self.pending += 1
+        try:
+            return await asyncio.wrap_future(self.pool.submit(fn, *args))
+        except BrokenProcessPool:
+            self.stop()
+            self.start()
+            raise HTTPException(503, "a compute worker died (out of memory?); the pool was restarted, "
+                                     "retry the request") from None
+        except ValueError as e:  # input the model code refused: still the client's fault
+            raise EdgeError(str(e)) from None
+        finally:
+            self.pending -= 1
+
+
+def is_loopback(host: str) -> bool:
+    """True for 'localhost' and loopback IP addresses (127.0.0.0/8, ::1)."""
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def create_app(config: ServiceConfig) -> FastAPI:
+    """The FastAPI application for ``config`` (job runner and compute pool start with the app)."""
+    from contextlib import asynccontextmanager
+
+    from .._version import __version__
+    from ._jobs import JobRunner, JobStore, ServerLock, dataset_path, job_progress
+
+    data_dir = os.path.abspath(config.data_dir)
+    state: dict = {}
+    compute = _Compute(config.compute_workers, config.max_pending)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        os.makedirs(data_dir, exist_ok=True)
+        lock = ServerLock(data_dir)
+        store = JobStore(data_dir)
+        runner = JobRunner(store, max_parallel=config.job_parallel, workers=config.job_workers,
+                           threads=config.job_threads, scheduler=config.scheduler)
+        state.update(store=store, runner=runner)
+        await asyncio.get_running_loop().run_in_executor(None, compute.start)
+        runner.start()
+        try:
+            yield
+        finally:
+            runner.stop()
+            compute.stop()
+            lock.release()
+
+    app = FastAPI(title="moth_ocp", version=__version__, lifespan=lifespan,
+                  description="Hawkmoth flight model: simulate, inverse control, dataset generation jobs. "
+                              "CGS units and radians; states (x, xdot, y, ydot, theta, thetadot, phi, "
+                              "phidot), controls (F, alpha, tau).")
+    app.add_middleware(BodyLimit, limit=config.max_body_bytes)
+
+    @app.exception_handler(EdgeError)
+    async def _edge(request: Request, exc: EdgeError):
+        return JSONResponse({"error": exc.msg, "detail": [{"loc": list(exc.loc), "msg": exc.msg}]},
+                            status_code=exc.status)
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(request: Request, exc: RequestValidationError):
+        detail, msgs = [], []
+        for e in exc.errors():
+            loc = [p for p in e.get("loc", ()) if p != "body"]
+            msg = str(e.get("msg", "invalid")).removeprefix("Value error, ")
+            detail.append({"loc": loc, "msg": msg, "type": e.get("type")})
+            where = ".".join(str(p) for p in loc)
+            msgs.append(f"{where}: {msg}" if where else msg)
+        return JSONResponse(jsonable_encoder({"error": "; ".join(msgs[:5]), "detail": detail[:20]}),
+                            status_code=422)
+
+    async def auth(request: Request) -> None:
+        if config.token is None:
+            return
+        h = request.headers.get("authorization", "")
+        scheme, _, tok = h.partition(" ")
+        if scheme.lower() != "bearer" or not hmac.compare_digest(tok.strip().encode(), config.token.encode()):
+            raise HTTPException(401, "missing or wrong bearer token (Authorization: Bearer <token>)",
+                                headers={"WWW-Authenticate": "Bearer"})
+
+    guarded = [Depends(auth)]
+
+    @app.get("/health", response_model=Health)
+    async def health():
+        store = state["store"]
+        counts = await asyncio.get_running_loop().run_in_executor(None, store.state_counts)
+        return Health(status="ok", version=__version__, jobs=counts, compute_workers=config.compute_workers,
+                      pending=compute.pending)
+
+    @app.post("/simulate", response_model=SimulateResponse, dependencies=guarded)
+    async def simulate(req: SimulateRequest):
+        cap = config.max_simulate_rows if req.method == "fast" else config.max_reference_rows
+        x0 = _as_array("x0", req.x0, STATE_LIMITS, cap=cap, cap_hint=f" with method {req.method!r}")
+        u = _as_array("u", req.u, CONTROL_LIMITS, n=len(x0))
+        xf, status = await compute.run(_do_simulate, x0, u, req.method)
+        counts = {name: int((status == code).sum()) for code, name in enumerate(("OK", "FALLBACK", "FAILED"))}
+        return SimulateResponse(xf=_nulls(xf), status=status.astype(int).tolist(), counts=counts,
+                                method=req.method)
+
+    def _network_path(name: str) -> str:
+        if not _NET_NAME.match(name):
+            raise EdgeError(f"network: {name!r} is not a valid name (letters, digits, _ . -; at most 64)",
+                            ("network",))
+        base = os.path.join(data_dir, "networks")
+        for cand in (name, f"{name}.h5", f"{name}.hdf5", f"{name}.npz"):
+            p = os.path.join(base, cand)
+            if os.path.isfile(p) and os.path.splitext(p)[1].lower() in (".h5", ".hdf5", ".npz"):
+                return p
+        raise HTTPException(404, f"no stored network {name!r} (see GET /networks)")
+
+    @app.get("/networks", dependencies=guarded)
+    async def networks() -> dict:
+        base = os.path.join(data_dir, "networks")
+        exts = (".h5", ".hdf5", ".npz")
+        names = sorted(f for f in os.listdir(base) if os.path.splitext(f)[1].lower() in exts
+                       and not f.startswith(".")) if os.path.isdir(base) else []
+        return {"networks": names}
+
+    @app.post("/inverse", response_model=InverseResponse, response_model_exclude_none=True,
+              dependencies=guarded)
+    async def inverse(req: InverseRequest):
+        network = req.solver == "network"
+        cap = config.max_network_rows if network else config.max_inverse_rows
+        x0 = _as_array("x0", req.x0, STATE_LIMITS, cap=cap, cap_hint=f" with solver {req.solver!r}")
+        target = _as_array("target", req.target, TARGET_LIMITS, n=len(x0))
+        if network:
+            if req.network is None:
+                raise EdgeError("network: required when solver is 'network'", ("network",))
+            if req.initial_guess is not None:
+                raise EdgeError("initial_guess: only used by solver 'optimizer'", ("initial_guess",))
+            path = _network_path(req.network)
+            r = await compute.run(_do_inverse_network, path, req.network_index, x0, target)
+        else:
+            if req.network is not None:
+                raise EdgeError("network: only used with solver 'network'", ("network",))
+            guess = None if req.initial_guess is None else _as_array("initial_guess", req.initial_guess,
+                                                                     CONTROL_LIMITS, n=len(x0))
+            r = await compute.run(_do_inverse_optimizer, x0, target, guess)
+        return InverseResponse(controls=_nulls(r["controls"]), residual=_nulls(r["residual"]),
+                               success=r.get("success"), outcome=r.get("outcome"),
+                               iterations=r.get("iterations"), solve_time=r.get("solve_time"),
+                               solver=req.solver, network=req.network)
+
+    def _job_response(job) -> JobResponse:
+        store = state["store"]
+        return JobResponse(id=job.id, state=job.state, created=job.created, started=job.started,
+                           finished=job.finished, attempts=job.attempts,
+                           progress=Progress(**job_progress(store, job)), counts=job.counts, error=job.error,
+                           spec=job.spec, chunk_size=job.chunk_size,
+                           file_url=f"/datasets/{job.id}/file" if job.state == "done" else None)
+
+    @app.post("/datasets", response_model=JobResponse, status_code=202, dependencies=guarded)
+    async def submit(req: DatasetRequest):
+        from ..data import DatasetSpec
+        from ..model import MothParams, SamplingRanges
+
+        if req.n > config.max_dataset_rows:
+            raise EdgeError(f"n: {req.n} rows exceed this server's limit of {config.max_dataset_rows}",
+                            ("n",))
+        try:
+            params = MothParams().replace(**req.params) if req.params else MothParams()
+        except (ValueError, TypeError) as e:
+            raise EdgeError(f"params: {e}", ("params",)) from None
+        try:
+            ranges = SamplingRanges().replace(**req.ranges) if req.ranges else SamplingRanges()
+        except (ValueError, TypeError) as e:
+            raise EdgeError(f"ranges: {e}", ("ranges",)) from None
+        for name, (lo, hi) in ranges.to_dict().items():
+            lim = {**STATE_LIMITS, **CONTROL_LIMITS}[name]
+            if lo < lim[0] or hi > lim[1]:
+                raise EdgeError(f"ranges: {name} ({lo:g}, {hi:g}) is outside the accepted range "
+                                f"[{lim[0]:g}, {lim[1]:g}]", ("ranges", name))
+        try:
+            spec = DatasetSpec(n=req.n, seed=req.seed, params=params, ranges=ranges, method=req.method,
+                               rtol=req.rtol, atol=req.atol)
+        except (ValueError, TypeError) as e:
+            raise EdgeError(str(e)) from None
+        store = state["store"]
+        job = await asyncio.get_running_loop().run_in_executor(None, store.create, spec, req.chunk_size)
+        state["runner"].wake()
+        return _job_response(job)
+
+    async def _get_job(job_id: str):
+        if not _JOB_ID.match(job_id):
+            raise HTTPException(404, f"no dataset job {job_id!r} (ids are 16 hex digits)")
+        job = await asyncio.get_running_loop().run_in_executor(None, state["store"].get, job_id)
+        if job is None:
+            raise HTTPException(404, f"no dataset job {job_id!r}")
+        return job
+
+    @app.get("/datasets", dependencies=guarded)
+    async def list_jobs() -> dict:
+        jobs = await asyncio.get_running_loop().run_in_executor(None, state["store"].list)
+        return {"jobs": [jsonable_encoder(_job_response(j)) for j in jobs]}
+
+    @app.get("/datasets/{job_id}", response_model=JobResponse, dependencies=guarded)
+    async def job_status(job_id: str):
+        return _job_response(await _get_job(job_id))
+
+    @app.get("/datasets/{job_id}/file", dependencies=guarded,
+             responses={200: {"content": {"application/x-hdf5": {}}, "description": "the HDF5 dataset"}})
+    async def job_file(job_id: str):
+        job = await _get_job(job_id)
+        if job.state != "done":
+            raise HTTPException(409, f"dataset job {job_id} is {job.state}, not done"
+                                + (f": {job.error}" if job.error else ""))
+        path = dataset_path(data_dir, job_id)
+        if not os.path.isfile(path):
+            raise HTTPException(410, f"the file of job {job_id} was removed from the server")
+        return FileResponse(path, media_type="application/x-hdf5", filename=f"{job_id}.h5")
+
+    app.state.config = config
+    return app

@@ -1,0 +1,655 @@
+"""The report: a self-contained folder (index.md, index.html, PNG figures) built from results files.
+
+Inputs found in RESULTS_DIR (each optional; a missing one leaves its section out, said so):
+    montecarlo/batch_*.h5, montecarlo/analysis.json   `moth-ocp montecarlo`, `moth-ocp analyze`
+    compare.json, predictions.npz                     :func:`moth_ocp.study.compare`
+    closed_loop.json, closed_loop.npz                 :func:`moth_ocp.study.run_closed_loop_study`
+    commands.json                                     the command that produced each file
+Every number in the report is read from these files; each section names its file and command.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["build_report", "PAPER_NUMBERS"]
+
+PAPER_NUMBERS = {
+    "median_dense_loss": 7.9e-4,
+    "optimal_at_93": "858 / 1320",
+    "layer_fraction": 0.07,
+    "pruned_input": "thetadot_i (0 connections in all 858)",
+}
+THRESHOLD = 1e-3
+
+
+def _fmt(v, digits: int = 3) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, str):
+        return v
+    if isinstance(v, (bool, np.bool_)):
+        return "yes" if v else "no"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    v = float(v)
+    if not np.isfinite(v):
+        return str(v)
+    if v != 0 and (abs(v) < 1e-2 or abs(v) >= 1e5):
+        return f"{v:.{digits - 1}e}"
+    return f"{v:.{digits}g}"
+
+
+class _Doc:
+    """Blocks rendered both to markdown and HTML."""
+
+    def __init__(self):
+        self.blocks: list[tuple] = []
+
+    def h(self, level: int, text: str):
+        self.blocks.append(("h", level, text))
+
+    def p(self, text: str):
+        self.blocks.append(("p", text))
+
+    def table(self, header, rows):
+        self.blocks.append(("t", [str(h) for h in header], [[_fmt(c) for c in r] for r in rows]))
+
+    def img(self, name: str, alt: str):
+        self.blocks.append(("i", name, alt))
+
+    def markdown(self) -> str:
+        out = []
+        for b in self.blocks:
+            if b[0] == "h":
+                out.append("#" * b[1] + " " + b[2])
+            elif b[0] == "p":
+                out.append(b[1])
+            elif b[0] == "t":
+                out.append("| " + " | ".join(b[1]) + " |")
+                out.append("|" + "---|" * len(b[1]))
+                out += ["| " + " | ".join(r) + " |" for r in b[2]]
+            else:
+                out.append(f"![{b[2]}]({b[1]})")
+            out.append("")
+        return "\n".join(out)
+
+    def html(self, title: str) -> str:
+        e = html.escape
+        out = [
+            f"<!doctype html><html><head><meta charset='utf-8'><title>{e(title)}</title>",
+            "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:"
+            "collapse;margin:8px 0}td,th{border:1px solid #bbb;padding:2px 6px;font-size:13px}"
+            "img{max-width:100%}code{background:#eee}</style></head><body>",
+        ]
+        for b in self.blocks:
+            if b[0] == "h":
+                out.append(f"<h{b[1]}>{e(b[2])}</h{b[1]}>")
+            elif b[0] == "p":
+                out.append(f"<p>{e(b[1])}</p>")
+            elif b[0] == "t":
+                out.append("<table><tr>" + "".join(f"<th>{e(h)}</th>" for h in b[1]) + "</tr>")
+                out += ["<tr>" + "".join(f"<td>{e(c)}</td>" for c in r) + "</tr>" for r in b[2]]
+                out.append("</table>")
+            else:
+                out.append(f"<img src='{e(b[1])}' alt='{e(b[2])}'>")
+        out.append("</body></html>")
+        return "\n".join(out)
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _learning_axes(ax, r, row: int, opt_level: int | None):
+    """Batch losses of network row through the levels, threshold line, level marks (paper Fig 2)."""
+    off = 0
+    for lv, bl in enumerate(r["batch_losses"]):
+        y = np.asarray(bl)[:, row] if np.ndim(bl) == 2 and len(bl) else np.zeros(0)
+        y = y[np.isfinite(y)]
+        ax.plot(off + np.arange(len(y)), y, lw=0.6, color="C0")
+        if lv:
+            ls, c = ("-", "k") if opt_level == lv else (":", "0.6")
+            ax.axvline(off, ls=ls, color=c, lw=1.2 if opt_level == lv else 0.6)
+        ax.plot(off + max(len(y) - 1, 0), r["val_loss"][row, lv], "o", ms=2.5, color="C1")
+        off += len(y)
+    ax.axhline(THRESHOLD, ls="--", color="r", lw=1)
+    ax.set_yscale("log")
+
+
+def _montecarlo_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
+    from nets import read_level, read_run
+
+    mc = res / "montecarlo"
+    files = sorted(mc.glob("batch_*.h5"))
+    apath = mc / "analysis.json"
+    if not files or not apath.exists():
+        doc.p(f"No Monte Carlo results in {mc} (batch_*.h5 and analysis.json): section left out.")
+        return {}
+    a = json.loads(apath.read_text())
+    runs = [read_run(f) for f in files]
+    r0 = runs[0]
+    sp = np.asarray(r0["sparsity"])
+    val = np.concatenate([r["val_loss"] for r in runs])
+    ids = np.concatenate([r["network_id"] for r in runs])
+    opt = np.array([a["optimal_level"].get(str(int(i)), -1) for i in ids])
+    plt = _plt()
+    doc.h(2, "Training and pruning (paper Figs 2-5)")
+    doc.p(
+        f"Source: {mc}/batch_*.h5 and analysis.json, from `{cmds.get('montecarlo', 'moth-ocp montecarlo')}` "
+        f"and `{cmds.get('analyze', 'moth-ocp analyze')}`.  Threshold {a['threshold']} on the "
+        f"{a['split']} loss (scaled units).  {a['n_networks']} networks."
+    )
+    f, ax = plt.subplots(figsize=(9, 3.5))
+    _learning_axes(ax, r0, 0, opt[0] if opt[0] > 0 else None)
+    ax.set_xlabel("training batches (dense, then one retraining phase per sparsity level)")
+    ax.set_ylabel("batch loss (scaled MSE)")
+    ax.set_title(f"network {int(ids[0])}: learning curve through pruning; dots: validation loss")
+    f.tight_layout()
+    f.savefig(fig / "fig2_learning_curve.png", dpi=110)
+    plt.close(f)
+    doc.img("figures/fig2_learning_curve.png", "learning curve")
+    k = min(9, len(r0["network_id"]))
+    f, axs = plt.subplots(3, 3, figsize=(11, 7.5), sharey=True)
+    for j, ax in enumerate(np.ravel(axs)):
+        if j < k:
+            _learning_axes(ax, r0, j, opt[j] if opt[j] > 0 else None)
+            ax.set_title(
+                f"net {int(ids[j])}: optimal {sp[opt[j]]:.2f}"
+                if opt[j] >= 0
+                else f"net {int(ids[j])}: never under threshold",
+                fontsize=9,
+            )
+        else:
+            ax.axis("off")
+    f.suptitle("9 networks (red: threshold; black: optimally sparse level)")
+    f.tight_layout()
+    f.savefig(fig / "fig3_grid.png", dpi=100)
+    plt.close(f)
+    doc.img("figures/fig3_grid.png", "9-network grid")
+    counts = np.bincount(opt[opt >= 0], minlength=len(sp))[: len(sp)]
+    f, (a1, a2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
+    a1.boxplot([val[:, i][np.isfinite(val[:, i])] for i in range(len(sp))], positions=np.arange(len(sp)))
+    a1.axhline(THRESHOLD, ls="--", color="r")
+    a1.set_yscale("log")
+    a1.set_ylabel(f"{a['split']} loss")
+    a2.bar(np.arange(len(sp)), counts)
+    a2.set_ylabel("optimally sparse")
+    a2.set_xticks(np.arange(len(sp)), [f"{s:.2f}" for s in sp], rotation=60)
+    a2.set_xlabel("sparsity")
+    f.tight_layout()
+    f.savefig(fig / "fig4_loss_per_sparsity.png", dpi=100)
+    plt.close(f)
+    doc.img("figures/fig4_loss_per_sparsity.png", "loss per sparsity")
+    doc.table(
+        ["sparsity", "median loss", "q25", "q75", "optimally sparse"],
+        [
+            [s, d.get("median"), d.get("q25"), d.get("q75"), int(c)]
+            for s, d, c in zip(sp, a["loss_by_level"], counts, strict=True)
+        ],
+    )
+    doc.p(f"Never under threshold: {a['never_under_threshold']} of {a['n_networks']} networks.")
+    # Fig 5: input-layer connections at the analysed level (else at 0.93, all networks)
+    lvl = a.get("analysed_level", -1)
+    if lvl is None or lvl < 0:
+        lvl = int(np.argmin(np.abs(sp - 0.93)))
+        rows_note = f"all networks at sparsity {sp[lvl]:.2f} (no network was optimally sparse)"
+        sel = [None] * len(files)
+    else:
+        rows_note = f"the networks optimally sparse at {sp[lvl]:.2f}"
+        sel, off = [], 0
+        for r in runs:
+            n = len(r["network_id"])
+            sel.append(np.flatnonzero(opt[off : off + n] == lvl))
+            off += n
+    conns, layer_masks = [], []
+    for fpath, rows in zip(files, sel, strict=True):
+        if rows is not None and len(rows) == 0:
+            continue
+        _, m = read_level(fpath, lvl, rows)
+        conns.append(np.asarray(m.weights[0]).sum(axis=2))
+        layer_masks.append([np.asarray(w) for w in m.weights])
+    names = (
+        a.get("input_connections")
+        and [d["input"] for d in a["input_connections"]]
+        or r0["meta"].get("data", {}).get("input_names")
+        or [f"x{j}" for j in range(conns[0].shape[1])]
+    )
+    c = np.concatenate(conns)
+    f, ax = plt.subplots(figsize=(9, 3.5))
+    ax.boxplot([c[:, j] for j in range(c.shape[1])])
+    ax.set_xticks(np.arange(1, c.shape[1] + 1), names, rotation=30)
+    ax.set_ylabel("connections to hidden layer 1")
+    ax.set_title(f"input-layer connections, {rows_note}")
+    f.tight_layout()
+    f.savefig(fig / "fig5_input_connections.png", dpi=110)
+    plt.close(f)
+    doc.img("figures/fig5_input_connections.png", "input connections")
+    nl = len(layer_masks[0])
+    per = [np.concatenate([lm[i] for lm in layer_masks]) for i in range(nl)]
+    table = [
+        [
+            i,
+            int(np.prod(p.shape[1:])),
+            p.reshape(len(p), -1).sum(1).mean(),
+            p.reshape(len(p), -1).sum(1).var(),
+            p.reshape(len(p), -1).sum(1).mean() / np.prod(p.shape[1:]),
+        ]
+        for i, p in enumerate(per)
+    ]
+    doc.p(f"Remaining weights per layer ({rows_note}; paper Table 1: 280, 11199, 11199, 447, 8 = 7%):")
+    doc.table(["layer", "weights", "mean remaining", "variance", "fraction"], table)
+    fully = [names[j] for j in range(c.shape[1]) if np.all(c[:, j] == 0)]
+    return {
+        "median_dense_loss": a["median_dense_loss"],
+        "counts": counts,
+        "sparsity": sp,
+        "n_networks": a["n_networks"],
+        "layer_fraction": [t[4] for t in table],
+        "fully_pruned": fully,
+        "structure_level": float(sp[lvl]),
+        "rows_note": rows_note,
+        "median_conn": {names[j]: float(np.median(c[:, j])) for j in range(c.shape[1])},
+    }
+
+
+def _compare_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
+    cpath = res / "compare.json"
+    if not cpath.exists():
+        doc.p(f"No {cpath}: the network-vs-optimizer section is left out.")
+        return {}
+    c = json.loads(cpath.read_text())
+    cmd = c.get("command") or cmds.get("compare", "?")
+    doc.h(2, "Network versus optimizer")
+    doc.p(
+        f"Source: {cpath}, from `{cmd}`.  Test split: {c['n_test']} rows of {c['dataset']}; network row "
+        f"{c['config']['network']} of {c['run']}."
+    )
+    doc.h(3, "Accuracy on the test split (1: controls; 2: physical, reference integrator)")
+    rows = []
+    for lv in c["levels"]:
+        ce = lv["control_errors"]
+        ph = lv.get("physical", {})
+        fp = ph.get("final_position_error", {})
+        ve = ph.get("velocity_error", {})
+        rows.append(
+            [
+                lv["sparsity"],
+                lv["scaled_mse"]["loss"],
+                lv["output_errors"]["Fx"]["rms"],
+                lv["output_errors"]["Fy"]["rms"],
+                ce["F"]["rms"],
+                ce["alpha"]["rms"],
+                ce["tau"]["rms"],
+                fp.get("x", {}).get("median_abs"),
+                fp.get("y", {}).get("median_abs"),
+                fp.get("theta", {}).get("median_abs"),
+                fp.get("phi", {}).get("median_abs"),
+                ve.get("xdot_f", {}).get("median_abs"),
+                ve.get("thetadot_f", {}).get("median_abs"),
+            ]
+        )
+    doc.table(
+        [
+            "sparsity",
+            "scaled MSE",
+            "Fx rms",
+            "Fy rms",
+            "F rms",
+            "alpha rms [rad]",
+            "tau rms",
+            "x err med [cm]",
+            "y err med [cm]",
+            "theta err med [rad]",
+            "phi err med [rad]",
+            "xdot_f pred-sim med",
+            "thetadot_f pred-sim med",
+        ],
+        rows,
+    )
+    doc.p(
+        "Units: F, Fx, Fy in g cm/s^2, tau in g cm^2/s^2; position errors are the network's controls "
+        "simulated with CVODES (rtol 1e-12) minus the target; velocity errors are predicted minus "
+        "simulated final velocities (cm/s, rad/s)."
+    )
+    g = c.get("generating_controls_physical")
+    if g:
+        doc.p(
+            f"Check: the generating controls re-simulated reach their targets to a median "
+            f"{_fmt(g['row_max']['median_abs'])} (max {_fmt(g['row_max']['max_abs'])}) cm/rad."
+        )
+    if c.get("montecarlo", {}).get("networks"):
+        doc.h(3, "Monte Carlo optimally sparse networks")
+        doc.table(
+            ["network", "sparsity", "scaled MSE", "F rms", "alpha rms", "tau rms", "pos err med (row max)"],
+            [
+                [
+                    n["label"],
+                    n["sparsity"],
+                    n["scaled_mse"]["loss"],
+                    n["control_errors"]["F"]["rms"],
+                    n["control_errors"]["alpha"]["rms"],
+                    n["control_errors"]["tau"]["rms"],
+                    n.get("physical", {})
+                    .get("final_position_error", {})
+                    .get("row_max", {})
+                    .get("median_abs"),
+                ]
+                for n in c["montecarlo"]["networks"]
+            ],
+        )
+    else:
+        doc.p("Monte Carlo optimally sparse networks: none reached the threshold, so none evaluated.")
+    o = c.get("optimizer")
+    ch = c["chosen_level"]
+    if o:
+        doc.h(3, f"The optimizer on the first {o['n']} of those problems")
+        ws = o["warm_start"]
+        doc.table(
+            ["", "success rate", "iterations (mean)", "solve time mean [s]", "median residual"],
+            [
+                [
+                    "optimizer, default start",
+                    ws["cold"]["success_rate"],
+                    ws["cold"]["iterations_mean"],
+                    ws["cold"]["solve_time_mean_s"],
+                    ws["cold"]["residual_median"],
+                ],
+                [
+                    f"optimizer, warm start from the network at {ch['sparsity']:.2f}",
+                    ws["warm"]["success_rate"],
+                    ws["warm"]["iterations_mean"],
+                    ws["warm"]["solve_time_mean_s"],
+                    ws["warm"]["residual_median"],
+                ],
+                [
+                    f"network at {ch['sparsity']:.2f} alone (row max |pos err|)",
+                    "-",
+                    "-",
+                    "-",
+                    o["network_residual_same_problems"]["median_abs"],
+                ],
+            ],
+        )
+        doc.p(
+            f"Residual: max |final position - target| over x, y (cm), theta, phi (rad); success means "
+            f"residual <= {o['residual_tol']}.  Outcomes (default start): {o['outcomes']}."
+        )
+    lat = c.get("latency")
+    if lat:
+        s = lat["summary"]
+        w = lat["weights"]
+        doc.h(3, f"Latency and throughput (network at sparsity {lat['sparsity']:.2f})")
+        doc.p(
+            f"Weights: dense {w['dense']}, pruned nonzero {w['pruned_nonzero']}, after exact compaction "
+            f"{w['after_compaction']} (hidden widths {w['hidden_widths_after_compaction']}); SX graph "
+            f"{w['sx_instructions']} instructions.  Agreement with the JAX network (max abs, scaled "
+            f"outputs): {', '.join(f'{k} {_fmt(v)}' for k, v in lat['agreement_max_abs_scaled'].items())}."
+        )
+        methods = list(lat["rows"][str(lat["batch_sizes"][0])].keys())
+        doc.table(
+            ["batch"] + [f"{m} [q/s]" for m in methods],
+            [
+                [n] + [lat["rows"][str(n)].get(m, {}).get("queries_per_s") for m in methods]
+                for n in lat["batch_sizes"]
+            ],
+        )
+        sq = lat["single_query"]
+        doc.table(
+            ["single query", "seconds per query"],
+            [[k, v.get("per_query_s", v.get("best_s"))] for k, v in sq.items()],
+        )
+        t = s["targets"]
+        rows = [
+            [
+                "pruned net single query [s]",
+                s["sparse_single_query_s"],
+                t["single_query_s"],
+                s["sparse_single_query_s"] <= t["single_query_s"],
+            ],
+            [
+                "pruned net batched [queries/s]",
+                s["sparse_batched_queries_per_s"],
+                t["batched_queries_per_s"],
+                s["sparse_batched_queries_per_s"] >= t["batched_queries_per_s"],
+            ],
+        ]
+        if "speedup_single_query_vs_optimizer" in s:
+            rows.append(
+                [
+                    "speed-up over the optimizer, single query",
+                    s["speedup_single_query_vs_optimizer"],
+                    t["speedup_vs_optimizer"],
+                    s["speedup_single_query_vs_optimizer"] >= t["speedup_vs_optimizer"],
+                ]
+            )
+            rows.append(
+                [
+                    "speed-up over the optimizer, batched",
+                    s["speedup_batched_vs_optimizer"],
+                    t["speedup_vs_optimizer"],
+                    s["speedup_batched_vs_optimizer"] >= t["speedup_vs_optimizer"],
+                ]
+            )
+        rows.append(
+            [
+                "sparse over dense, same C kernel, batched",
+                s["sparse_over_dense_same_kernel_batched"],
+                f"~ weight reduction {s['weight_reduction']:.3g}",
+                "-",
+            ]
+        )
+        rows.append(
+            [
+                "sparse over dense, same C kernel, single",
+                s["sparse_over_dense_same_kernel_single"],
+                f"~ weight reduction {s['weight_reduction']:.3g}",
+                "-",
+            ]
+        )
+        doc.table(["figure", "reached", "target", "met"], rows)
+    pred = res / "predictions.npz"
+    if pred.exists():
+        _prediction_figures(doc, pred, fig)
+    return c
+
+
+def _prediction_figures(doc: _Doc, pred: Path, fig: Path) -> None:
+    from ..data import OUTPUT_NAMES
+
+    plt = _plt()
+    z = np.load(pred, allow_pickle=False)
+    yt = z["y_true"]
+    for key, name, title in (
+        ("y_dense", "figS1_pred_dense.png", f"dense (sparsity {float(z['dense_sparsity']):.2f})"),
+        ("y_chosen", "figS2_pred_pruned.png", f"pruned (sparsity {float(z['chosen_sparsity']):.2f})"),
+    ):
+        yp = z[key]
+        f, axs = plt.subplots(2, 7, figsize=(17, 5))
+        for j in range(7):
+            axs[0, j].plot(yt[:, j], yp[:, j], ".", ms=2)
+            lo, hi = yt[:, j].min(), yt[:, j].max()
+            axs[0, j].plot([lo, hi], [lo, hi], "k-", lw=0.6)
+            axs[0, j].set_title(OUTPUT_NAMES[j], fontsize=9)
+            axs[1, j].plot(yt[:, j], yt[:, j] - yp[:, j], ".", ms=2)
+            axs[1, j].axhline(0, color="k", lw=0.6)
+        axs[0, 0].set_ylabel("predicted")
+        axs[1, 0].set_ylabel("actual - predicted")
+        f.suptitle(f"predicted vs actual, {title}, test split (physical units)")
+        f.tight_layout()
+        f.savefig(fig / name, dpi=90)
+        plt.close(f)
+        doc.img(f"figures/{name}", f"predicted vs actual {title}")
+    f, axs = plt.subplots(1, len(z["traj_true"]), figsize=(3 * len(z["traj_true"]), 3.2))
+    for k, ax in enumerate(np.atleast_1d(axs)):
+        a, b = z["traj_true"][k], z["traj_net"][k]
+        ax.plot(a[:, 0], a[:, 2], "k-", label="generating controls")
+        ax.plot(b[:, 0], b[:, 2], "C3--", label="network controls")
+        ax.plot(a[-1, 0], a[-1, 2], "ko", ms=4)
+        ax.set_xlabel("x [cm]")
+        ax.set_title(f"test row {k}", fontsize=9)
+    np.atleast_1d(axs)[0].set_ylabel("y [cm]")
+    np.atleast_1d(axs)[0].legend(fontsize=7)
+    f.suptitle("example 20 ms trajectories (reference integrator)")
+    f.tight_layout()
+    f.savefig(fig / "fig_example_trajectories.png", dpi=100)
+    plt.close(f)
+    doc.img("figures/fig_example_trajectories.png", "example trajectories")
+
+
+def _closed_loop_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> None:
+    jp, zp = res / "closed_loop.json", res / "closed_loop.npz"
+    if not jp.exists():
+        doc.p(f"No {jp}: the closed-loop section is left out.")
+        return
+    s = json.loads(jp.read_text())
+    doc.h(2, "Closed loop: network vs MPC vs sampler")
+    doc.p(
+        f"Source: {jp} and {zp.name}, from `{s.get('command') or cmds.get('closed_loop', '?')}`.  "
+        f"Network: {s['network']}.  network_state: the simulated state is the next input; "
+        "network_predicted: the network's own predicted state (goal position and predicted velocities) "
+        "is the next input.  Plant: CVODES reference integrator."
+    )
+    rows = []
+    for key, r in s["runs"].items():
+        if "error" in r:
+            rows.append([key, "failed: " + r["error"][:60], "-", "-", "-", "-", "-"])
+            continue
+        oor = r.get("inputs_out_of_training_range")
+        rows.append(
+            [
+                key,
+                r["rms_y_cm"],
+                r["rms_x_cm"],
+                r["rms_theta_rad"],
+                r["stroke_time_mean_s"],
+                r["strokes"],
+                f"{oor['rows']}/{oor['n']}" if oor else "-",
+            ]
+        )
+    doc.table(
+        [
+            "task/controller",
+            "rms y [cm]",
+            "rms x [cm]",
+            "rms theta [rad]",
+            "compute per stroke [s]",
+            "strokes",
+            "inputs outside training box",
+        ],
+        rows,
+    )
+    if zp.exists():
+        plt = _plt()
+        z = np.load(zp, allow_pickle=False)
+        tasks = sorted({k.split("/")[0] for k in z.files})
+        f, axs = plt.subplots(len(tasks), 2, figsize=(12, 3.4 * len(tasks)), squeeze=False)
+        for i, t in enumerate(tasks):
+            ctls = sorted({k.split("/")[1] for k in z.files if k.startswith(t + "/")})
+            for c in ctls:
+                x, tt = z[f"{t}/{c}/x"], z[f"{t}/{c}/t"]
+                axs[i, 0].plot(tt, x[:, 2], label=c)
+                axs[i, 1].plot(tt, x[:, 4], label=c)
+            g = z[f"{t}/{ctls[0]}/goal"]
+            axs[i, 0].plot(z[f"{t}/{ctls[0]}/t"], g[:, 2], "k--", label="goal")
+            axs[i, 1].plot(z[f"{t}/{ctls[0]}/t"], g[:, 4], "k--", label="goal")
+            axs[i, 0].set_ylabel(f"{t}: y [cm]")
+            axs[i, 1].set_ylabel("theta [rad]")
+            for ax in axs[i]:
+                ax.set_ylim(
+                    np.min(g[:, 2 if ax is axs[i, 0] else 4]) - 3,
+                    np.max(g[:, 2 if ax is axs[i, 0] else 4]) + 3,
+                )
+            axs[i, 0].legend(fontsize=7)
+        axs[-1, 0].set_xlabel("t [s]")
+        axs[-1, 1].set_xlabel("t [s]")
+        f.tight_layout()
+        f.savefig(fig / "closed_loop.png", dpi=100)
+        plt.close(f)
+        doc.img("figures/closed_loop.png", "closed loop")
+    bad = [k for k, r in s["runs"].items() if "network" in k and ("error" in r or r["rms_y_cm"] > 1.0)]
+    if bad:
+        doc.p(
+            "Where the network fails: " + ", ".join(bad) + " track with RMS error above 1 cm (or broke). "
+            "A one-stroke inverse model has no notion of stability: its errors are not corrected by "
+            "the predicted-state chaining and, with state feedback, the inputs soon leave the training "
+            "box (column above), where the network extrapolates."
+        )
+
+
+def build_report(results_dir, out_dir=None) -> Path:
+    """Write OUT/index.md, OUT/index.html and OUT/figures/*.png from RESULTS_DIR; returns index.html."""
+    res = Path(results_dir)
+    if not res.is_dir():
+        raise FileNotFoundError(f"no such results folder: {res}")
+    out = Path(out_dir) if out_dir else res / "report"
+    fig = out / "figures"
+    fig.mkdir(parents=True, exist_ok=True)
+    cp = res / "commands.json"
+    cmds = json.loads(cp.read_text()) if cp.exists() else {}
+    doc = _Doc()
+    doc.h(1, "moth_ocp: sparse networks versus the optimizer")
+    doc.p(f"Built by `moth-ocp report {res}` from the results files in {res}.")
+    m = _montecarlo_section(doc, res, fig, cmds)
+    c = _compare_section(doc, res, fig, cmds)
+    _closed_loop_section(doc, res, fig, cmds)
+    doc.h(2, "Our numbers beside the paper's")
+    rows = [["median dense loss", m.get("median_dense_loss"), PAPER_NUMBERS["median_dense_loss"]]]
+    if m:
+        sp, counts = m["sparsity"], m["counts"]
+        i93 = int(np.argmin(np.abs(sp - 0.93)))
+        best = int(np.argmax(counts)) if counts.sum() else None
+        rows.append(
+            [
+                f"optimally sparse at {sp[i93]:.2f}",
+                f"{int(counts[i93])} / {m['n_networks']}",
+                PAPER_NUMBERS["optimal_at_93"],
+            ]
+        )
+        rows.append(
+            [
+                "most common optimal sparsity",
+                f"{sp[best]:.2f} ({int(counts[best])})" if best is not None else "none under threshold",
+                "0.93 (858)",
+            ]
+        )
+        rows.append(
+            [
+                f"fraction kept per layer ({m['rows_note']})",
+                ", ".join(f"{v:.3f}" for v in m["layer_fraction"]),
+                "0.07 each",
+            ]
+        )
+        rows.append(
+            [
+                "inputs pruned away completely",
+                ", ".join(m["fully_pruned"]) or "none",
+                PAPER_NUMBERS["pruned_input"],
+            ]
+        )
+        rows.append(
+            [
+                "median connections of thetadot_i / phidot_i",
+                f"{m['median_conn'].get('thetadot_i', '-')} / {m['median_conn'].get('phidot_i', '-')}",
+                "0 / 0-2",
+            ]
+        )
+    if c.get("latency"):
+        s = c["latency"]["summary"]
+        rows.append(["pruned single query [s]", s["sparse_single_query_s"], "target 2e-6 (not in the paper)"])
+        rows.append(
+            ["pruned batched [queries/s]", s["sparse_batched_queries_per_s"], "target 1e7 (not in the paper)"]
+        )
+    doc.table(["quantity", "ours", "paper (Zahn et al. 2022)"], rows)
+    (out / "index.md").write_text(doc.markdown())
+    (out / "index.html").write_text(doc.html("moth_ocp report"))
+    return out / "index.html"

@@ -1,0 +1,88 @@
+"""The report builds from small results files: figures exist, tables have the right rows.
+
+The results are produced by the real pipeline at a tiny size (a 400-row dataset, 4 networks of
+10-8-7, two pruning levels), so the files have exactly the layouts the demo writes.
+"""
+
+import json
+import re
+
+import numpy as np
+import pytest
+
+from moth_ocp.cli import main as cli
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    out = tmp_path_factory.mktemp("results")
+    ds, mc = out / "dataset.h5", out / "montecarlo"
+    assert cli(["generate", "--out", str(ds), "--n", "400", "--seed", "1", "--workers", "1"]) == 0
+    assert cli(["montecarlo", "--data", str(ds), "--hidden", "8", "--networks", "4", "--parallel", "4",
+                "--max-epochs", "2", "--batch-size", "32", "--schedule", "0.5,0.9", "--out", str(mc)]) == 0
+    assert cli(["analyze", str(mc), "--out", str(mc / "analysis.json"), "--threshold", "1.0"]) == 0
+    from moth_ocp.study import (
+        ClosedLoopConfig,
+        CompareConfig,
+        compare,
+        run_closed_loop_study,
+        sparse_predictor,
+    )
+
+    cfg = CompareConfig(n_physical=4, n_optimizer=2, batch_sizes=(1, 64), min_time=0.01,
+                        montecarlo=str(mc), n_montecarlo=2, threshold=1.0)
+    res = compare(ds, mc / "batch_00000.h5", cfg, command="test", predictions_path=out / "predictions.npz",
+                  log=lambda s: None)
+    (out / "compare.json").write_text(json.dumps(res, default=float))
+    predict, xr, label = sparse_predictor(mc / "batch_00000.h5", res["chosen_level"]["level"], 0)
+    cl = ClosedLoopConfig(flower_duration=0.04, hover_duration=0.04, sampler_samples=16,
+                          controllers=("network_state", "network_predicted", "sampler"))
+    summary, arrays = run_closed_loop_study(predict, cl, x_range=xr, label=label, log=lambda s: None)
+    summary["command"] = "test"
+    (out / "closed_loop.json").write_text(json.dumps(summary, default=float))
+    np.savez_compressed(out / "closed_loop.npz", **arrays)
+    (out / "commands.json").write_text(json.dumps({"montecarlo": "moth-ocp montecarlo ..."}))
+    return out, res
+
+
+def test_compare_result_rows(results):
+    _, res = results
+    assert len(res["levels"]) == 3  # dense + two levels
+    assert all("physical" in lv for lv in res["levels"])
+    assert res["optimizer"]["n"] == 2
+    lat = res["latency"]
+    assert set(lat["rows"]) == {"1", "64"}
+    assert max(lat["agreement_max_abs_scaled"].values()) <= 1e-5
+
+
+def test_report_builds(results, tmp_path):
+    out, res = results
+    assert cli(["report", str(out), "--out", str(tmp_path / "rep")]) == 0
+    rep = tmp_path / "rep"
+    for name in ("fig2_learning_curve", "fig3_grid", "fig4_loss_per_sparsity", "fig5_input_connections",
+                 "figS1_pred_dense", "figS2_pred_pruned", "fig_example_trajectories", "closed_loop"):
+        f = rep / "figures" / f"{name}.png"
+        assert f.exists() and f.stat().st_size > 1000, name
+    md = (rep / "index.md").read_text()
+    assert (rep / "index.html").exists()
+
+    def table_after(title):
+        part = md[md.index(title):]
+        lines = [ln for ln in part.splitlines() if ln.startswith("|")]
+        rows, started = [], False
+        for ln in part.splitlines():
+            if ln.startswith("|"):
+                started = True
+                rows.append(ln)
+            elif started:
+                break
+        return rows[2:] if lines else []
+
+    assert len(table_after("| sparsity | median loss")) == 3  # one row per level
+    assert len(table_after("### Accuracy on the test split")) == 3
+    assert len(table_after("| batch |")) == 2
+    cl_rows = table_after("| task/controller")
+    assert len(cl_rows) == 6  # 2 tasks x 3 controllers
+    paper = table_after("| quantity | ours")
+    assert any("median dense loss" in r for r in paper) and any("7.90e-04" in r for r in paper)
+    assert re.search(r"optimally sparse at 0.90 \| \d+ / 4", md)
