@@ -25,7 +25,8 @@ bench: $(STAMP)
 	$(BIN)/python -m benchmarks.throughput
 
 lint: $(STAMP)
-	$(BIN)/ruff check moth_ocp nets benchmarks tests
+	$(BIN)/ruff check moth_ocp nets benchmarks tests tools
+	$(BIN)/python tools/check_imports.py
 
 clean:
 	rm -rf $(VENV) demo_output
