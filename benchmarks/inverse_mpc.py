@@ -23,7 +23,7 @@ import numpy as np
 
 from moth_ocp import mpc
 from moth_ocp.integrate import simulate
-from moth_ocp.model import SamplingRanges
+from moth_ocp.model import POSITION_INDEX, SamplingRanges
 from moth_ocp.ocp import solve_inverse
 
 
@@ -42,7 +42,7 @@ def inverse_problems(n: int, seed: int):
 def bench_inverse(n: int, seed: int, workers: int) -> dict:
     x0, u, xf = inverse_problems(n, seed)
     t0 = time.perf_counter()
-    res = solve_inverse(x0, xf[:, [0, 2, 4, 6]], workers=workers, verify=True)
+    res = solve_inverse(x0, xf[:, list(POSITION_INDEX)], workers=workers, verify=True)
     wall = time.perf_counter() - t0
     rng_ = np.array([44300.0, 2 * math.pi, 2e5])
     d = (res.controls - u) / rng_
@@ -65,7 +65,7 @@ def bench_inverse(n: int, seed: int, workers: int) -> dict:
     single = []
     for i in range(min(len(x0), 100)):
         t1 = time.perf_counter()
-        solve_inverse(x0[i], xf[i, [0, 2, 4, 6]], workers=1)
+        solve_inverse(x0[i], xf[i, list(POSITION_INDEX)], workers=1)
         single.append(time.perf_counter() - t1)
     single = np.array(single)
     out["single_problem_ms"] = {"n": int(single.size), "p50": float(np.median(single) * 1e3),

@@ -7,7 +7,7 @@ import os
 import time
 from collections.abc import Callable
 
-__all__ = ["fsync_dir", "atomic_write", "FileLock"]
+__all__ = ["fsync_dir", "atomic_write", "write_text_atomic", "commit_file", "FileLock"]
 
 
 def fsync_dir(path: str) -> None:
@@ -31,6 +31,20 @@ def atomic_write(path: str, write: Callable, *, tmp: str | None = None) -> None:
     with open(tmp, "wb") as fh:
         write(fh)
         fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    fsync_dir(os.path.dirname(path) or ".")
+
+
+def write_text_atomic(path, text: str) -> None:
+    """:func:`atomic_write` of a UTF-8 text (``path`` may be a str or a Path)."""
+    atomic_write(os.fspath(path), lambda fh: fh.write(text.encode("utf-8")))
+
+
+def commit_file(tmp: str, path: str) -> None:
+    """Make a finished temp file ``tmp`` (written by another library, e.g. h5py) durable and move
+    it onto ``path``: fsync, ``os.replace``, fsync the directory."""
+    with open(tmp, "rb+") as fh:
         os.fsync(fh.fileno())
     os.replace(tmp, path)
     fsync_dir(os.path.dirname(path) or ".")

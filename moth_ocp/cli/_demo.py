@@ -19,6 +19,8 @@ import sys
 import time
 from pathlib import Path
 
+from .._util import write_text_atomic
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="demo_output", help="output folder (default demo_output)")
@@ -41,15 +43,11 @@ def _record(out: Path, key: str, argv: list[str]) -> None:
     path = out / "commands.json"
     doc = json.loads(path.read_text()) if path.exists() else {}
     doc[key] = " ".join(argv)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(doc, indent=1))
-    tmp.replace(path)
+    write_text_atomic(path, json.dumps(doc, indent=1))
 
 
 def _write_json(path: Path, doc: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1, default=float))
-    tmp.replace(path)
+    write_text_atomic(path, json.dumps(doc, indent=1, default=float))
 
 
 def run(args: argparse.Namespace) -> int:

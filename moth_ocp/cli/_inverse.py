@@ -37,6 +37,9 @@ def _read(path: str, limit):
     """(x0, target, u or None, method that made the targets or None)."""
     import numpy as np
 
+    from ..integrate import Status
+    from ..model import POSITION_INDEX
+
     method = None
     if path.lower().endswith(".csv"):
         with open(path, encoding="utf-8") as fh:
@@ -60,10 +63,10 @@ def _read(path: str, limit):
             x0 = f["x0"][:]
             xf = f["xf"][:]
             u = f["u"][:] if "u" in f else None
-            keep = f["status"][:] != 2 if "status" in f else np.ones(len(x0), dtype=bool)
+            keep = f["status"][:] != Status.FAILED if "status" in f else np.ones(len(x0), dtype=bool)
             method = f.attrs.get("method")
             method = method.decode() if isinstance(method, bytes) else method
-        x0, target = x0[keep], xf[keep][:, [0, 2, 4, 6]]
+        x0, target = x0[keep], xf[keep][:, list(POSITION_INDEX)]
         u = None if u is None else u[keep]
     if limit is not None:
         x0, target = x0[:limit], target[:limit]

@@ -351,8 +351,8 @@ def run_analyze(args) -> int:
         else (src / "analysis.json" if src.is_dir() else src.with_suffix(".analysis.json"))
     )
     print(format_report(a))
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(json.dumps(a, indent=1, default=float))
-    tmp.replace(out)
+    from .._util import write_text_atomic
+
+    write_text_atomic(out, json.dumps(a, indent=1, default=float))
     print(f"-> {out}")
     return 0

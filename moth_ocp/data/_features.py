@@ -138,7 +138,11 @@ class MinMaxScaler:
     @classmethod
     def from_json(cls, s: str) -> MinMaxScaler:
         try:
-            d = json.loads(s)
-            return cls(np.array(d["lo"], dtype=np.float64), np.array(d["hi"], dtype=np.float64))
+            return cls.from_dict(json.loads(s))
         except (KeyError, TypeError, json.JSONDecodeError) as e:
             raise ValueError(f"MinMaxScaler.from_json: not a saved scaler ({e})") from None
+
+    @classmethod
+    def from_dict(cls, d: dict) -> MinMaxScaler:
+        """From ``{"lo": [...], "hi": [...]}`` (as in networks-file metadata); KeyError/TypeError if not."""
+        return cls(np.array(d["lo"], dtype=np.float64), np.array(d["hi"], dtype=np.float64))

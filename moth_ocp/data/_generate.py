@@ -48,7 +48,7 @@ from dataclasses import dataclass
 import h5py
 import numpy as np
 
-from .._util import atomic_write, fsync_dir
+from .._util import atomic_write, commit_file
 from ..integrate import Status
 from ..model import CONTROL_NAMES, CONTROL_UNITS, STATE_NAMES, STATE_UNITS
 from ._hdf5 import open_dataset
@@ -340,10 +340,7 @@ def _assemble(path, journal, spec, identity, chunk_size, nchunks, mhash, progres
             attrs["status_counts"] = json.dumps({_STATUS_NAMES[c]: int(counts[c]) for c in range(3)})
             for k, v in attrs.items():
                 f.attrs[k] = v
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-        fsync_dir(os.path.dirname(path))
+        commit_file(tmp, path)
     finally:
         if bar is not None:
             bar.close()

@@ -71,7 +71,7 @@ class Dataset:
         counts = np.zeros(3, dtype=np.int64)
         for s in range(0, self.n_rows, _READ_SLAB):
             st = self.status[s:s + _READ_SLAB]
-            counts += np.bincount(np.clip(st, 0, 2).astype(np.int64), minlength=3)[:3]
+            counts += np.bincount(np.clip(st, 0, int(Status.FAILED)).astype(np.int64), minlength=3)[:3]
         return {_STATUS_NAMES[c]: int(counts[c]) for c in range(3)}
 
     def close(self) -> None:
@@ -216,7 +216,7 @@ def validate_dataset(path, *, check_rows: int = 0, check_seed: int = 0, tol: flo
                 r = int(np.flatnonzero(bad)[0])
                 problem(f"row {s + r}: invalid status {int(st[r])} ({int(bad.sum())} such rows in "
                         f"{s}..{e - 1})")
-            counts += np.bincount(np.clip(st, 0, 2).astype(np.int64), minlength=3)[:3]
+            counts += np.bincount(np.clip(st, 0, int(Status.FAILED)).astype(np.int64), minlength=3)[:3]
             inp = np.concatenate([x0, u], axis=1)
             nonfin = ~np.isfinite(inp)
             if nonfin.any():

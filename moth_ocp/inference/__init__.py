@@ -1,6 +1,8 @@
 """Network inference: the sparse kernels for pruned networks (``_sparse.py``: exact compaction,
-CasADi SX and CSR paths, the lane-parallel kernel)."""
+CasADi SX and CSR paths, the lane-parallel kernel), the float64 reference forward pass
+(:func:`dense_forward`) and the scalers stored with networks (``_predictor.py``)."""
 
+from ._predictor import scalers_from_meta
 from ._sparse import (
     LaneKernel,
     SparseConfig,
@@ -12,4 +14,4 @@ from ._sparse import (
 )
 
 __all__ = ["LaneKernel", "SparseConfig", "SparseNetwork", "compact_layers", "dense_forward",
-           "layers_from_params", "network_function"]
+           "layers_from_params", "network_function", "scalers_from_meta"]

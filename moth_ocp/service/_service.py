@@ -40,6 +40,9 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
+from ..integrate import STATUS_NAMES
+from ..model import POSITION_INDEX
+
 __all__ = ["ServiceConfig", "create_app", "STATE_LIMITS", "CONTROL_LIMITS", "TARGET_LIMITS"]
 
 TARGET_NAMES = ("x_f", "y_f", "theta_f", "phi_f")
@@ -265,7 +268,7 @@ def _positions(x0: np.ndarray, u: np.ndarray) -> np.ndarray:
     from ..integrate import simulate
 
     r = simulate(x0, u, workers=1)
-    return np.asarray(r.xf)[:, [0, 2, 4, 6]]
+    return np.asarray(r.xf)[:, list(POSITION_INDEX)]
 
 
 def _do_inverse_optimizer(x0: np.ndarray, target: np.ndarray, guess: np.ndarray | None) -> dict:
@@ -285,13 +288,11 @@ def _load_network(path: str, index: int):
     if entry is None:
         from nets import load_networks
 
-        from ..data import MinMaxScaler
+        from ..inference import scalers_from_meta
 
         params, masks, meta = load_networks(path)
         try:
-            data = meta["data"]
-            xs = MinMaxScaler(np.asarray(data["x_scaler"]["lo"]), np.asarray(data["x_scaler"]["hi"]))
-            ys = MinMaxScaler(np.asarray(data["y_scaler"]["lo"]), np.asarray(data["y_scaler"]["hi"]))
+            xs, ys = scalers_from_meta(meta["data"])
             activation = meta["mlp"]["activation"]
         except (KeyError, TypeError) as e:
             raise ValueError(f"network file {os.path.basename(path)} lacks scalers or mlp metadata "
@@ -310,20 +311,16 @@ def _load_network(path: str, index: int):
 
 def _do_inverse_network(path: str, index: int, x0: np.ndarray, target: np.ndarray) -> dict:
     from ..data import controls_from_outputs, network_inputs
+    from ..inference import dense_forward
 
     ws, bs, activation, xs, ys = _load_network(path, index)
     if ws[0].shape[0] != xs.lo.size or ws[-1].shape[1] != ys.lo.size:
         raise ValueError(f"network shapes {ws[0].shape[0]}->{ws[-1].shape[1]} do not match its scalers")
-    act = {"tanh": np.tanh, "arctan": np.arctan}.get(activation)
-    if act is None:
+    if activation not in ("tanh", "arctan"):
         raise ValueError(f"unknown activation {activation!r} in the network file")
     xf = np.zeros_like(x0)
-    xf[:, [0, 2, 4, 6]] = target
-    h = xs.transform(network_inputs(x0, xf))
-    for i, (w, b) in enumerate(zip(ws, bs, strict=True)):
-        h = h @ w + b
-        if i < len(ws) - 1:
-            h = act(h)
+    xf[:, list(POSITION_INDEX)] = target
+    h = dense_forward(ws, bs, xs.transform(network_inputs(x0, xf)), activation)
     controls = controls_from_outputs(ys.inverse_transform(h))
     controls[:, 0] = np.clip(controls[:, 0], *CONTROL_LIMITS["F"])
     pos = _positions(x0, controls)
@@ -523,7 +520,7 @@ def create_app(config: ServiceConfig) -> FastAPI:
         x0 = _as_array("x0", req.x0, STATE_LIMITS, cap=cap, cap_hint=f" with method {req.method!r}")
         u = _as_array("u", req.u, CONTROL_LIMITS, n=len(x0))
         xf, status = await compute.run(_do_simulate, x0, u, req.method)
-        counts = {name: int((status == code).sum()) for code, name in enumerate(("OK", "FALLBACK", "FAILED"))}
+        counts = {name: int((status == code).sum()) for code, name in STATUS_NAMES.items()}
         return SimulateResponse(xf=_nulls(xf), status=status.astype(int).tolist(), counts=counts,
                                 method=req.method)
 

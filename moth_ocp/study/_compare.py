@@ -504,8 +504,7 @@ def sparse_predictor(run_path, level: int, row: int = 0, config=None):
     """
     from nets import mlp_from_meta, read_level, read_run
 
-    from ..data import MinMaxScaler
-    from ..inference import SparseNetwork, layers_from_params
+    from ..inference import SparseNetwork, layers_from_params, scalers_from_meta
 
     r = read_run(run_path)
     meta = r["meta"]
@@ -513,8 +512,7 @@ def sparse_predictor(run_path, level: int, row: int = 0, config=None):
     d = meta.get("data", {})
     if "x_scaler" not in d or "y_scaler" not in d:
         raise ValueError(f"{run_path}: the run metadata holds no scalers")
-    xs = MinMaxScaler(np.asarray(d["x_scaler"]["lo"]), np.asarray(d["x_scaler"]["hi"]))
-    ys = MinMaxScaler(np.asarray(d["y_scaler"]["lo"]), np.asarray(d["y_scaler"]["hi"]))
+    xs, ys = scalers_from_meta(d)
     p, m = read_level(run_path, level, [row])
     ws, bs = layers_from_params(p, m, 0)
     net = SparseNetwork(ws, bs, mlp.activation, x_scaler=xs, y_scaler=ys, config=config)
