@@ -6,7 +6,15 @@ Main entry points: :class:`MLPConfig`, :class:`TrainConfig`, :class:`PruneConfig
 :func:`analyze`.  The PyTorch backend is ``nets.torch_backend`` (imported on demand; needs torch).
 """
 
-from ._analysis import analyze, format_report, input_connections, layer_table, optimal_counts, optimal_levels
+from ._analysis import (
+    PAPER,
+    analyze,
+    format_report,
+    input_connections,
+    layer_table,
+    optimal_counts,
+    optimal_levels,
+)
 from ._io import (
     RunWriter,
     load_networks,
@@ -35,6 +43,7 @@ from ._train import PhaseLog, TrainConfig, TrainState, check_xy, evaluate, init_
 
 __all__ = [
     "DEFAULT_SCHEDULE",
+    "PAPER",
     "MLPConfig",
     "MLPParams",
     "MonteCarloConfig",

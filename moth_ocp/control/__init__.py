@@ -1,24 +1,14 @@
-"""Closed-loop control: tasks, the :class:`Controller` protocol, the MPC and sampling controllers,
-the plant simulator and :func:`run_closed_loop` (network controllers, built in
-:mod:`moth_ocp.study`, plug in through the same protocol)."""
+"""Closed-loop control: tasks (``_tasks.py``), the :class:`Controller` protocol
+(``_controller.py``), the MPC (``_mpc.py``) and sampling (``_sampler.py``) controllers, the plant
+simulator (``_plant.py``) and :func:`run_closed_loop` (``_loop.py``).  Network controllers (built
+in :mod:`moth_ocp.study`) plug in through the same protocol."""
 
 from ._controller import Controller
-from ._mpc import (
-    FLOWER_FREQUENCIES,
-    ClosedLoopResult,
-    MPCController,
-    MPCSettings,
-    PlantSimulator,
-    PredictionModel,
-    SamplingController,
-    SamplingSettings,
-    SimulatorSettings,
-    Task,
-    flower_task,
-    hover_task,
-    rest_state,
-    run_closed_loop,
-)
+from ._loop import ClosedLoopResult, run_closed_loop
+from ._mpc import MPCController, MPCSettings, PredictionModel
+from ._plant import PlantSimulator, SimulatorSettings
+from ._sampler import SamplingController, SamplingSettings
+from ._tasks import FLOWER_FREQUENCIES, Task, flower_task, hover_task, rest_state
 
 __all__ = ["FLOWER_FREQUENCIES", "ClosedLoopResult", "Controller", "MPCController", "MPCSettings",
            "PlantSimulator", "PredictionModel", "SamplingController", "SamplingSettings", "SimulatorSettings",

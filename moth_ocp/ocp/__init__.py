@@ -8,8 +8,8 @@ Semi-public (for :mod:`moth_ocp.control` and tests): ``RADAU_A``, ``RADAU_C``, `
 
 from ._collocation import NLP_STATE_SCALE, RADAU_A, RADAU_C, force_vector_rhs, radau_mesh
 from ._inverse import TARGET_NAMES, InverseBounds, InverseResult, InverseSettings, solve_inverse
-from ._shooting import ShootingSettings, position_sensitivity, shooting_solve
+from ._shooting import ShootingResult, ShootingSettings, position_sensitivity, shooting_solve
 
 __all__ = ["NLP_STATE_SCALE", "RADAU_A", "RADAU_C", "TARGET_NAMES", "InverseBounds", "InverseResult",
-           "InverseSettings", "ShootingSettings", "force_vector_rhs", "position_sensitivity", "radau_mesh",
-           "shooting_solve", "solve_inverse"]
+           "InverseSettings", "ShootingResult", "ShootingSettings", "force_vector_rhs",
+           "position_sensitivity", "radau_mesh", "shooting_solve", "solve_inverse"]

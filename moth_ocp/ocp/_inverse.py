@@ -38,6 +38,7 @@ import math
 import os
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -56,6 +57,22 @@ TARGET_NAMES = ("x_f", "y_f", "theta_f", "phi_f")
 
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 SHOOTING_STATUS = "Shooting_Converged"  # status of problems solved by the shooting solver
+
+
+class RowSolution(NamedTuple):
+    """One problem's solution, as a solver returns it (assembled into :class:`InverseResult`)."""
+
+    controls: np.ndarray  # (3,) F [g cm/s^2], alpha [rad], tau [g cm^2/s^2]
+    xf: np.ndarray  # (8,) final state of the transcription or the kernel
+    residual: float  # max |position - target| (cm / rad)
+    status: str  # Ipopt's return status or SHOOTING_STATUS
+    success: bool
+    outcome: str  # "solved", "unreachable" or "failed"
+    iterations: int
+    starts: int
+    solve_time: float  # s
+    unique: bool
+    cond: float
 
 
 # ----------------------------------------------------------------------------------------------
@@ -319,8 +336,8 @@ class _InverseSolver:
         sv = np.linalg.svd(jac / np.array([1.0, 1.0, 1.0, 1.0])[:, None], compute_uv=False)
         cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else np.inf
         unique = bool(F > s.F_zero_tol * self.bounds.F[1] and np.isfinite(cond) and 1.0 / cond > s.rank_tol)
-        return (np.array([F, alpha, v[2]]), xf, resid, status, success, outcome, iters, tried,
-                time.perf_counter() - t0, unique, cond)
+        return RowSolution(np.array([F, alpha, v[2]]), xf, resid, status, success, outcome, iters, tried,
+                           time.perf_counter() - t0, unique, cond)
 
 
 def _solver_for(params, bounds, settings, horizon) -> _InverseSolver:
@@ -347,7 +364,7 @@ def _gravity_guess(p: MothParams, b: InverseBounds, X0: np.ndarray) -> np.ndarra
     return np.stack([weight * np.cos(alpha), weight * np.sin(alpha), tau], axis=1)
 
 
-def _solve_rows(jobs, rows: list[int]) -> list[tuple]:
+def _solve_rows(jobs, rows: list[int]) -> list[RowSolution]:
     """Solve the given rows in this process (one Ipopt instance per thread)."""
     p, b, s, T, X0, TG, VT, VW, G = jobs
     solver = _solver_for(p, b, s, T)
@@ -432,19 +449,20 @@ def solve_inverse(x0, target, *, params: MothParams | None = None,
         sh = shooting_solve(X0, TG, W0, params=p, F_bounds=b.F, tau_bounds=b.tau, horizon=T,
                             residual_tol=s.residual_tol, settings=s.shooting, threads=workers)
         tmax = max(abs(b.tau[0]), abs(b.tau[1]), 1.0)
-        for i in np.flatnonzero(sh["solved"]):
+        for i in np.flatnonzero(sh.solved):
             # sensitivity to the scaled (Fx/F_max, Fy/F_max, tau/tau_max), as the collocation path
-            jac = sh["jac"][i] * np.array([1.0, 1.0, tmax / (0.5 * (b.tau[1] - b.tau[0]))])
+            jac = sh.jac[i] * np.array([1.0, 1.0, tmax / (0.5 * (b.tau[1] - b.tau[0]))])
             sv = np.linalg.svd(jac, compute_uv=False)
             cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else np.inf
-            F = float(sh["controls"][i, 0])
+            F = float(sh.controls[i, 0])
             unique = bool(F > s.F_zero_tol * b.F[1] and np.isfinite(cond) and 1.0 / cond > s.rank_tol)
-            out[i] = (sh["controls"][i], sh["xf"][i], float(sh["residual"][i]), SHOOTING_STATUS, True,
-                      "solved", int(sh["iterations"][i]), 1, float(sh["time"][i]), unique, cond)
-        rest = np.flatnonzero(~sh["solved"])
+            out[i] = RowSolution(sh.controls[i], sh.xf[i], float(sh.residual[i]), SHOOTING_STATUS,
+                                 True, "solved", int(sh.iterations[i]), 1, float(sh.time[i]), unique,
+                                 cond)
+        rest = np.flatnonzero(~sh.solved)
         n_shooting = n - rest.size
         if rest.size:  # warm-start the collocation solver from the shooting's best point
-            c = sh["controls"][rest]
+            c = sh.controls[rest]
             G = np.zeros((n, 3)) if G is None else G.copy()
             G[rest] = np.stack([c[:, 0] * np.cos(c[:, 1]), c[:, 0] * np.sin(c[:, 1]), c[:, 2]], axis=1)
     if rest.size:
@@ -462,17 +480,16 @@ def solve_inverse(x0, target, *, params: MothParams | None = None,
             solved_rows = [row for part in parts for row in part]
         else:
             solved_rows = _solve_rows(jobs, rest.tolist())
-        extra_iters = sh["iterations"][rest] if use_shooting else np.zeros(rest.size, dtype=np.int64)
-        extra_time = sh["time"][rest] if use_shooting else np.zeros(rest.size)
+        extra_iters = sh.iterations[rest] if use_shooting else np.zeros(rest.size, dtype=np.int64)
+        extra_time = sh.time[rest] if use_shooting else np.zeros(rest.size)
         for k, i in enumerate(rest):
-            row = list(solved_rows[k])
-            row[6] += int(extra_iters[k])
-            row[8] += float(extra_time[k])
-            out[i] = tuple(row)
-    cols = list(zip(*out, strict=True))
-    controls = np.array(cols[0]).reshape(n, 3)
-    xf = np.array(cols[1]).reshape(n, NX)
-    resid = np.array(cols[2], dtype=np.float64)
+            row = solved_rows[k]  # the shooting's iterations and time count too
+            out[i] = row._replace(iterations=row.iterations + int(extra_iters[k]),
+                                  solve_time=row.solve_time + float(extra_time[k]))
+    cols = RowSolution(*zip(*out, strict=True))
+    controls = np.array(cols.controls).reshape(n, 3)
+    xf = np.array(cols.xf).reshape(n, NX)
+    resid = np.array(cols.residual, dtype=np.float64)
     info = {"method": s.method if use_shooting or s.method == "collocation" else "collocation",
             "solved_by_shooting": int(n_shooting), "collocation_rows": int(rest.size),
             "verified": bool(verify)}
@@ -483,14 +500,14 @@ def solve_inverse(x0, target, *, params: MothParams | None = None,
         xf = ref.xf
         resid = np.max(np.abs(xf[:, list(POS_IDX)] - TG), axis=1)
         resid[~ref.ok] = np.inf
-    success = np.array(cols[4], dtype=bool)
+    success = np.array(cols.success, dtype=bool)
     if verify:
         success &= resid <= s.residual_tol
     return InverseResult(controls=controls, final_state=xf, residual=resid,
-                         status=np.array(cols[3], dtype=object), success=success,
-                         outcome=np.array(cols[5], dtype=object),
-                         iterations=np.array(cols[6], dtype=np.int64),
-                         starts=np.array(cols[7], dtype=np.int64),
-                         solve_time=np.array(cols[8], dtype=np.float64),
-                         unique=np.array(cols[9], dtype=bool), cond=np.array(cols[10], dtype=np.float64),
+                         status=np.array(cols.status, dtype=object), success=success,
+                         outcome=np.array(cols.outcome, dtype=object),
+                         iterations=np.array(cols.iterations, dtype=np.int64),
+                         starts=np.array(cols.starts, dtype=np.int64),
+                         solve_time=np.array(cols.solve_time, dtype=np.float64),
+                         unique=np.array(cols.unique, dtype=bool), cond=np.array(cols.cond, dtype=np.float64),
                          info=info)

@@ -19,13 +19,14 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from ..integrate import Status, fast_integrate
 from ..model import NX, POSITION_INDEX, MothParams
 
-__all__ = ["ShootingSettings", "shooting_solve", "position_sensitivity"]
+__all__ = ["ShootingSettings", "ShootingResult", "shooting_solve", "position_sensitivity"]
 
 POS_IDX = list(POSITION_INDEX)
 
@@ -83,10 +84,22 @@ def _controls(w: np.ndarray, fmax: float, tau_c: float, tau_h: float) -> np.ndar
     return np.stack([F, alpha, tau_c + tau_h * w[:, 2]], axis=1)
 
 
+class ShootingResult(NamedTuple):
+    """What :func:`shooting_solve` returns for N problems."""
+
+    controls: np.ndarray  # (N, 3) F [g cm/s^2], alpha [rad], tau [g cm^2/s^2]
+    xf: np.ndarray  # (N, 8) final states
+    residual: np.ndarray  # (N,) max |pos(T) - target| (cm / rad)
+    solved: np.ndarray  # (N,) bool
+    iterations: np.ndarray  # (N,) int
+    jac: np.ndarray  # (N, 4, 3) d pos / d w at the solution
+    time: np.ndarray  # (N,) s, amortised
+
+
 def shooting_solve(X0: np.ndarray, TG: np.ndarray, W0: np.ndarray, *, params: MothParams,
                    F_bounds: tuple[float, float], tau_bounds: tuple[float, float], horizon: float,
                    residual_tol: float = 1e-8, settings: ShootingSettings | None = None,
-                   threads: int = 1) -> dict:
+                   threads: int = 1) -> ShootingResult:
     """Solve N problems at once.
 
     Args:
@@ -95,8 +108,7 @@ def shooting_solve(X0: np.ndarray, TG: np.ndarray, W0: np.ndarray, *, params: Mo
         F_bounds, tau_bounds: (low, high) of |F| and tau.
         residual_tol: solved when max |pos(T) - target| <= residual_fraction * residual_tol (cm / rad).
 
-    Returns a dict of (N,) / (N, k) arrays: controls (F, alpha, tau), xf (N, 8), residual,
-    solved (bool), iterations, jac (N, 4, 3) d pos / d w at the solution, time (s, amortised).
+    Returns a :class:`ShootingResult` of (N,) / (N, k) arrays.
     """
     s = ShootingSettings() if settings is None else settings
     goal = s.residual_fraction * float(residual_tol)
@@ -186,8 +198,8 @@ def shooting_solve(X0: np.ndarray, TG: np.ndarray, W0: np.ndarray, *, params: Mo
             step = -g / D
         trial[idx] = _project(w[idx] + step, flo)
     controls = _controls(w, fmax, tau_c, tau_h)
-    return {"controls": controls, "xf": xf, "residual": resid, "solved": solved & have_jac,
-            "iterations": iters, "jac": jac, "time": spent}
+    return ShootingResult(controls=controls, xf=xf, residual=resid, solved=solved & have_jac,
+                          iterations=iters, jac=jac, time=spent)
 
 
 def position_sensitivity(x0: np.ndarray, v: np.ndarray, scale: np.ndarray, params: MothParams,

@@ -16,13 +16,15 @@ from pathlib import Path
 
 import numpy as np
 
+from nets import PAPER
+
 __all__ = ["build_report", "PAPER_NUMBERS"]
 
+# the paper's figures live once, in nets.PAPER; this is the report's formatting of them
 PAPER_NUMBERS = {
-    "median_dense_loss": 7.9e-4,
-    "optimal_at_93": "858 / 1320",
-    "layer_fraction": 0.07,
-    "pruned_input": "thetadot_i (0 connections in all 858)",
+    "median_dense_loss": PAPER["median_dense_loss"],
+    "optimal_at_93": f"{PAPER['optimal_at_93']} / {PAPER['n_networks']}",
+    "pruned_input": f"thetadot_i ({PAPER['pruned_inputs']['thetadot_i']})",
 }
 THRESHOLD = 1e-3
 

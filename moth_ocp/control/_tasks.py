@@ -1,0 +1,69 @@
+"""Closed-loop tasks: a start state and a goal trajectory (hover, the flower-tracking task).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..model import MothParams
+from ._checks import check_vector as _check_vector
+
+__all__ = ["Task", "hover_task", "flower_task", "FLOWER_FREQUENCIES", "rest_state"]
+
+
+FLOWER_FREQUENCIES = (0.2, 0.3, 0.5, 0.7, 1.1, 1.7, 2.9, 4.3, 7.9, 13.7, 19.9)  # Hz
+
+
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Task:
+    """A tracking task: ``reference(t) -> (N, 8)`` goal states at times t (s), and a start state."""
+
+    name: str
+    x0: np.ndarray
+    reference: object  # callable (t: ndarray) -> ndarray (len(t), 8)
+    duration: float
+
+    def goal(self, t) -> np.ndarray:
+        return np.asarray(self.reference(np.atleast_1d(np.asarray(t, dtype=np.float64))))
+
+
+def rest_state(theta: float = math.pi / 4, x: float = 0.0, y: float = 0.0,
+               params: MothParams | None = None) -> np.ndarray:
+    """Motionless state with the spring at rest: phi = theta + pi + beta_R."""
+    p = MothParams() if params is None else params
+    return np.array([x, 0.0, y, 0.0, theta, 0.0, theta + math.pi + p.beta_R, 0.0])
+
+
+def hover_task(point=(0.0, 0.0), theta: float = math.pi / 4, duration: float = 0.5,
+               x0=None) -> Task:
+    """Hover at ``point`` (cm) with head-thorax angle theta (rad); starts at rest at the origin."""
+    px, py = _check_vector("hover_task", "point", point, 2, nonneg=False)
+    start = rest_state(theta) if x0 is None else np.asarray(x0, dtype=np.float64)
+    goal = rest_state(theta, px, py)
+
+    def ref(t):
+        return np.tile(goal, (len(t), 1))
+
+    return Task("hover", start, ref, float(duration))
+
+
+def flower_task(duration: float = 10.0, theta: float = math.pi / 4,
+                frequencies=FLOWER_FREQUENCIES) -> Task:
+    """Flower tracking (spec mpc_task.md): y_g = sum_f (1/f) sin(2 pi f t) cm, x_g = 0, theta_g = theta."""
+    fr = np.asarray(frequencies, dtype=np.float64)
+
+    def ref(t):
+        t = np.asarray(t, dtype=np.float64)[:, None]
+        y = np.sum(np.sin(2 * np.pi * fr * t) / fr, axis=1)
+        ydot = np.sum(2 * np.pi * np.cos(2 * np.pi * fr * t), axis=1)
+        out = np.tile(rest_state(theta), (len(y), 1))
+        out[:, 2] = y
+        out[:, 3] = ydot
+        return out
+
+    start = rest_state(theta)
+    return Task("flower", start, ref, float(duration))
