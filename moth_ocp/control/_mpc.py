@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from ..model import NU, NX, MothParams
-from ..ocp import NLP_STATE_SCALE, RADAU_A, force_vector_rhs
+from ..ocp import NLP_STATE_SCALE, force_vector_rhs, radau_equations
 from ._checks import check_positive as _check_positive
 from ._checks import check_range as _check_range
 from ._checks import check_vector as _check_vector
@@ -122,7 +122,6 @@ class MPCController:
         fmax = s.F[1]
         tmax = max(abs(s.tau[0]), abs(s.tau[1]), 1.0)
         self.vscale = np.array([fmax, fmax, tmax])
-        xsc = NLP_STATE_SCALE
 
         W = ca.SX.sym("W", NU, H)  # scaled (Fx, Fy, tau) per stroke
         S = ca.SX.sym("S", NX, 3 * ns * H)  # stage states, (x - x0) / NLP_STATE_SCALE
@@ -136,14 +135,8 @@ class MPCController:
         for k in range(H):
             v = W[:, k] * self.vscale
             # Collocation equations of stroke k.
-            for h in steps:
-                z = [x0 + xsc * S[:, col + i] for i in range(3)]
-                fz = [f(zi, v) for zi in z]
-                for i in range(3):
-                    g.append((z[i] - xk - h * sum(RADAU_A[i, j] * fz[j] for j in range(3))) / xsc
-                             * (max(steps) / h))
-                xk = z[2]
-                col += 3
+            gk, xk, col = radau_equations(f, x0, S, col, xk, steps, v, max(steps))
+            g += gk
             # Tracking cost at the end of stroke k, control-rate cost.
             e = xk - goal[:, k]
             fac = s.terminal_factor if k == H - 1 else 1.0

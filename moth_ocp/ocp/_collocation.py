@@ -11,7 +11,7 @@ import numpy as np
 
 from ..model import NU, NX, MothParams, build_model
 
-__all__ = ["RADAU_A", "RADAU_C", "NLP_STATE_SCALE", "radau_mesh", "force_vector_rhs"]
+__all__ = ["RADAU_A", "RADAU_C", "NLP_STATE_SCALE", "radau_mesh", "force_vector_rhs", "radau_equations"]
 
 # Typical magnitudes of the states over one stroke (cm, cm/s, rad, rad/s): NLP variable scaling only
 # (not the integrator's tolerance scale, ``integrate.TOLERANCE_SCALE``).
@@ -55,3 +55,26 @@ def force_vector_rhs(params: MothParams) -> ca.Function:
     ft = m.rhs(x, ca.vertcat(0.0, 0.0, v[2]))
     xdot = ft + v[0] * ex + v[1] * ey
     return ca.Function("moth_rhs_fv", [x, v], [xdot], ["x", "v"], ["xdot"])
+
+
+def radau_equations(f: ca.Function, x0: ca.SX, S: ca.SX, col: int, xk: ca.SX, steps, v: ca.SX,
+                    hmax: float) -> tuple[list, ca.SX, int]:
+    """Collocation equations of consecutive Radau IIA steps (the one transcription of the inverse
+    solver and the MPC): Z_i = X_k + h sum_j a_ij f(Z_j, v), X_{k+1} = Z_3.
+
+    f: ``force_vector_rhs``; x0: (8,) the initial state; S: (8, 3 m) stage states scaled as
+    (x - x0) / NLP_STATE_SCALE, this block's start at column ``col``; xk: the state at the block's
+    start; steps: step sizes (s); v: (3,) physical (Fx, Fy, tau); hmax: residuals are scaled by
+    hmax / h.  Returns (residuals (8,) per stage, the state after the last step, the next column).
+    """
+    g = []
+    for h in steps:
+        h = float(h)
+        z = [x0 + NLP_STATE_SCALE * S[:, col + i] for i in range(3)]
+        fz = [f(zi, v) for zi in z]
+        for i in range(3):
+            coll = z[i] - xk - h * sum(RADAU_A[i, j] * fz[j] for j in range(3))
+            g.append(coll / NLP_STATE_SCALE * (hmax / h))
+        xk = z[2]
+        col += 3
+    return g, xk, col

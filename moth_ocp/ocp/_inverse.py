@@ -46,7 +46,7 @@ import numpy as np
 from .._util import per_thread
 from ..integrate import check_batch, fast_integrate, simulate
 from ..model import NU, NX, POSITION_INDEX, STATE_NAMES, VELOCITY_INDEX, MothParams
-from ._collocation import NLP_STATE_SCALE, RADAU_A, RADAU_C, force_vector_rhs, radau_mesh
+from ._collocation import NLP_STATE_SCALE, RADAU_C, force_vector_rhs, radau_equations, radau_mesh
 from ._shooting import ShootingSettings, position_sensitivity, shooting_solve
 
 __all__ = ["InverseBounds", "InverseSettings", "InverseResult", "solve_inverse", "TARGET_NAMES"]
@@ -207,7 +207,6 @@ class _InverseSolver:
         tmax = max(abs(bounds.tau[0]), abs(bounds.tau[1]), 1.0)
         self.vscale = np.array([fmax, fmax, tmax])
         f = force_vector_rhs(params)
-        xsc = NLP_STATE_SCALE
 
         w = ca.SX.sym("w", NU)  # scaled (Fx, Fy, tau)
         S = ca.SX.sym("S", NX, 3 * n)  # stage states, (x - x0) / NLP_STATE_SCALE
@@ -218,16 +217,7 @@ class _InverseSolver:
         v = w * self.vscale
 
         # Collocation equations, one block per step: Z_i = X_k + h sum_j a_ij f(Z_j), X_{k+1} = Z_3.
-        g = []
-        xk = x0
-        hmax = float(self.steps.max())
-        for k, h in enumerate(self.steps):
-            z = [x0 + xsc * S[:, 3 * k + i] for i in range(3)]
-            fz = [f(zi, v) for zi in z]
-            for i in range(3):
-                coll = z[i] - xk - float(h) * sum(RADAU_A[i, j] * fz[j] for j in range(3))
-                g.append(coll / xsc * (hmax / float(h)))
-            xk = z[2]
+        g, xk, _ = radau_equations(f, x0, S, 0, x0, self.steps, v, float(self.steps.max()))
         # Force-magnitude constraint (F^2 in units of F_max^2).
         g_force = ca.sumsqr(w[:2])
         pos = xk[list(POS_IDX)]
