@@ -162,7 +162,7 @@ def make_inputs(ranges) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     x0z[2, 1], x0z[2, 3] = 1e-9, 0.0  # tiny speeds, one component zero
     x0z[3, 1], x0z[3, 3] = 0.0, -1e-6
     x0z[4, 1], x0z[4, 3] = 1e-3, -1e-3
-    x0z[5, 1], x0z[5, 3] = -0.5, 0.2  # Re ~ 1
+    x0z[5, 1], x0z[5, 3] = -0.5, 0.2  # Re of a few (Stokes and intermediate terms comparable)
     uz = np.column_stack([rng.uniform(0.0, 44300.0, N_SLOW), rng.uniform(0.0, 2 * math.pi, N_SLOW),
                           rng.uniform(-1e5, 1e5, N_SLOW)])
     uz[0] = 0.0  # free fall from rest
