@@ -3,7 +3,7 @@
     .venv/bin/python -m benchmarks.throughput [--n-fast 200000] [--n-slow 4000]
 
 Prints trajectories per second, the ratios, and each method's max scaled error against the
-shared reference set (../shared/reference/trajectories.npz; errors per state scaled by that
+project reference set (tests/data/reference_trajectories.npz; errors per state scaled by that
 state's largest magnitude in the set), plus the fast method's uncertified count and its error
 against CVODES at 1e-12 on fresh samples.  Writes benchmarks/results/throughput.json.
 """
@@ -25,7 +25,7 @@ import moth_ocp as mo
 from benchmarks import _odeint_seed
 
 ROOT = Path(__file__).resolve().parent.parent
-REF = ROOT.parent / "shared" / "reference" / "trajectories.npz"
+REF = ROOT / "tests" / "data" / "reference_trajectories.npz"
 
 
 def samples(n: int, seed: int):

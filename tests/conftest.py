@@ -1,20 +1,16 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-REFERENCE = "../shared/reference/trajectories.npz"
+REFERENCE = Path(__file__).resolve().parent / "data" / "reference_trajectories.npz"
 
 
 @pytest.fixture(scope="session")
 def reference_set():
-    """The shared reference trajectories (x0, u, xf at 1e-12, odeint's answer)."""
-    from pathlib import Path
-
-    here = Path(__file__).resolve().parent.parent
-    for cand in (here / REFERENCE, here.parent / "shared" / "reference" / "trajectories.npz"):
-        if cand.exists():
-            d = np.load(cand, allow_pickle=False)
-            return {k: d[k] for k in d.files}
-    pytest.skip("shared/reference/trajectories.npz not found beside the repository")
+    """The project's reference trajectories (tests/data, made by tests/data/make_reference.py)."""
+    with np.load(REFERENCE, allow_pickle=False) as d:
+        return {k: d[k] for k in d.files}
 
 
 def box_samples(n, seed=0):

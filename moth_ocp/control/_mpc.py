@@ -4,7 +4,7 @@
 * :class:`MPCController` -- receding-horizon MPC: controls piecewise constant per wing stroke over
   ``horizon`` strokes, Radau IIA direct collocation, Ipopt, warm-started from the shifted previous
   solution.
-* :class:`SamplingController` -- the sampling controller of the model's authors (spec mpc_task.md):
+* :class:`SamplingController` -- the sampling controller of the model's authors (docs/mpc.md):
   draw random control sets, integrate each for one stroke, keep the best by a weighted squared
   end-state error, apply it for a fraction (25 %) of the stroke and draw again.
 * :class:`PlantSimulator` -- the plant: CVODES reference integrator, optionally with other

@@ -1,4 +1,4 @@
-"""The sampling controller of the model's authors (spec mpc_task.md): draw random control sets,
+"""The sampling controller of the model's authors (docs/mpc.md): draw random control sets,
 integrate each for one stroke, keep the best by a weighted squared end-state error.
 """
 
@@ -23,7 +23,7 @@ __all__ = ["SamplingSettings", "SamplingController"]
 # ----------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class SamplingSettings:
-    """The authors' sampling controller (spec mpc_task.md).
+    """The authors' sampling controller (docs/mpc.md).
 
     n_samples: random control sets per decision.
     F, alpha, tau: uniform sampling ranges (their code: tau in [-1e6, 1e6]).

@@ -53,7 +53,7 @@ def hover_task(point=(0.0, 0.0), theta: float = math.pi / 4, duration: float = 0
 
 def flower_task(duration: float = 10.0, theta: float = math.pi / 4,
                 frequencies=FLOWER_FREQUENCIES) -> Task:
-    """Flower tracking (spec mpc_task.md): y_g = sum_f (1/f) sin(2 pi f t) cm, x_g = 0, theta_g = theta."""
+    """Flower tracking (docs/mpc.md): y_g = sum_f (1/f) sin(2 pi f t) cm, x_g = 0, theta_g = theta."""
     fr = np.asarray(frequencies, dtype=np.float64)
 
     def ref(t):

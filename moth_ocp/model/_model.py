@@ -64,7 +64,7 @@ def _solve_mass_matrix(M: ca.SX, r: ca.SX) -> ca.SX:
 
 
 def equations(p: MothParams, x: ca.SX, u: ca.SX, *, solve=None) -> ca.SX:
-    """xdot = f(x, u): M(q) q'' = -h(q, q', u) solved for q'' (spec moth_model.md).
+    """xdot = f(x, u): M(q) q'' = -h(q, q', u) solved for q'' (docs/model.md).
 
     x: (8,) and u: (3,) CasADi symbols.  solve(M, r): how the 4x4 system is solved (default: the
     block elimination used everywhere; a test passes a general dense solve to compare).

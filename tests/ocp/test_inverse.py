@@ -2,6 +2,8 @@
 
 import math
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -9,8 +11,7 @@ from moth_ocp.integrate import simulate
 from moth_ocp.model import MothParams, build_model
 from moth_ocp.ocp import InverseBounds, InverseSettings, force_vector_rhs, solve_inverse
 
-REF = np.load("/work/shared/reference/trajectories.npz") if __import__("os").path.exists(
-    "/work/shared/reference/trajectories.npz") else None
+REF = np.load(Path(__file__).resolve().parents[1] / "data" / "reference_trajectories.npz")
 RANGES = np.array([44300.0, 2 * math.pi, 2e5])
 
 
@@ -102,7 +103,6 @@ def test_zero_force_reported_non_unique():
     assert not r.unique[0]  # alpha is arbitrary at F = 0
 
 
-@pytest.mark.skipif(REF is None, reason="shared reference trajectories not available")
 def test_reference_trajectories_sample():
     idx = [0, 17, 105, 187]
     r = solve_inverse(REF["x0"][idx], REF["xf"][idx][:, [0, 2, 4, 6]], workers=2, verify=True)

@@ -15,7 +15,7 @@ import pytest
 import moth_ocp as mo
 from moth_ocp import Status
 
-DATA = Path(__file__).resolve().parent / "data"
+DATA = Path(__file__).resolve().parents[1] / "data"
 NPZ = DATA / "reference_trajectories.npz"
 SCRIPT = DATA / "make_reference.py"
 
