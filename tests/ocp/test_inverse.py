@@ -1,7 +1,6 @@
 """Inverse-control solver: recovery, unreachable targets, bounds, batches, warm starts, bad input."""
 
 import math
-
 from pathlib import Path
 
 import numpy as np
