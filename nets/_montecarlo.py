@@ -6,7 +6,10 @@ Output directory layout:
     batch_{b:05d}.h5         one run file (see ``nets._io``) per batch of ``parallel`` networks:
                              networks b*parallel ... min((b+1)*parallel, n_networks) - 1
 Network i is initialised from fold_in(PRNGKey(seed), i), and every network sees the same batch
-order, so results do not depend on how networks are grouped.  A finished batch is renamed into
+order, so results do not depend on how networks are grouped - unless the training couples the
+networks of a batch (``TrainConfig.stop_rule="joint"`` or ``joint_grad_scale``, the authors'
+choices in ``Protocol.paper()``): then a network's result depends on its batch-mates, and a
+resumed run is identical only with the same ``parallel``.  A finished batch is renamed into
 place atomically; a rerun skips finished batches (resume after an interruption).
 """
 
@@ -38,12 +41,15 @@ class MonteCarloConfig:
     parallel: int = 400  # paper: at most 400 at a time on one GPU
     seed: int = 0
     store_weights: bool = True  # weights and masks per network and level in the batch files
-    eval_train: bool = True  # also evaluate the whole training split at every level
+    eval_train: bool = True  # also evaluate the training split at every level
+    eval_train_rows: int | None = None  # None: every training row; else a fixed random subset
 
     def __post_init__(self) -> None:
         for f in ("n_networks", "parallel"):
             if int(getattr(self, f)) < 1:
                 raise ValueError(f"MonteCarloConfig.{f}: must be >= 1, got {getattr(self, f)}")
+        if self.eval_train_rows is not None and int(self.eval_train_rows) < 1:
+            raise ValueError(f"MonteCarloConfig.eval_train_rows: must be >= 1 or None, got {self.eval_train_rows}")
         if int(self.seed) < 0:
             raise ValueError(f"MonteCarloConfig.seed: must be >= 0, got {self.seed}")
 
@@ -155,6 +161,7 @@ def run_montecarlo(
                 store_weights=mc.store_weights,
                 progress=bar.update if bar is not None else None,
                 eval_train=mc.eval_train,
+                eval_train_rows=mc.eval_train_rows,
             )
         finally:
             if bar is not None:

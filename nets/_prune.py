@@ -1,9 +1,12 @@
 """Magnitude pruning with an absolute sparsity schedule.
 
 For a target sparsity s and a group of N entries (one weight matrix when layer-wise, all weight
-matrices of a network when global), exactly n = floor(s * N + 0.5) entries are pruned: the n
-smallest |w|, ties broken by flat index (stable argsort), already-pruned entries first so that a
-mask never regrows under the masked paradigm.  Biases, when pruned, use their own count and
+matrices of a network when global), exactly n entries are pruned: n = floor(s * N + 0.5)
+(``count_rule="round"``, this project's default) or n = int(s * N) + 1 (``count_rule="paper"``,
+the authors' code; hence the paper's Table 1 reads 11199 of 160000 and 447 of 6400 at 0.93).  The
+n smallest |w| are pruned, ties broken by flat index (stable argsort); with ``keep_pruned``
+already-pruned entries rank first so that a mask never regrows (``mask_rule="monotone"``), without
+it the ranking is on |w| alone (``mask_rule="rebuild"``, the authors' code: see PruneConfig).  Biases, when pruned, use their own count and
 ranking (one bias vector per group, or all biases pooled when global) - not the weight threshold,
 which was a bug in one version of the authors' code.
 """
@@ -42,6 +45,8 @@ DEFAULT_SCHEDULE: tuple[float, ...] = (
 )
 _MODES = ("masked", "manual")
 _SCOPES = ("layer", "global")
+_COUNT_RULES = ("round", "paper")
+_MASK_RULES = ("monotone", "rebuild")
 
 
 @dataclass(frozen=True)
@@ -53,9 +58,19 @@ class PruneConfig:
         or "manual" (zero the n smallest after every epoch; weights may regrow in between).
     prune_biases: prune bias vectors too, with their own ranking (Keras toolkit: never).
     scope: "layer" (each matrix to the target) or "global" (one ranking over all weight matrices).
-    reset_optimizer: fresh Adam state at each level (the pruned network is retrained from scratch
-        optimiser-wise); False keeps the moments.
+    reset_optimizer: fresh Adam state at each level (this project's default); False keeps one Adam
+        state (moments and step count) for the whole sequence, as the authors' code does.
     level_epochs: epochs of retraining per level, each with the early stop (paper: 1).
+    level_batches: optional budget in batches per level (None: level_epochs whole epochs).
+    count_rule: "round" (n = floor(sN + 0.5)) or "paper" (n = int(sN) + 1, the authors' code).
+    mask_rule (masked mode): "monotone" (pruned weights are zeroed and stay pruned; masks only
+        shrink) or "rebuild" (the authors' code: at every level the mask is recomputed from the
+        magnitudes of the raw weights, which are not zeroed - the mask acts in the forward pass and
+        on the gradient - so a weight pruned at one level can come back at a later one, a "ghost"
+        weight; the stored/evaluated networks are always raw weights * mask).
+    substeps: gradual pruning: reach each level's target in this many equal steps spread over the
+        level's budget (step j at batch j * budget / substeps, rounded down to a multiple of the
+        training block); 1 = prune once at the start of the level (paper).
     """
 
     schedule: tuple[float, ...] = DEFAULT_SCHEDULE  # the paper's absolute targets
@@ -64,6 +79,10 @@ class PruneConfig:
     scope: str = "layer"  # layer-wise magnitude (paper)
     reset_optimizer: bool = True
     level_epochs: int = 1  # paper: one epoch with the early stop
+    level_batches: int | None = None  # optional per-level budget in batches
+    count_rule: str = "round"  # authors: "paper" (int(s*N) + 1)
+    mask_rule: str = "monotone"  # authors: "rebuild" (ghost weights can return)
+    substeps: int = 1  # gradual pruning sub-steps per level (1: one-shot, paper)
 
     def __post_init__(self) -> None:
         sched = tuple(float(s) for s in self.schedule)
@@ -78,10 +97,25 @@ class PruneConfig:
             raise ValueError(f"PruneConfig.scope: one of {_SCOPES}, got {self.scope!r}")
         if int(self.level_epochs) < 1:
             raise ValueError(f"PruneConfig.level_epochs: must be >= 1, got {self.level_epochs}")
+        if self.level_batches is not None and int(self.level_batches) < 1:
+            raise ValueError(f"PruneConfig.level_batches: must be >= 1 or None, got {self.level_batches}")
+        if self.count_rule not in _COUNT_RULES:
+            raise ValueError(f"PruneConfig.count_rule: one of {_COUNT_RULES}, got {self.count_rule!r}")
+        if self.mask_rule not in _MASK_RULES:
+            raise ValueError(f"PruneConfig.mask_rule: one of {_MASK_RULES}, got {self.mask_rule!r}")
+        if int(self.substeps) < 1:
+            raise ValueError(f"PruneConfig.substeps: must be >= 1, got {self.substeps}")
+        if self.mode == "manual" and (self.mask_rule != "monotone" or self.substeps != 1):
+            raise ValueError("PruneConfig: mask_rule and substeps apply to mode='masked' only")
 
 
-def prune_count(sparsity: float, n: int) -> int:
-    """Entries to prune: floor(s * n + 0.5), i.e. round half up."""
+def prune_count(sparsity: float, n: int, rule: str = "round") -> int:
+    """Entries to prune: floor(s * n + 0.5) (rule "round", half up) or, rule "paper", int(s * n) + 1
+    (the authors' code; capped at n, and 0 at s = 0)."""
+    if rule == "paper":
+        return 0 if float(sparsity) <= 0 else min(int(n), int(float(sparsity) * int(n)) + 1)
+    if rule != "round":
+        raise ValueError(f"count rule: one of {_COUNT_RULES}, got {rule!r}")
     return int(np.floor(float(sparsity) * int(n) + 0.5))
 
 
@@ -94,7 +128,7 @@ def _group_mask(values: jax.Array, mask: jax.Array, n: int) -> jax.Array:
     return jnp.ones_like(values).at[rows, order].set(0.0)
 
 
-def _prune_groups(arrays, masks, sparsity: float, scope: str, keep_pruned: bool):
+def _prune_groups(arrays, masks, sparsity: float, scope: str, keep_pruned: bool, rule: str = "round"):
     """arrays/masks: lists of (P, ...) -> new masks (float32 0/1)."""
     P = arrays[0].shape[0]
     flat = [jnp.reshape(a, (P, -1)).astype(jnp.float32) for a in arrays]
@@ -103,11 +137,11 @@ def _prune_groups(arrays, masks, sparsity: float, scope: str, keep_pruned: bool)
         for f, m in zip(flat, masks, strict=False)
     ]
     if scope == "layer":
-        out = [_group_mask(f, m, prune_count(sparsity, f.shape[1])) for f, m in zip(flat, fm, strict=False)]
+        out = [_group_mask(f, m, prune_count(sparsity, f.shape[1], rule)) for f, m in zip(flat, fm, strict=False)]
     else:
         cat = jnp.concatenate(flat, axis=1)
         cm = jnp.concatenate(fm, axis=1)
-        nm = _group_mask(cat, cm, prune_count(sparsity, cat.shape[1]))
+        nm = _group_mask(cat, cm, prune_count(sparsity, cat.shape[1], rule))
         splits = np.cumsum([f.shape[1] for f in flat])[:-1]
         out = jnp.split(nm, splits, axis=1)
     return tuple(jnp.reshape(o, a.shape) for o, a in zip(out, arrays, strict=False))
@@ -121,12 +155,15 @@ def magnitude_masks(
     prune_biases: bool = False,
     scope: str = "layer",
     keep_pruned: bool = True,
+    count_rule: str = "round",
 ) -> MLPParams:
     """Masks for P stacked networks at an absolute sparsity.
 
     params, masks: stacked, weights (P, n_in, n_out), biases (P, n_out); masks None = dense.
     keep_pruned: rank already-masked entries first so masks only shrink (masked paradigm); False ranks
-        on |w| alone (manual paradigm, where masks are recomputed from the current weights).
+        on |w| alone (manual paradigm and mask_rule "rebuild", where masks are recomputed from the
+        current weights).
+    count_rule: "round" or "paper" (see :func:`prune_count`).
     Returns float32 0/1 masks; bias masks are all ones unless prune_biases.
     """
     if scope not in _SCOPES:
@@ -135,9 +172,9 @@ def magnitude_masks(
         raise ValueError(f"sparsity must be in [0, 1), got {sparsity}")
     if masks is None:
         masks = jax.tree_util.tree_map(jnp.ones_like, params)
-    wm = _prune_groups(list(params.weights), list(masks.weights), sparsity, scope, keep_pruned)
+    wm = _prune_groups(list(params.weights), list(masks.weights), sparsity, scope, keep_pruned, count_rule)
     if prune_biases:
-        bm = _prune_groups(list(params.biases), list(masks.biases), sparsity, scope, keep_pruned)
+        bm = _prune_groups(list(params.biases), list(masks.biases), sparsity, scope, keep_pruned, count_rule)
     else:
         bm = tuple(jnp.ones_like(b, dtype=jnp.float32) for b in params.biases)
     return MLPParams(wm, bm)

@@ -1,7 +1,10 @@
 """The sequential pruning protocol: dense training to the early stop, then prune-and-retrain per level.
 
 Level 0 is the dense network (sparsity 0); level l >= 1 is ``schedule[l-1]``.  After each level the
-networks are evaluated on the whole train (optional), validation and test splits.
+networks are evaluated on the whole validation and test splits and (optional) the training split -
+all of it, or with ``eval_train_rows`` a fixed random subset of that many training rows (the same
+rows at every level and for every network, drawn from rng(data_seed, 0x7E57); with 1M rows the
+standard error of the MSE is negligible against the differences between levels).
 """
 
 from __future__ import annotations
@@ -61,10 +64,24 @@ class SequenceResult:
     masks: MLPParams | None = None
 
 
-def _eval_all(params, masks, splits: Splits, mlp: MLPConfig, tc: TrainConfig, eval_train: bool):
+def train_eval_rows(n_train: int, eval_train_rows: int | None, data_seed: int) -> np.ndarray | None:
+    """Sorted row indices of the training-split evaluation subset (None: every row)."""
+    if eval_train_rows is None or int(eval_train_rows) >= n_train:
+        return None
+    if int(eval_train_rows) < 1:
+        raise ValueError(f"eval_train_rows: must be >= 1 or None, got {eval_train_rows}")
+    rng = np.random.default_rng([int(data_seed), 0x7E57])
+    return np.sort(rng.choice(n_train, int(eval_train_rows), replace=False))
+
+
+def _eval_all(params, masks, splits: Splits, mlp: MLPConfig, tc: TrainConfig, eval_train: bool,
+              train_rows: np.ndarray | None = None):
     P = params.weights[0].shape[0]
     nan = np.full(P, np.nan)
-    tr = evaluate(params, masks, splits.X_train, splits.Y_train, mlp, tc.eval_rows) if eval_train else nan
+    if eval_train:
+        Xt, Yt = (splits.X_train, splits.Y_train) if train_rows is None else (
+            splits.X_train[train_rows], splits.Y_train[train_rows])
+    tr = evaluate(params, masks, Xt, Yt, mlp, tc.eval_rows) if eval_train else nan
     va = evaluate(params, masks, splits.X_val, splits.Y_val, mlp, tc.eval_rows) if len(splits.X_val) else nan
     te = (
         evaluate(params, masks, splits.X_test, splits.Y_test, mlp, tc.eval_rows)
@@ -82,10 +99,11 @@ def train_dense(
     *,
     progress: Callable[[int], None] | None = None,
 ) -> tuple[TrainState, PhaseLog]:
-    """Dense phase: up to tc.max_epochs epochs, stopping each network by the early stop."""
+    """Dense phase: up to tc.max_epochs epochs (and tc.dense_batches batches), with the early stop."""
     state = init_state(params, ones_masks(params), tc)
     return train_phase(
-        state, splits.X_train, splits.Y_train, mlp, tc, max_epochs=tc.max_epochs, phase=0, progress=progress
+        state, splits.X_train, splits.Y_train, mlp, tc, max_epochs=tc.max_epochs, phase=0, progress=progress,
+        max_batches=tc.dense_batches,
     )
 
 
@@ -98,16 +116,20 @@ def run_sequence(
     *,
     dense_trained: bool = False,
     eval_train: bool = True,
+    eval_train_rows: int | None = None,
     on_level: Callable[[int, MLPParams, MLPParams], None] | None = None,
     progress: Callable[[int], None] | None = None,
 ) -> SequenceResult:
     """Run the whole protocol on P stacked networks.
 
     params: stacked initial (or, with dense_trained, already trained dense) parameters.
-    on_level(level, params, masks): called after each level with the stacked state (e.g. to write it).
-    Masked mode: masks shrink monotonically; manual mode: weights are zeroed after each epoch of a
-    level (masks stay ones in training, so zeroed weights may regrow before the next zeroing); the
-    stored mask is the last zeroing's.
+    on_level(level, params, masks): called after each level with the stacked state (e.g. to write it);
+        params are always the effective weights (raw * mask).
+    eval_train_rows: evaluate the training split on this many fixed random rows (None: all).
+    Masked mode, mask_rule "monotone": masks shrink monotonically; "rebuild": masks are recomputed
+    from the raw weights at every level (pruned weights can return); manual mode: weights are zeroed
+    after each epoch of a level (masks stay ones in training, so zeroed weights may regrow before the
+    next zeroing); the stored mask is the last zeroing's.
     """
     P = params.weights[0].shape[0]
     L = 1 + len(pc.schedule)
@@ -133,19 +155,51 @@ def run_sequence(
         if on_level is not None:
             on_level(level, st.params, st.masks)
 
+    train_rows = train_eval_rows(len(splits.X_train), eval_train_rows, tc.data_seed) if eval_train else None
+
+    def record(level, st, lg):
+        res.batch_losses.append(lg.losses)
+        res.n_batches[:, level] = lg.n_steps
+        res.stopped[:, level] = lg.stopped
+        eff = apply_masks(st.params, st.masks)
+        tr, va, te = _eval_all(eff, st.masks, splits, mlp, tc, eval_train, train_rows)
+        res.train_loss[:, level], res.val_loss[:, level], res.test_loss[:, level] = tr, va, te
+        if on_level is not None:
+            on_level(level, eff, st.masks)
+
+    def masked_prune(st: TrainState, s: float) -> TrainState:
+        if pc.mask_rule == "rebuild":  # authors: from the raw |w| each time; raw weights kept
+            m = magnitude_masks(st.params, None, s, prune_biases=pc.prune_biases, scope=pc.scope,
+                                keep_pruned=False, count_rule=pc.count_rule)
+            return st._replace(masks=m)
+        m = magnitude_masks(st.params, st.masks, s, prune_biases=pc.prune_biases, scope=pc.scope,
+                            keep_pruned=True, count_rule=pc.count_rule)
+        return st._replace(params=apply_masks(st.params, m), masks=m)
+
+    nb = len(splits.X_train) // tc.batch_size
+    budget = pc.level_epochs * nb if pc.level_batches is None else min(pc.level_epochs * nb, pc.level_batches)
     record(0, state, log)
+    prev_s = 0.0
     for level, s in enumerate(pc.schedule, start=1):
+        hooks = None
         if pc.mode == "masked":
-            masks = magnitude_masks(
-                state.params, state.masks, s, prune_biases=pc.prune_biases, scope=pc.scope, keep_pruned=True
-            )
-            state = state._replace(params=apply_masks(state.params, masks), masks=masks)
+            k = int(pc.substeps)
+            targets = [prev_s + (s - prev_s) * (j + 1) / k for j in range(k)]
+            targets[-1] = s
+            state = masked_prune(state, targets[0])
+            if k > 1:
+                K = tc.block
+                hooks = {}
+                for j in range(1, k):
+                    b = max(K, (j * budget // k) // K * K)
+                    hooks[b] = lambda st, t=targets[j]: masked_prune(st, t)  # a later step subsumes
             epoch_end = None
         else:
 
             def zero(st: TrainState, s=s) -> TrainState:
                 m = magnitude_masks(
-                    st.params, None, s, prune_biases=pc.prune_biases, scope=pc.scope, keep_pruned=False
+                    st.params, None, s, prune_biases=pc.prune_biases, scope=pc.scope, keep_pruned=False,
+                    count_rule=pc.count_rule,
                 )
                 return st._replace(params=apply_masks(st.params, m))
 
@@ -162,16 +216,20 @@ def run_sequence(
             phase=level,
             epoch_end=epoch_end,
             progress=progress,
+            max_batches=pc.level_batches,
+            hooks=hooks,
         )
         if pc.mode == "manual":
             m = magnitude_masks(
-                state.params, None, s, prune_biases=pc.prune_biases, scope=pc.scope, keep_pruned=False
+                state.params, None, s, prune_biases=pc.prune_biases, scope=pc.scope, keep_pruned=False,
+                count_rule=pc.count_rule,
             )
             rec_state = state._replace(params=apply_masks(state.params, m), masks=m)
             record(level, rec_state, log)
             state = state._replace(params=rec_state.params)
         else:
             record(level, state, log)
-    res.params = jax.device_get(state.params)
+        prev_s = s
+    res.params = jax.device_get(apply_masks(state.params, state.masks) if pc.mode == "masked" else state.params)
     res.masks = jax.device_get(state.masks) if pc.mode == "masked" else None
     return res
