@@ -3,7 +3,8 @@
 Main entry points: :class:`MLPConfig`, :class:`TrainConfig`, :class:`PruneConfig`,
 :class:`MonteCarloConfig`; :func:`init_stacked` (P networks), :func:`train_phase`,
 :func:`run_sequence` (dense training then prune-and-retrain), :func:`run_montecarlo`,
-:func:`analyze`.  The PyTorch backend is ``nets.torch_backend`` (imported on demand; needs torch).
+:func:`analyze`; :class:`Protocol` / ``PROTOCOLS`` (``"paper"``: the authors' procedure,
+``"improved"``: the project's recipe); :func:`load_predictors` (physical in, physical out).  The PyTorch backend is ``nets.torch_backend`` (imported on demand; needs torch).
 """
 
 from ._analysis import analyze, format_report, input_connections, layer_table, optimal_counts, optimal_levels
@@ -21,6 +22,8 @@ from ._mlp import (
     ones_masks,
 )
 from ._montecarlo import MonteCarloConfig, run_montecarlo
+from ._predict import PAPER_INPUT_NAMES, PAPER_OUTPUT_NAMES, Predictor, load_predictors, scalers_from
+from ._protocol import PROTOCOLS, Protocol, get_protocol
 from ._prune import DEFAULT_SCHEDULE, PruneConfig, apply_masks, magnitude_masks, mask_counts, prune_count
 from ._sequence import SequenceResult, Splits, run_sequence, train_dense
 from ._train import PhaseLog, TrainConfig, TrainState, check_xy, evaluate, init_state, restart, train_phase
@@ -30,7 +33,12 @@ __all__ = [
     "MLPConfig",
     "MLPParams",
     "MonteCarloConfig",
+    "PAPER_INPUT_NAMES",
+    "PAPER_OUTPUT_NAMES",
+    "PROTOCOLS",
     "PhaseLog",
+    "Predictor",
+    "Protocol",
     "PruneConfig",
     "RunWriter",
     "SequenceResult",
@@ -44,6 +52,9 @@ __all__ = [
     "check_xy",
     "evaluate",
     "format_report",
+    "get_protocol",
+    "load_predictors",
+    "scalers_from",
     "init_params",
     "init_stacked",
     "init_state",

@@ -5,6 +5,8 @@ Networks file (``save_networks``; ``.h5``/``.hdf5`` or ``.npz``), P stacked netw
     mask_W{i} (P, n_in, n_out) bool, mask_b{i} (P, n_out) bool
     meta: JSON text (HDF5 attribute "meta"; npz 0-d unicode array "meta"), holding at least
         "mlp" (MLPConfig fields) and whatever the writer adds (seeds, network ids, losses, scalers)
+    optional scaler_x_lo, scaler_x_hi (n_in,), scaler_y_lo, scaler_y_hi (n_out,) float64: the
+        min-max scalers of the training data (``nets.load_predictors`` needs them or meta scalers)
     format: "nets.networks" (HDF5 attribute / npz entry), version 1
 
 Run file (``RunWriter``; one pruning sequence of P networks over L levels, level 0 dense), HDF5:
@@ -54,10 +56,12 @@ def save_networks(
     masks: MLPParams | None = None,
     meta: dict | None = None,
     extra: dict | None = None,
+    scalers: dict | None = None,
 ) -> Path:
     """Write P stacked networks (see module docstring); atomically (temporary name, then rename).
 
     extra: further numeric arrays, stored as "extra_{name}" (e.g. batch losses (n, P)).
+    scalers: {"x_lo", "x_hi", "y_lo", "y_hi"} arrays (``nets.scalers_from``), stored as scaler_*.
     """
     path = Path(path)
     if not (_is_h5(path) or path.suffix.lower() == ".npz"):
@@ -77,6 +81,13 @@ def save_networks(
         if v.dtype.kind not in "biuf":
             raise ValueError(f"save_networks: extra array {k!r} must be numeric or bool, got {v.dtype}")
         arrays[f"extra_{k}"] = v
+    if scalers is not None:
+        n_in, n_out = arrays["W0"].shape[-2], arrays[f"W{len(params.weights) - 1}"].shape[-1]
+        for k, n in (("x_lo", n_in), ("x_hi", n_in), ("y_lo", n_out), ("y_hi", n_out)):
+            v = np.asarray(scalers[k], np.float64).ravel()
+            if v.shape != (n,) or not np.isfinite(v).all():
+                raise ValueError(f"save_networks: scaler {k!r} must be {n} finite values, got shape {v.shape}")
+            arrays[f"scaler_{k}"] = v
     meta_s = json.dumps(meta or {})
     tmp = path.with_name(path.name + ".tmp" + path.suffix)
     path.parent.mkdir(parents=True, exist_ok=True)
