@@ -98,7 +98,7 @@ class Predictor:
         bad = ~np.isfinite(a)
         if bad.any():
             r, c = np.argwhere(bad)[0]
-            raise ValueError(f"{name}: non-finite value {a[r, c]!r} at row {r}, column {c} ({names[c]}); "
+            raise ValueError(f"{name}: non-finite value {float(a[r, c])!r} at row {r}, column {c} ({names[c]}); "
                              f"{int(bad.any(axis=1).sum())} bad row(s)")
         return a
 
