@@ -7,7 +7,8 @@ last one), so partial results can be committed:
     python -m benchmarks.paper_study --protocol paper \
         --train /work/data/paper_train_10M_seed101.h5 --test /work/data/paper_test_5M_seed102.h5 \
         --networks 16 --parallel 4 --seed 0 --out benchmarks/results/paper_study \
-        --data-command "moth-ocp generate --n 10000000 --seed 101 --out paper_train_10M_seed101.h5 --workers 2" \
+        --data-command "moth-ocp generate --n 10000000 --seed 101 \
+            --out paper_train_10M_seed101.h5 --workers 2" \
         --data-command "moth-ocp generate --n 5000000 --seed 102 --out paper_test_5M_seed102.h5 --workers 2"
 
 Kill it at any point and rerun the same command: finished pieces are skipped (each piece is one
@@ -70,12 +71,15 @@ def load_splits(args):
     """Scaled splits (train full, val subset, test empty) + data description with the scalers."""
     t = time.time()
     test_fraction = 0.0 if args.test else 0.1
-    data = moth_ocp.load_network_data(args.train, test_fraction=test_fraction, val_fraction=0.2,
-                                      max_rows=args.max_rows)
+    data = moth_ocp.load_network_data(
+        args.train, test_fraction=test_fraction, val_fraction=0.2, max_rows=args.max_rows
+    )
     vrows = _subset(len(data.X_val), args.val_rows, args.seed, 0x7A1)
     Xv, Yv = (data.X_val, data.Y_val) if vrows is None else (data.X_val[vrows], data.Y_val[vrows])
     e = np.zeros((0, data.X_train.shape[1]), np.float32)
-    splits = nets.Splits(data.X_train, data.Y_train, Xv, Yv, e, np.zeros((0, data.Y_train.shape[1]), np.float32))
+    splits = nets.Splits(
+        data.X_train, data.Y_train, Xv, Yv, e, np.zeros((0, data.Y_train.shape[1]), np.float32)
+    )
     info = {
         "path": os.path.basename(args.train),
         "max_rows": args.max_rows,
@@ -92,9 +96,15 @@ def load_splits(args):
     }
     held_out = None
     if not args.test and len(data.X_test):
-        held_out = (data.x_scaler.inverse_transform(data.X_test), data.y_scaler.inverse_transform(data.Y_test))
-    print(f"data: {info['n_train']} train / {len(Xv)} of {info['n_val']} val rows ({time.time() - t:.0f} s)",
-          file=sys.stderr, flush=True)
+        held_out = (
+            data.x_scaler.inverse_transform(data.X_test),
+            data.y_scaler.inverse_transform(data.Y_test),
+        )
+    print(
+        f"data: {info['n_train']} train / {len(Xv)} of {info['n_val']} val rows ({time.time() - t:.0f} s)",
+        file=sys.stderr,
+        flush=True,
+    )
     return splits, info, held_out
 
 
@@ -126,8 +136,9 @@ def run(args, pr: nets.Protocol, splits, info) -> None:
     for b in range(mc.n_batches):
         if args.max_pieces is not None and b >= args.max_pieces:
             break
-        nets.run_montecarlo(splits, out, pr.mlp, pr.train, pr.prune, mc, data_info=info, batches=[b],
-                            progress=False)
+        nets.run_montecarlo(
+            splits, out, pr.mlp, pr.train, pr.prune, mc, data_info=info, batches=[b], progress=False
+        )
         report(args, pr, info)
 
 
@@ -197,8 +208,9 @@ def report(args, pr: nets.Protocol, info: dict | None = None, fresh: dict | None
     res = {
         "protocol": pr.name,
         "protocol_config": json.loads(json.dumps(pr.to_json())),
-        "commands": list(dict.fromkeys((old.get("commands") or []) + list(args.data_command or [])
-                                       + [_this_command()])),
+        "commands": list(
+            dict.fromkeys((old.get("commands") or []) + list(args.data_command or []) + [_this_command()])
+        ),
         "complete": len(ids) >= n_total,
         "networks": n_total,
         "networks_done": int(len(ids)),
@@ -228,10 +240,18 @@ def report(args, pr: nets.Protocol, info: dict | None = None, fresh: dict | None
         "summary": _summary(loss, lv, sparsity, layer_remaining, input_conn, names),
     }
     if sel_p:
-        stack = nets.MLPParams(*(tuple(np.concatenate([getattr(p, k)[i] for p in sel_p]) for i in range(
-            len(sel_p[0].weights))) for k in ("weights", "biases")))
-        mstack = nets.MLPParams(*(tuple(np.concatenate([getattr(m, k)[i] for m in sel_m]) for i in range(
-            len(sel_m[0].weights))) for k in ("weights", "biases")))
+        stack = nets.MLPParams(
+            *(
+                tuple(np.concatenate([getattr(p, k)[i] for p in sel_p]) for i in range(len(sel_p[0].weights)))
+                for k in ("weights", "biases")
+            )
+        )
+        mstack = nets.MLPParams(
+            *(
+                tuple(np.concatenate([getattr(m, k)[i] for m in sel_m]) for i in range(len(sel_m[0].weights)))
+                for k in ("weights", "biases")
+            )
+        )
         sc = nets.scalers_from(info["x_scaler"], info["y_scaler"]) if "x_scaler" in info else None
         npz = Path(args.out) / _npz_name(pr.name)
         meta = {
@@ -251,9 +271,14 @@ def report(args, pr: nets.Protocol, info: dict | None = None, fresh: dict | None
         if sc is not None:
             nets.save_networks(npz, stack, mstack, meta, scalers=sc)
             size = npz.stat().st_size
-            res["optimal_networks"] = {"path": str(npz.relative_to(RESULTS.parent.parent))
-                                       if npz.resolve().is_relative_to(RESULTS.parent.parent) else str(npz),
-                                       "networks": len(sel_rows), "bytes": size}
+            root = RESULTS.parent.parent
+            res["optimal_networks"] = {
+                "path": str(npz.resolve().relative_to(root))
+                if npz.resolve().is_relative_to(root)
+                else str(npz),
+                "networks": len(sel_rows),
+                "bytes": size,
+            }
             if size > MAX_NPZ_BYTES:
                 print(f"warning: {npz} is {size / 2**20:.1f} MiB (> 10 MiB)", file=sys.stderr)
     if getattr(args, "held_out", None) is not None and sel_p:
@@ -269,9 +294,13 @@ def report(args, pr: nets.Protocol, info: dict | None = None, fresh: dict | None
     tmp.write_text(json.dumps(res, indent=1, default=_nan_none))
     tmp.replace(jpath)
     s = res["summary"]
-    print(f"{pr.name}: {res['networks_done']}/{n_total} networks; median dense {split} loss "
-          f"{s['median_dense_loss']:.3g}; optimal >= 0.93: {s['share_optimal_ge_0.93']:.2f}; "
-          f"median optimal sparsity {s['median_optimal_sparsity']} -> {jpath}", file=sys.stderr, flush=True)
+    print(
+        f"{pr.name}: {res['networks_done']}/{n_total} networks; median dense {split} loss "
+        f"{s['median_dense_loss']:.3g}; optimal >= 0.93: {s['share_optimal_ge_0.93']:.2f}; "
+        f"median optimal sparsity {s['median_optimal_sparsity']} -> {jpath}",
+        file=sys.stderr,
+        flush=True,
+    )
     return res
 
 
@@ -290,19 +319,30 @@ def _summary(loss, lv, sparsity, layer_remaining, input_conn, names) -> dict:
         "share_optimal_ge_0.95": float(np.mean(opt >= 0.95 - 1e-9)),
         "median_optimal_sparsity": float(np.median(opt[ok])) if ok.any() else None,
         "median_optimal_sparsity_all": float(np.median(np.where(ok, opt, 0.0))),
-        "paper": {"median_dense_loss": 7.9e-4, "share_optimal_at_0.93": 858 / 1320,
-                  "table1_mean_remaining": [280, 11199, 11199, 447, 8],
-                  "table1_variance": [23, 0, 0, 0.04, 6]},
+        "paper": {
+            "median_dense_loss": 7.9e-4,
+            "share_optimal_at_0.93": 858 / 1320,
+            "table1_mean_remaining": [280, 11199, 11199, 447, 8],
+            "table1_variance": [23, 0, 0, 0.04, 6],
+        },
     }
     if at93:
         lr = np.array([layer_remaining[i] for i in at93], float)
         ic = np.array([input_conn[i] for i in at93], float)
-        out["table1_at_0.93"] = {"networks": len(at93), "mean_remaining": lr.mean(axis=0).tolist(),
-                                 "variance": lr.var(axis=0).tolist()}
-        out["input_connections_at_0.93"] = {n: {"median": float(np.median(ic[:, j])), "min": float(ic[:, j].min()),
-                                                "max": float(ic[:, j].max()),
-                                                "networks_fully_pruned": int((ic[:, j] == 0).sum())}
-                                            for j, n in enumerate(names)}
+        out["table1_at_0.93"] = {
+            "networks": len(at93),
+            "mean_remaining": lr.mean(axis=0).tolist(),
+            "variance": lr.var(axis=0).tolist(),
+        }
+        out["input_connections_at_0.93"] = {
+            n: {
+                "median": float(np.median(ic[:, j])),
+                "min": float(ic[:, j].min()),
+                "max": float(ic[:, j].max()),
+                "networks_fully_pruned": int((ic[:, j] == 0).sum()),
+            }
+            for j, n in enumerate(names)
+        }
     return out
 
 
@@ -310,9 +350,16 @@ def _evaluate_file(out_dir, protocol, X, Y, label) -> dict:
     preds = nets.load_predictors(Path(out_dir) / _npz_name(protocol))
     t = time.time()
     losses = [p.loss(X, Y) for p in preds]
-    return {"file": label, "rows": int(len(X)), "network_id": [p.meta.get("network_id") for p in preds],
-            "sparsity": [p.sparsity for p in preds], "loss": losses, "max_loss": float(max(losses)),
-            "median_loss": float(np.median(losses)), "seconds": time.time() - t}
+    return {
+        "file": label,
+        "rows": int(len(X)),
+        "network_id": [p.meta.get("network_id") for p in preds],
+        "sparsity": [p.sparsity for p in preds],
+        "loss": losses,
+        "max_loss": float(max(losses)),
+        "median_loss": float(np.median(losses)),
+        "seconds": time.time() - t,
+    }
 
 
 def _nan_none(v):
@@ -337,26 +384,47 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.paper_study", description=__doc__.split("\n")[0])
     ap.add_argument("--train", help="training dataset (moth-ocp generate); split 80:20 train/val")
     ap.add_argument("--test", default=None, help="separate test dataset (scaled with the training scalers)")
-    ap.add_argument("--test-rows", type=int, default=1_000_000, help="test rows evaluated (first N; 1,000,000)")
+    ap.add_argument(
+        "--test-rows", type=int, default=1_000_000, help="test rows evaluated (first N; 1,000,000)"
+    )
     ap.add_argument("--protocol", choices=sorted(nets.PROTOCOLS), default="paper")
     ap.add_argument("--networks", type=int, default=16)
     ap.add_argument("--parallel", type=int, default=4, help="networks per batch (one piece)")
     ap.add_argument("--seed", type=int, default=0, help="network i starts from fold_in(PRNGKey(seed), i)")
     ap.add_argument("--out", default=str(RESULTS / "paper_study"), help="pieces folder")
-    ap.add_argument("--json", default=None, help="report path (default benchmarks/results/paper_study[_improved].json)")
+    ap.add_argument(
+        "--json", default=None, help="report path (default benchmarks/results/paper_study[_improved].json)"
+    )
     ap.add_argument("--max-rows", type=int, default=None, help="use only the first N rows of --train")
-    ap.add_argument("--val-rows", type=int, default=200_000, help="validation rows evaluated per level (subset)")
-    ap.add_argument("--eval-train-rows", type=int, default=None,
-                    help="training rows evaluated per level (default: the protocol's 1,000,000; 0 = all)")
+    ap.add_argument(
+        "--val-rows", type=int, default=200_000, help="validation rows evaluated per level (subset)"
+    )
+    ap.add_argument(
+        "--eval-train-rows",
+        type=int,
+        default=None,
+        help="training rows evaluated per level (default: the protocol's 1,000,000; 0 = all)",
+    )
     ap.add_argument("--schedule", default=None, help="override the sparsity schedule (timing runs)")
     ap.add_argument("--threshold", type=float, default=None, help="optimality threshold (protocol: 1e-3)")
-    ap.add_argument("--set", action="append", default=[], metavar="train.FIELD=JSON",
-                    help="override a TrainConfig/PruneConfig field of the protocol (recorded; repeatable)")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="train.FIELD=JSON",
+        help="override a TrainConfig/PruneConfig field of the protocol (recorded; repeatable)",
+    )
     ap.add_argument("--max-pieces", type=int, default=None, help="stop after this many batches (timing runs)")
-    ap.add_argument("--data-command", action="append", default=[],
-                    help="the command that made a data file (recorded in the JSON; repeatable)")
+    ap.add_argument(
+        "--data-command",
+        action="append",
+        default=[],
+        help="the command that made a data file (recorded in the JSON; repeatable)",
+    )
     ap.add_argument("--report-only", action="store_true", help="only rewrite the JSON from finished pieces")
-    ap.add_argument("--fresh", default=None, help="dataset drawn with an unused seed: evaluate the optimal networks")
+    ap.add_argument(
+        "--fresh", default=None, help="dataset drawn with an unused seed: evaluate the optimal networks"
+    )
     ap.add_argument("--fresh-rows", type=int, default=None, help="rows of --fresh used (first N; all)")
     args = ap.parse_args(argv)
     pr = protocol_of(args)
@@ -365,8 +433,10 @@ def main(argv=None) -> int:
     if args.fresh:
         X, Y = physical_rows(args.fresh, args.fresh_rows)
         fresh = _evaluate_file(args.out, pr.name, X, Y, os.path.basename(args.fresh))
-        print(f"fresh rows {len(X)}: loss median {fresh['median_loss']:.3g}, max {fresh['max_loss']:.3g}",
-              file=sys.stderr)
+        print(
+            f"fresh rows {len(X)}: loss median {fresh['median_loss']:.3g}, max {fresh['max_loss']:.3g}",
+            file=sys.stderr,
+        )
         report(args, pr, fresh=fresh)
         return 0
     if args.report_only:

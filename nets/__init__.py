@@ -4,7 +4,8 @@ Main entry points: :class:`MLPConfig`, :class:`TrainConfig`, :class:`PruneConfig
 :class:`MonteCarloConfig`; :func:`init_stacked` (P networks), :func:`train_phase`,
 :func:`run_sequence` (dense training then prune-and-retrain), :func:`run_montecarlo`,
 :func:`analyze`; :class:`Protocol` / ``PROTOCOLS`` (``"paper"``: the authors' procedure,
-``"improved"``: the project's recipe); :func:`load_predictors` (physical in, physical out).  The PyTorch backend is ``nets.torch_backend`` (imported on demand; needs torch).
+``"improved"``: the project's recipe); :func:`load_predictors` (physical in, physical out).
+The PyTorch backend is ``nets.torch_backend`` (imported on demand; needs torch).
 """
 
 from ._analysis import analyze, format_report, input_connections, layer_table, optimal_counts, optimal_levels

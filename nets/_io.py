@@ -86,7 +86,9 @@ def save_networks(
         for k, n in (("x_lo", n_in), ("x_hi", n_in), ("y_lo", n_out), ("y_hi", n_out)):
             v = np.asarray(scalers[k], np.float64).ravel()
             if v.shape != (n,) or not np.isfinite(v).all():
-                raise ValueError(f"save_networks: scaler {k!r} must be {n} finite values, got shape {v.shape}")
+                raise ValueError(
+                    f"save_networks: scaler {k!r} must be {n} finite values, got shape {v.shape}"
+                )
             arrays[f"scaler_{k}"] = v
     meta_s = json.dumps(meta or {})
     tmp = path.with_name(path.name + ".tmp" + path.suffix)

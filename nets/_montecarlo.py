@@ -49,7 +49,9 @@ class MonteCarloConfig:
             if int(getattr(self, f)) < 1:
                 raise ValueError(f"MonteCarloConfig.{f}: must be >= 1, got {getattr(self, f)}")
         if self.eval_train_rows is not None and int(self.eval_train_rows) < 1:
-            raise ValueError(f"MonteCarloConfig.eval_train_rows: must be >= 1 or None, got {self.eval_train_rows}")
+            raise ValueError(
+                f"MonteCarloConfig.eval_train_rows: must be >= 1 or None, got {self.eval_train_rows}"
+            )
         if int(self.seed) < 0:
             raise ValueError(f"MonteCarloConfig.seed: must be >= 0, got {self.seed}")
 

@@ -21,8 +21,18 @@ from ._mlp import MLPParams
 __all__ = ["Predictor", "load_predictors", "PAPER_INPUT_NAMES", "PAPER_OUTPUT_NAMES", "scalers_from"]
 
 # the paper's order (Zahn et al. 2022; moth_ocp.INPUT_NAMES / OUTPUT_NAMES)
-PAPER_INPUT_NAMES = ("xdot_i", "ydot_i", "phi_i", "theta_i", "phidot_i", "thetadot_i",
-                     "x_f", "y_f", "phi_f", "theta_f")
+PAPER_INPUT_NAMES = (
+    "xdot_i",
+    "ydot_i",
+    "phi_i",
+    "theta_i",
+    "phidot_i",
+    "thetadot_i",
+    "x_f",
+    "y_f",
+    "phi_f",
+    "theta_f",
+)
 PAPER_OUTPUT_NAMES = ("Fx", "Fy", "tau", "xdot_f", "ydot_f", "phidot_f", "thetadot_f")
 
 _ACT = {"tanh": np.tanh, "arctan": np.arctan}
@@ -35,8 +45,12 @@ def scalers_from(x_scaler, y_scaler) -> dict:
     def get(s, k):
         return np.asarray(s[k] if isinstance(s, dict) else getattr(s, k), np.float64).ravel()
 
-    return {"x_lo": get(x_scaler, "lo"), "x_hi": get(x_scaler, "hi"),
-            "y_lo": get(y_scaler, "lo"), "y_hi": get(y_scaler, "hi")}
+    return {
+        "x_lo": get(x_scaler, "lo"),
+        "x_hi": get(x_scaler, "hi"),
+        "y_lo": get(y_scaler, "lo"),
+        "y_hi": get(y_scaler, "hi"),
+    }
 
 
 def _span(lo, hi):
@@ -54,14 +68,26 @@ class Predictor:
     sparsity: fraction of weights pruned (weight matrices only; biases are not counted).
     """
 
-    def __init__(self, params: MLPParams, masks: MLPParams, activation: str, scalers: dict,
-                 input_names=PAPER_INPUT_NAMES, output_names=PAPER_OUTPUT_NAMES, meta: dict | None = None):
+    def __init__(
+        self,
+        params: MLPParams,
+        masks: MLPParams,
+        activation: str,
+        scalers: dict,
+        input_names=PAPER_INPUT_NAMES,
+        output_names=PAPER_OUTPUT_NAMES,
+        meta: dict | None = None,
+    ):
         if activation not in _ACT:
             raise ValueError(f"Predictor: unknown activation {activation!r}")
-        ws = [np.asarray(w, np.float32) * np.asarray(m, np.float32) for w, m in zip(params.weights, masks.weights,
-                                                                                     strict=True)]
-        bs = [np.asarray(b, np.float32) * np.asarray(m, np.float32) for b, m in zip(params.biases, masks.biases,
-                                                                                    strict=True)]
+        ws = [
+            np.asarray(w, np.float32) * np.asarray(m, np.float32)
+            for w, m in zip(params.weights, masks.weights, strict=True)
+        ]
+        bs = [
+            np.asarray(b, np.float32) * np.asarray(m, np.float32)
+            for b, m in zip(params.biases, masks.biases, strict=True)
+        ]
         self.weights, self.biases = ws, bs
         self.masks = [np.asarray(m) > 0 for m in masks.weights]
         self.activation = activation
@@ -98,20 +124,22 @@ class Predictor:
         bad = ~np.isfinite(a)
         if bad.any():
             r, c = np.argwhere(bad)[0]
-            raise ValueError(f"{name}: non-finite value {float(a[r, c])!r} at row {r}, column {c} ({names[c]}); "
-                             f"{int(bad.any(axis=1).sum())} bad row(s)")
+            raise ValueError(
+                f"{name}: non-finite value {float(a[r, c])!r} at row {r}, column {c} ({names[c]}); "
+                f"{int(bad.any(axis=1).sum())} bad row(s)"
+            )
         return a
 
     def _forward_scaled(self, xs: np.ndarray, chunk: int = 65536) -> np.ndarray:
         act = _ACT[self.activation]
         out = np.empty((len(xs), self.n_out), np.float32)
         for s in range(0, len(xs), chunk):
-            h = xs[s:s + chunk].astype(np.float32)
+            h = xs[s : s + chunk].astype(np.float32)
             for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
                 h = h @ w + b
                 if i < len(self.weights) - 1:
                     h = act(h)
-            out[s:s + chunk] = h
+            out[s : s + chunk] = h
         return out
 
     def predict_scaled(self, X) -> np.ndarray:
@@ -134,8 +162,10 @@ class Predictor:
         return float(np.mean((ys - yt) ** 2))
 
     def __repr__(self) -> str:
-        return (f"Predictor({'-'.join(str(w.shape[0]) for w in self.weights)}-{self.n_out}, "
-                f"{self.activation}, sparsity {self.sparsity:.3f})")
+        return (
+            f"Predictor({'-'.join(str(w.shape[0]) for w in self.weights)}-{self.n_out}, "
+            f"{self.activation}, sparsity {self.sparsity:.3f})"
+        )
 
 
 def _scalers_of(get: dict, meta: dict, path) -> dict:
@@ -150,8 +180,10 @@ def _scalers_of(get: dict, meta: dict, path) -> dict:
         xs, ys = json.loads(xs), json.loads(ys)
     if isinstance(xs, dict) and isinstance(ys, dict) and "lo" in xs and "lo" in ys:
         return scalers_from(xs, ys)
-    raise ValueError(f"{path}: no scalers stored (arrays scaler_x_lo ... or meta data.x_scaler/y_scaler); "
-                     "save the networks with save_networks(..., scalers=nets.scalers_from(xs, ys))")
+    raise ValueError(
+        f"{path}: no scalers stored (arrays scaler_x_lo ... or meta data.x_scaler/y_scaler); "
+        "save the networks with save_networks(..., scalers=nets.scalers_from(xs, ys))"
+    )
 
 
 def load_predictors(path) -> list[Predictor]:

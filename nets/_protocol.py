@@ -135,8 +135,14 @@ class Protocol:
 
     def montecarlo(self, n_networks: int, parallel: int, seed: int = 0, **kw) -> MonteCarloConfig:
         """The MonteCarloConfig of a study under this protocol (training split evaluated, capped)."""
-        return MonteCarloConfig(n_networks=n_networks, parallel=parallel, seed=seed, eval_train=True,
-                                eval_train_rows=self.eval_train_rows, **kw)
+        return MonteCarloConfig(
+            n_networks=n_networks,
+            parallel=parallel,
+            seed=seed,
+            eval_train=True,
+            eval_train_rows=self.eval_train_rows,
+            **kw,
+        )
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)

@@ -6,9 +6,9 @@ matrices of a network when global), exactly n entries are pruned: n = floor(s * 
 the authors' code; hence the paper's Table 1 reads 11199 of 160000 and 447 of 6400 at 0.93).  The
 n smallest |w| are pruned, ties broken by flat index (stable argsort); with ``keep_pruned``
 already-pruned entries rank first so that a mask never regrows (``mask_rule="monotone"``), without
-it the ranking is on |w| alone (``mask_rule="rebuild"``, the authors' code: see PruneConfig).  Biases, when pruned, use their own count and
-ranking (one bias vector per group, or all biases pooled when global) - not the weight threshold,
-which was a bug in one version of the authors' code.
+it the ranking is on |w| alone (``mask_rule="rebuild"``, the authors' code: see PruneConfig).
+Biases, when pruned, use their own count and ranking (one bias vector per group, or all biases
+pooled when global) - not the weight threshold, which was a bug in one version of the authors' code.
 """
 
 from __future__ import annotations
@@ -137,7 +137,9 @@ def _prune_groups(arrays, masks, sparsity: float, scope: str, keep_pruned: bool,
         for f, m in zip(flat, masks, strict=False)
     ]
     if scope == "layer":
-        out = [_group_mask(f, m, prune_count(sparsity, f.shape[1], rule)) for f, m in zip(flat, fm, strict=False)]
+        out = [
+            _group_mask(f, m, prune_count(sparsity, f.shape[1], rule)) for f, m in zip(flat, fm, strict=False)
+        ]
     else:
         cat = jnp.concatenate(flat, axis=1)
         cm = jnp.concatenate(fm, axis=1)

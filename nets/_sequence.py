@@ -146,15 +146,6 @@ def run_sequence(
     else:
         state, log = train_dense(params, splits, mlp, tc, progress=progress)
 
-    def record(level, st, lg):
-        res.batch_losses.append(lg.losses)
-        res.n_batches[:, level] = lg.n_steps
-        res.stopped[:, level] = lg.stopped
-        tr, va, te = _eval_all(st.params, st.masks, splits, mlp, tc, eval_train)
-        res.train_loss[:, level], res.val_loss[:, level], res.test_loss[:, level] = tr, va, te
-        if on_level is not None:
-            on_level(level, st.params, st.masks)
-
     train_rows = train_eval_rows(len(splits.X_train), eval_train_rows, tc.data_seed) if eval_train else None
 
     def record(level, st, lg):
@@ -230,6 +221,7 @@ def run_sequence(
         else:
             record(level, state, log)
         prev_s = s
-    res.params = jax.device_get(apply_masks(state.params, state.masks) if pc.mode == "masked" else state.params)
+    final = apply_masks(state.params, state.masks) if pc.mode == "masked" else state.params
+    res.params = jax.device_get(final)
     res.masks = jax.device_get(state.masks) if pc.mode == "masked" else None
     return res

@@ -9,16 +9,27 @@ import nets
 from nets import MLPConfig, init_stacked, load_predictors, magnitude_masks, network_keys, save_networks
 
 MLP = MLPConfig(sizes=(10, 16, 16, 7))
-META = {"mlp": {"sizes": list(MLP.sizes), "activation": "tanh", "init": "normal", "init_scale": 0.2,
-                "bias_init": 0.0}}
+META = {
+    "mlp": {
+        "sizes": list(MLP.sizes),
+        "activation": "tanh",
+        "init": "normal",
+        "init_scale": 0.2,
+        "bias_init": 0.0,
+    }
+}
 
 
 def scalers(seed=0):
     rng = np.random.default_rng(seed)
     x_lo = rng.uniform(-10, 0, 10)
     y_lo = rng.uniform(-10, 0, 7)
-    return {"x_lo": x_lo, "x_hi": x_lo + rng.uniform(1, 20, 10), "y_lo": y_lo,
-            "y_hi": y_lo + rng.uniform(1, 20, 7)}
+    return {
+        "x_lo": x_lo,
+        "x_hi": x_lo + rng.uniform(1, 20, 10),
+        "y_lo": y_lo,
+        "y_hi": y_lo + rng.uniform(1, 20, 7),
+    }
 
 
 @pytest.mark.parametrize("suffix", [".npz", ".h5"])
@@ -73,8 +84,13 @@ def test_scalers_from_meta_and_missing(tmp_path):
     p = init_stacked(network_keys(0, np.arange(2)), MLP)
     sc = scalers()
     # `moth-ocp train` files: scalers as MinMaxScaler JSON under meta["data"]
-    meta = dict(META, data={"x_scaler": {"lo": sc["x_lo"].tolist(), "hi": sc["x_hi"].tolist()},
-                            "y_scaler": {"lo": sc["y_lo"].tolist(), "hi": sc["y_hi"].tolist()}})
+    meta = dict(
+        META,
+        data={
+            "x_scaler": {"lo": sc["x_lo"].tolist(), "hi": sc["x_hi"].tolist()},
+            "y_scaler": {"lo": sc["y_lo"].tolist(), "hi": sc["y_hi"].tolist()},
+        },
+    )
     a = load_predictors(save_networks(tmp_path / "a.h5", p, None, meta))
     b = load_predictors(save_networks(tmp_path / "b.h5", p, None, META, scalers=sc))
     X = np.random.default_rng(0).normal(size=(20, 10))

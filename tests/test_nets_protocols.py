@@ -13,8 +13,8 @@ from nets import (
     MLPConfig,
     MLPParams,
     MonteCarloConfig,
-    PruneConfig,
     Protocol,
+    PruneConfig,
     Splits,
     TrainConfig,
     evaluate,
@@ -58,8 +58,9 @@ def small(protocol: Protocol, schedule=(0.5, 0.8, 0.9), **train) -> Protocol:
     """The protocol with tiny-data windows and a short schedule (all its options kept)."""
     budget = {"dense_batches": 60} if protocol.train.dense_batches else {}
     tc = dataclasses.replace(protocol.train, **SMALL, **{**budget, **train})
-    pc = dataclasses.replace(protocol.prune, schedule=schedule,
-                             **({"level_batches": 50} if protocol.prune.level_batches else {}))
+    pc = dataclasses.replace(
+        protocol.prune, schedule=schedule, **({"level_batches": 50} if protocol.prune.level_batches else {})
+    )
     return dataclasses.replace(protocol, mlp=MLP, train=tc, prune=pc)
 
 
@@ -97,7 +98,7 @@ def test_joint_stop_stops_all_networks_at_the_same_batch():
     # the rule on the mean-over-networks loss: n is the first check where it fires
     m, W = lj.losses[:n].mean(axis=1), per.window
     checks = [c for c in range(per.min_batches + 1, n + 1) if c % per.check_every == 0]
-    ratios = [m[c - 2 * W: c - W].mean() / m[c - W: c].mean() for c in checks]
+    ratios = [m[c - 2 * W : c - W].mean() / m[c - W : c].mean() for c in checks]
     assert checks[-1] == n and ratios[-1] < per.min_ratio and all(r >= per.min_ratio for r in ratios[:-1])
 
 
@@ -114,8 +115,12 @@ def test_joint_gradient_scale_is_one_over_p():
     c, _ = train_phase(init_state(p4, ones_masks(p4), base), X, Y, MLP, base, max_epochs=1)
     d, _ = train_phase(init_state(p4, ones_masks(p4), sc), X, Y, MLP, sc, max_epochs=1)
     # Adam is scale invariant but for epsilon: the moments are those of g / 4
-    np.testing.assert_allclose(np.asarray(d.opt_state[0].mu.weights[1]),
-                               np.asarray(c.opt_state[0].mu.weights[1]) / 4, rtol=1e-3, atol=1e-9)
+    np.testing.assert_allclose(
+        np.asarray(d.opt_state[0].mu.weights[1]),
+        np.asarray(c.opt_state[0].mu.weights[1]) / 4,
+        rtol=1e-3,
+        atol=1e-9,
+    )
     dw = np.abs(np.asarray(c.params.weights[1]) - np.asarray(d.params.weights[1])).max()
     assert 0 < dw < 1e-2  # epsilon matters a little
 
@@ -151,8 +156,9 @@ def _masks_per_level(protocol, P=3):
         for w, m in zip(params.weights, masks.weights, strict=True):  # stored weights are w * mask
             assert np.all(np.asarray(w)[np.asarray(m) == 0] == 0)
 
-    r = run_sequence(nets_(np.arange(P)), splits(), protocol.mlp, protocol.train, protocol.prune,
-                     on_level=on_level)
+    r = run_sequence(
+        nets_(np.arange(P)), splits(), protocol.mlp, protocol.train, protocol.prune, on_level=on_level
+    )
     return r, seen
 
 
@@ -162,8 +168,11 @@ def test_ghost_weights_return_under_paper_never_under_improved():
     for name, expect in (("paper", True), ("improved", False)):
         pr = small(nets.get_protocol(name), schedule=sched)
         r, seen = _masks_per_level(pr, P=2)
-        returned = sum(int(((a == 0) & (b == 1)).sum()) for lv in range(1, len(sched))
-                       for a, b in zip(seen[lv], seen[lv + 1], strict=True))
+        returned = sum(
+            int(((a == 0) & (b == 1)).sum())
+            for lv in range(1, len(sched))
+            for a, b in zip(seen[lv], seen[lv + 1], strict=True)
+        )
         assert (returned > 0) == expect, (name, returned)
         for lv, s in enumerate((0.0,) + sched):  # counts exact at every level under both rules
             want = [a * b - prune_count(s, a * b, pr.prune.count_rule) for a, b in MLP.weight_shapes()]
@@ -200,7 +209,8 @@ def test_optimality_split_and_train_subset():
     assert len(rows) == 300 and np.all(np.diff(rows) > 0)
     np.testing.assert_array_equal(rows, nets._sequence.train_eval_rows(len(sp.X_train), 300, 0))  # fixed
     np.testing.assert_allclose(
-        r.train_loss[:, -1], evaluate(r.params, r.masks, sp.X_train[rows], sp.Y_train[rows], MLP), rtol=1e-6)
+        r.train_loss[:, -1], evaluate(r.params, r.masks, sp.X_train[rows], sp.Y_train[rows], MLP), rtol=1e-6
+    )
     assert not np.allclose(r.train_loss, r.val_loss)
     # the protocol's split decides optimality: paper -> train loss, improved -> val loss
     lv_train = nets.optimal_levels(r.train_loss, 1.0)
@@ -235,7 +245,9 @@ def test_gradual_pruning_reaches_the_target_in_substeps(monkeypatch):
     r, seen = _masks_per_level(pr, P=2)
     assert seen_hooks[1:] == [[25], [25]]  # 50-batch level, 3 steps at 0, 16 -> 25 (block), 33 -> 25
     for lv, s in ((1, 0.6), (2, 0.9)):
-        assert [int(m[0].sum()) for m in seen[lv]] == [a * b - prune_count(s, a * b) for a, b in MLP.weight_shapes()]
+        assert [int(m[0].sum()) for m in seen[lv]] == [
+            a * b - prune_count(s, a * b) for a, b in MLP.weight_shapes()
+        ]
 
 
 @pytest.mark.parametrize("name", ["paper", "improved"])
@@ -271,5 +283,7 @@ def test_montecarlo_resume_after_a_kill_is_identical(tmp_path, monkeypatch, name
             np.testing.assert_array_equal(ra[k], rb[k])
         pa, ma = nets.read_level(a, 2)
         pb, mb = nets.read_level(b, 2)
-        for x, y in zip(jax.tree_util.tree_leaves((pa, ma)), jax.tree_util.tree_leaves((pb, mb)), strict=True):
+        for x, y in zip(
+            jax.tree_util.tree_leaves((pa, ma)), jax.tree_util.tree_leaves((pb, mb)), strict=True
+        ):
             np.testing.assert_array_equal(x, y)
