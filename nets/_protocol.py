@@ -130,7 +130,7 @@ class Protocol:
             substeps=3,
         )
         kw.setdefault("split", "val")
-        kw.setdefault("eval_train_rows", 1_000_000)
+        kw.setdefault("eval_train_rows", 200_000)  # reported only: the validation split decides
         return cls("improved", train=_replace(tc, train), prune=_replace(pc, prune), **kw)
 
     def montecarlo(self, n_networks: int, parallel: int, seed: int = 0, **kw) -> MonteCarloConfig:
