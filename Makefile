@@ -27,6 +27,7 @@ bench: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check moth_ocp nets benchmarks tests tools
 	$(BIN)/python tools/check_imports.py
+	$(BIN)/mypy moth_ocp nets
 
 clean:
 	rm -rf $(VENV) demo_output

@@ -9,6 +9,7 @@ computed over the networks whose optimal level is the analysed level (by default
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -24,7 +25,7 @@ __all__ = [
     "PAPER",
 ]
 
-PAPER = {
+PAPER: dict[str, Any] = {
     "median_dense_loss": 7.9e-4,
     "n_networks": 1320,
     "optimal_at_93": 858,
@@ -55,7 +56,7 @@ def optimal_counts(levels: np.ndarray, n_levels: int) -> np.ndarray:
 
 def loss_summary(loss: np.ndarray) -> list[dict]:
     """Per level: n, min, q25, median, q75, max, mean of the finite losses (box-plot numbers)."""
-    out = []
+    out: list[dict] = []
     for col in np.asarray(loss, np.float64).T:
         c = col[np.isfinite(col)]
         if len(c) == 0:
@@ -182,7 +183,7 @@ def analyze(
     out["analysed_level"] = level
     out["analysed_sparsity"] = float(sparsity[level]) if level >= 0 else None
     if level >= 0 and all(r["has_weights"] for r in runs):
-        n_layers, wm = None, []
+        n_layers, wm = 0, []
         off = 0
         for f, r in zip(files, runs, strict=False):
             rows = np.flatnonzero(lv[off : off + len(r["network_id"])] == level)

@@ -108,7 +108,7 @@ def save_networks(
                 format=np.array(NETWORKS_FORMAT),
                 meta=np.array(meta_s),
                 n_layers=np.array(len(params.weights)),
-                **arrays,
+                **arrays,  # type: ignore[arg-type]  # numpy's stub matches **kwds against allow_pickle: bool
             )
     os.replace(tmp, path)
     return path

@@ -8,6 +8,7 @@ disk).  All inputs and outputs are in scaled units ([-0.5, 0.5] on the training 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -114,6 +115,8 @@ def apply(
 ) -> jax.Array:
     """One network: x (n, sizes[0]) -> (n, sizes[-1]).  With masks, uses W*M and b*m."""
     act = _ACTIVATIONS[activation]
+    ws: Sequence[jax.Array]
+    bs: Sequence[jax.Array]
     ws, bs = params
     if masks is not None:
         ws = [w * m for w, m in zip(ws, masks.weights, strict=False)]

@@ -177,7 +177,7 @@ def _scalers_of(get: dict, meta: dict, path) -> dict:
     if isinstance(xs, str):
         import json
 
-        xs, ys = json.loads(xs), json.loads(ys)
+        xs, ys = json.loads(xs), json.loads(str(ys))
     if isinstance(xs, dict) and isinstance(ys, dict) and "lo" in xs and "lo" in ys:
         return scalers_from(xs, ys)
     raise ValueError(

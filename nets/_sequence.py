@@ -136,7 +136,9 @@ def run_sequence(
     sparsity = np.array((0.0,) + pc.schedule)
     res = SequenceResult(
         sparsity,
-        *(np.full((P, L), np.nan) for _ in range(3)),
+        np.full((P, L), np.nan),
+        np.full((P, L), np.nan),
+        np.full((P, L), np.nan),
         np.zeros((P, L), np.int64),
         np.zeros((P, L), bool),
     )
@@ -172,7 +174,7 @@ def run_sequence(
     record(0, state, log)
     prev_s = 0.0
     for level, s in enumerate(pc.schedule, start=1):
-        hooks = None
+        hooks: dict[int, Callable[[TrainState], TrainState]] | None = None
         if pc.mode == "masked":
             k = int(pc.substeps)
             targets = [prev_s + (s - prev_s) * (j + 1) / k for j in range(k)]
@@ -183,7 +185,11 @@ def run_sequence(
                 hooks = {}
                 for j in range(1, k):
                     b = max(K, (j * budget // k) // K * K)
-                    hooks[b] = lambda st, t=targets[j]: masked_prune(st, t)  # a later step subsumes
+
+                    def hook(st: TrainState, t: float = targets[j]) -> TrainState:
+                        return masked_prune(st, t)  # a later step subsumes
+
+                    hooks[b] = hook
             epoch_end = None
         else:
 

@@ -97,7 +97,7 @@ class TrainState(NamedTuple):
     masks: MLPParams
     opt_state: optax.OptState
     hist: jax.Array
-    count: jax.Array
+    count: jax.Array  # type: ignore[assignment]  # the field shadows tuple.count on purpose (public name)
     stopped: jax.Array
     n_steps: jax.Array
 

@@ -9,6 +9,9 @@ P = 1), never pickle.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import cast
+
 import numpy as np
 import torch
 import torch.nn.utils.prune as tprune
@@ -42,7 +45,9 @@ class TorchMLP(nn.Module):
         super().__init__()
         cfg = MLPConfig() if cfg is None else cfg
         self.cfg = cfg
-        self.layers = nn.ModuleList(nn.Linear(a, b, dtype=dtype) for a, b in cfg.weight_shapes())
+        # A ModuleList (so torch registers the layers), typed as what it holds.
+        self.layers = cast(Sequence[nn.Linear],
+                           nn.ModuleList(nn.Linear(a, b, dtype=dtype) for a, b in cfg.weight_shapes()))
         if seed is not None:
             g = torch.Generator().manual_seed(int(seed))
             with torch.no_grad():

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from collections.abc import Callable
 
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -37,7 +38,9 @@ def _build_parser() -> argparse.ArgumentParser:
         except ImportError as e:  # a missing optional dependency only disables its subcommand
             p.set_defaults(_import_error=f"{name} is unavailable: {e}")
             continue
-        getattr(mod, f"add_arguments_{name}", getattr(mod, "add_arguments", None))(p)
+        add_arguments: Callable[[argparse.ArgumentParser], None] = (
+            getattr(mod, f"add_arguments_{name}", None) or mod.add_arguments)
+        add_arguments(p)
     return parser
 
 
@@ -56,7 +59,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"moth-ocp: {args._import_error}", file=sys.stderr)
         return 2
     mod = importlib.import_module(args._module)
-    runner = getattr(mod, f"run_{args._name}", getattr(mod, "run", None))
+    runner: Callable[[argparse.Namespace], int | None] = (
+        getattr(mod, f"run_{args._name}", None) or mod.run)
     try:
         return int(runner(args) or 0)
     except KeyboardInterrupt:

@@ -36,6 +36,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         task = mpc.hover_task(point=(1.0, 1.0), duration=args.duration)
     model = mpc.PredictionModel()
+    ctrl: mpc.Controller
     if args.controller == "mpc":
         ctrl = mpc.MPCController(model, mpc.MPCSettings(horizon=args.horizon))
     else:

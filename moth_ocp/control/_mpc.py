@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -129,7 +130,8 @@ class MPCController:
         goal = ca.SX.sym("goal", NX, H)
         w_prev = ca.SX.sym("w_prev", NU)
         wq = np.asarray(s.weights)
-        g, obj = [], 0.0
+        g: list = []
+        obj: ca.SX | float = 0.0
         xk = x0
         col = 0
         for k in range(H):
@@ -147,6 +149,7 @@ class MPCController:
         g_force = [ca.sumsqr(W[:2, k]) for k in range(H)]
         nlp = {"x": ca.vertcat(ca.vec(W), ca.vec(S)), "p": ca.vertcat(x0, ca.vec(goal), w_prev),
                "f": obj, "g": ca.vertcat(*g, *g_force)}
+        opts: dict[str, Any]
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": s.tol,
                 "ipopt.max_iter": s.max_iter, "ipopt.warm_start_init_point": "yes",
                 "ipopt.mu_init": 1e-3, "ipopt.warm_start_bound_push": 1e-6,
@@ -166,10 +169,11 @@ class MPCController:
 
     def reset(self) -> None:
         """Forget the warm start (the next solve starts from gravity-cancelling controls)."""
-        self._x = None
-        self._lam_g = None
-        self._lam_x = None
-        self._w_prev = None
+        self._x: np.ndarray | None = None
+        self._x0: np.ndarray | None = None
+        self._lam_g: np.ndarray | None = None
+        self._lam_x: np.ndarray | None = None
+        self._w_prev: np.ndarray | None = None
         self.last_solve_time = 0.0
         self.last_status = ""
         self.last_iterations = 0
@@ -191,10 +195,12 @@ class MPCController:
         if self._x is None:
             xinit = self._cold_start(x)
             w_prev = xinit[:3]
-            args = {}
+            args: dict[str, np.ndarray] = {}
         else:
             # Shift the previous solution by one stroke (controls, stage states, multipliers).
             old = self._x
+            assert self._x0 is not None and self._w_prev is not None and self._lam_g is not None
+            assert self._lam_x is not None
             W = old[: self.nw].reshape(self.H, NU)
             W = np.vstack([W[1:], W[-1:]])
             S = old[self.nw:].reshape(-1, NX)  # rows: stages

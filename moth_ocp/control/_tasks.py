@@ -4,9 +4,11 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..model import MothParams
 from ._checks import check_vector as _check_vector
@@ -24,10 +26,10 @@ class Task:
 
     name: str
     x0: np.ndarray
-    reference: object  # callable (t: ndarray) -> ndarray (len(t), 8)
+    reference: Callable[[np.ndarray], np.ndarray]  # (t: ndarray) -> ndarray (len(t), 8)
     duration: float
 
-    def goal(self, t) -> np.ndarray:
+    def goal(self, t: ArrayLike) -> np.ndarray:
         return np.asarray(self.reference(np.atleast_1d(np.asarray(t, dtype=np.float64))))
 
 

@@ -234,14 +234,15 @@ def _run_chunks(todo, identity, chunk_size, workers, threads, journal, mhash, n,
             store(_work(i))
         return
     import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
     ex = ProcessPoolExecutor(min(workers, len(todo)), mp_context=mp.get_context("spawn"),
                              initializer=_worker_init, initargs=(identity, chunk_size, threads, os.getpid()))
     clean = False
     try:
-        pending, queue = set(), list(reversed(todo))
+        pending: set[Future] = set()
+        queue = list(reversed(todo))
         while queue or pending:
             while queue and len(pending) < 2 * workers:  # bounded: memory stays a few chunks
                 pending.add(ex.submit(_work, queue.pop()))

@@ -259,13 +259,13 @@ def validate_dataset(path, *, check_rows: int = 0, check_seed: int = 0, tol: flo
                 rng = np.random.default_rng(check_seed)
                 pick = np.sort(rng.choice(cert_idx, size=min(check_rows, cert_idx.size), replace=False))
                 x0, u, xf = (_take_rows(d, pick) for d in (ds.x0, ds.u, ds.xf))
-                r = simulate(x0, u, params=ds.params, method="reference", workers=workers)
-                okr = r.status != Status.FAILED
+                sim = simulate(x0, u, params=ds.params, method="reference", workers=workers)
+                okr = sim.status != Status.FAILED
                 if not okr.all():
                     problem(f"the reference could not certify {int((~okr).sum())} of the re-checked rows "
                             f"(first: row {int(pick[~okr][0])})")
                 if okr.any():
-                    ref, got = r.xf[okr], xf[okr]
+                    ref, got = sim.xf[okr], xf[okr]
                     scale = np.maximum(np.abs(ref).max(axis=0), 1e-300)
                     err = (np.abs(got - ref) / scale).max(axis=0)
                     rep.scaled_error = {s: float(v) for s, v in zip(STATE_NAMES, err, strict=True)}

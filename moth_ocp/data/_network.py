@@ -70,7 +70,8 @@ class NetworkData:
             raise ValueError(f"unknown split {split!r}; use one of {SPLITS}")
         idx = getattr(self, f"idx_{split}")
         with open_dataset(self.path) as ds:
-            return tuple(_take_rows(d, idx) for d in (ds.x0, ds.u, ds.xf))
+            x0, u, xf = (_take_rows(d, idx) for d in (ds.x0, ds.u, ds.xf))
+            return x0, u, xf
 
     def save_scalers(self, path) -> None:
         save_scalers(path, self.x_scaler, self.y_scaler)

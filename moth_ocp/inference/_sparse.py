@@ -355,7 +355,7 @@ class SparseNetwork:
         self._dt = np.float64 if self.config.dtype == "float64" else np.float32
         self._pack()
         self._lib = _csr_lib("double" if self._dt == np.float64 else "float", self.config.lanes)
-        self._sx_lib = None
+        self._sx_lib: ctypes.CDLL | None = None
         self.compile_seconds: dict[str, float] = {}
 
     @classmethod

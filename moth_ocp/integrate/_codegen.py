@@ -12,6 +12,8 @@ element ``k`` of lane ``j`` is ``in_i[k*LANES + j]``; outputs likewise (dense, c
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import casadi as ca
 import numpy as np
 
@@ -23,7 +25,7 @@ def _binary(sym: str):
 
 
 # op code -> (number of inputs, C expression builder taking the lane expressions)
-_OPS: dict[int, tuple[int, object]] = {
+_OPS: dict[int, tuple[int, Callable[..., str]]] = {
     ca.OP_ASSIGN: (1, lambda a: a),
     ca.OP_ADD: (2, _binary("+")),
     ca.OP_SUB: (2, _binary("-")),
@@ -66,12 +68,12 @@ def sx_to_lane_c(f: ca.Function, name: str, lanes_macro: str = "LANES") -> str:
     """
     if not f.is_a("SXFunction"):
         raise TypeError(f"sx_to_lane_c: {f.name()} is not an SX function")
-    for i in range(f.n_in()):
-        if not f.sparsity_in(i).is_dense():
-            raise ValueError(f"sx_to_lane_c: input {f.name_in(i)} of {f.name()} is not dense")
-    for i in range(f.n_out()):
-        if not f.sparsity_out(i).is_dense():
-            raise ValueError(f"sx_to_lane_c: output {f.name_out(i)} of {f.name()} is not dense")
+    for k in range(f.n_in()):
+        if not f.sparsity_in(k).is_dense():
+            raise ValueError(f"sx_to_lane_c: input {f.name_in(k)} of {f.name()} is not dense")
+    for k in range(f.n_out()):
+        if not f.sparsity_out(k).is_dense():
+            raise ValueError(f"sx_to_lane_c: output {f.name_out(k)} of {f.name()} is not dense")
     L = lanes_macro
     args = [f"const double *restrict in{i}" for i in range(f.n_in())]
     args += [f"double *restrict out{i}" for i in range(f.n_out())]

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 from concurrent.futures import ThreadPoolExecutor
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -23,8 +24,9 @@ REFERENCE_ATOL = 1e-12
 
 def _cvodes(params: MothParams, grid: tuple[float, ...], rtol: float, atol: float) -> ca.Function:
     m = build_model(params)
-    opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 200000, "newton_scheme": "direct",
-            "linear_solver": "csparse", "disable_internal_warnings": True}
+    opts: dict[str, Any] = {"abstol": atol, "reltol": rtol, "max_num_steps": 200000,
+                            "newton_scheme": "direct", "linear_solver": "csparse",
+                            "disable_internal_warnings": True}
     return ca.integrator("moth_cvodes", "cvodes", {"x": m.x, "p": m.u, "ode": m.xdot}, 0.0,
                          list(grid), opts)
 

@@ -30,7 +30,7 @@ def _drag_force(p: MothParams, xdot: ca.SX, ydot: ca.SX) -> tuple[ca.SX, ca.SX]:
     v2 = xdot**2 + ydot**2
     moving = v2 > 0
     speed = ca.sqrt(ca.if_else(moving, v2, 1.0))
-    D = 0.0
+    D: ca.SX | float = 0.0
     for S, b in ((p.S_head, p.b_head), (p.S_butt, p.b_butt)):
         Re = p.rho_air * speed * 2.0 * b / p.mu_air
         Cd = 24.0 / Re + 6.0 / (1.0 + ca.sqrt(Re)) + 0.4

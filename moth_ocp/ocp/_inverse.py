@@ -38,7 +38,7 @@ import math
 import os
 import time
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -226,11 +226,11 @@ class _InverseSolver:
             + 0.5 * ca.dot(vweight, (vel - vtarget) ** 2)
         nlp = {"x": ca.vertcat(w, ca.vec(S)), "p": ca.vertcat(x0, target, vtarget, vweight),
                "f": obj, "g": ca.vertcat(*g, g_force)}
-        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                "ipopt.tol": s.tol, "ipopt.acceptable_tol": s.acceptable_tol,
-                "ipopt.acceptable_iter": 3, "ipopt.max_iter": s.max_iter,
-                "ipopt.mu_init": s.mu_init, "ipopt.mu_strategy": "adaptive",
-                "calc_lam_p": False, "error_on_fail": False}
+        opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                                "ipopt.tol": s.tol, "ipopt.acceptable_tol": s.acceptable_tol,
+                                "ipopt.acceptable_iter": 3, "ipopt.max_iter": s.max_iter,
+                                "ipopt.mu_init": s.mu_init, "ipopt.mu_strategy": "adaptive",
+                                "calc_lam_p": False, "error_on_fail": False}
         self.nlp = ca.nlpsol("moth_inverse", "ipopt", nlp, opts)
         self.final = ca.Function("moth_inverse_final", [nlp["x"], x0], [xk], ["w", "x0"], ["xf"])
         self.ng = 24 * n + 1
@@ -476,7 +476,7 @@ def solve_inverse(x0, target, *, params: MothParams | None = None,
             row = solved_rows[k]  # the shooting's iterations and time count too
             out[i] = row._replace(iterations=row.iterations + int(extra_iters[k]),
                                   solve_time=row.solve_time + float(extra_time[k]))
-    cols = RowSolution(*zip(*out, strict=True))
+    cols = RowSolution._make(zip(*out, strict=True))
     controls = np.array(cols.controls).reshape(n, 3)
     xf = np.array(cols.xf).reshape(n, NX)
     resid = np.array(cols.residual, dtype=np.float64)

@@ -28,6 +28,7 @@ import threading
 import time
 import uuid
 from dataclasses import dataclass
+from typing import Any
 
 from .._util import FileLock, watch_parent
 
@@ -114,7 +115,7 @@ class JobStore:
             con.execute("PRAGMA journal_mode=WAL")
             con.execute(_SCHEMA)
 
-    def _connect(self) -> sqlite3.Connection:
+    def _connect(self) -> _Closing:
         con = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
         con.row_factory = sqlite3.Row
         con.execute("PRAGMA synchronous=FULL")  # a job the client was told about survives power loss
@@ -127,7 +128,9 @@ class JobStore:
         with self._connect() as con:
             con.execute("INSERT INTO jobs (id, spec, chunk_size, state, created) "
                         "VALUES (?, ?, ?, 'queued', ?)", (job_id, doc, int(chunk_size), time.time()))
-        return self.get(job_id)
+        job = self.get(job_id)
+        assert job is not None  # inserted just above
+        return job
 
     def get(self, job_id: str) -> Job | None:
         with self._connect() as con:
@@ -212,7 +215,8 @@ class ServerLock:
     def __init__(self, data_dir: str):
         self.path = os.path.join(data_dir, "server.lock")
         self._lock = FileLock(self.path, f"another moth-ocp server is using {data_dir} (lock {self.path})")
-        self.fd = self._lock.fd
+        self.fd: int | None = self._lock.fd
+        assert self.fd is not None  # FileLock(create=True) holds an open descriptor
         os.ftruncate(self.fd, 0)
         os.write(self.fd, f"{os.getpid()}\n".encode())
 
@@ -364,7 +368,7 @@ def run_job(data_dir: str, job_id: str, *, workers: int = 1, threads: int = 1,
     if os.path.exists(path) and complete:
         print(f"{path}: already complete", file=sys.stderr)
         return 0
-    kw = {"scheduler": scheduler} if scheduler else {}
+    kw: dict[str, Any] = {"scheduler": scheduler} if scheduler else {}
     res = generate_dataset(path, spec, chunk_size=job.chunk_size, workers=workers, threads=threads,
                            overwrite=True, log=lambda m: print(m, file=sys.stderr, flush=True), **kw)
     print(f"{path}: {res.n_rows} rows, {res.chunks_computed} chunks computed, {res.chunks_resumed} resumed, "

@@ -139,6 +139,7 @@ def run_closed_loop_study(
     reported with its error instead of numbers.
     """
     from ..control import (
+        Controller,
         MPCController,
         SamplingController,
         SamplingSettings,
@@ -161,6 +162,7 @@ def run_closed_loop_study(
     for tname in cfg.tasks:
         task = tasks[tname]()
         for cname in cfg.controllers:
+            ctl: Controller
             if cname == "network_state":
                 ctl = NetworkController(predict, feedback="state", x_range=x_range)
             elif cname == "network_predicted":

@@ -15,10 +15,15 @@ import math
 import sys
 import time
 from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..data import controls_from_outputs
+
+if TYPE_CHECKING:  # nets (and jax) load only when a comparison runs
+    from nets import MLPConfig, MLPParams
+    from nets.torch_backend import TorchMLP
 from ._metrics import (
     POS_IDX,
     control_errors,
@@ -107,9 +112,9 @@ class CompareConfig:
 
 @dataclass
 class _Net:
-    params: object
-    masks: object
-    mlp: object
+    params: MLPParams
+    masks: MLPParams
+    mlp: MLPConfig
     label: str
     sparsity: float
     extra: dict = field(default_factory=dict)
@@ -215,6 +220,8 @@ def _latency(net: _Net, dense: _Net, data, cfg: CompareConfig, t_opt: float | No
         "sparse_float64": float(np.abs(sp["float64"].predict(Xs[:1000]) - ref).max()),
         "sparse_float32": float(np.abs(sp["float32"].predict(Xs[:1000]) - ref).max()),
     }
+    tm_d: TorchMLP | None
+    tm_p: TorchMLP | None
     try:
         import torch
 
@@ -230,7 +237,7 @@ def _latency(net: _Net, dense: _Net, data, cfg: CompareConfig, t_opt: float | No
     X1 = Xs[:1]
     single["jax_dense_python_call"] = time_call(lambda: np.asarray(f_dense(X1)), min_time=cfg.min_time)
     single["jax_masked_python_call"] = time_call(lambda: np.asarray(f_mask(X1)), min_time=cfg.min_time)
-    if tm_d is not None:
+    if tm_d is not None and tm_p is not None:
         import torch
 
         t1 = torch.as_tensor(X1)
@@ -259,7 +266,7 @@ def _latency(net: _Net, dense: _Net, data, cfg: CompareConfig, t_opt: float | No
         mt = cfg.min_time if n < 100_000 else 0.0
         row["jax_dense"] = time_call(lambda Xb=Xb: f_dense(Xb).block_until_ready(), min_time=mt)
         row["jax_masked"] = time_call(lambda Xb=Xb: f_mask(Xb).block_until_ready(), min_time=mt)
-        if tm_d is not None:
+        if tm_d is not None and tm_p is not None:
             import torch
 
             tb = torch.as_tensor(Xb)
@@ -445,6 +452,7 @@ def compare(
         tt = np.linspace(0.0, 0.02, 41)
         tr_true = simulate(raw[0][:k], raw[1][:k], method="reference", t_eval=tt).xs
         tr_net = simulate(raw[0][:k], controls_from_outputs(Yc[:k]), method="reference", t_eval=tt).xs
+        assert tr_true is not None and tr_net is not None  # t_eval given: trajectories are kept
         np.savez_compressed(
             predictions_path,
             y_true=Yt,
@@ -471,10 +479,11 @@ def _montecarlo_optimal(cfg: CompareConfig, data, raw, nphys: int, log) -> dict:
 
     from nets import mlp_from_meta, optimal_levels, read_level, read_run
 
+    assert cfg.montecarlo is not None  # the caller runs this only with a Monte Carlo directory
     files = sorted(Path(cfg.montecarlo).glob("batch_*.h5"))
     if not files:
         raise FileNotFoundError(f"{cfg.montecarlo}: no batch_*.h5 run files")
-    out = []
+    out: list[dict] = []
     for f in files:
         r = read_run(f)
         mlp = mlp_from_meta(r["meta"]["config"])

@@ -8,6 +8,7 @@ outputs are in OUTPUT_NAMES order (Fx, Fy, tau, xdot_f, ydot_f, phidot_f, thetad
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 
@@ -123,20 +124,20 @@ def time_call(fn, *, min_time: float = 0.2, max_repeats: int = 1000, warmup: int
     """Wall time of fn() (s): warm-up calls, then repeats until min_time; best and median."""
     for _ in range(warmup):
         fn()
-    ts = []
+    times: list[float] = []
     t_end = time.perf_counter() + min_time
-    while len(ts) < max_repeats and (len(ts) < 3 or time.perf_counter() < t_end):
+    while len(times) < max_repeats and (len(times) < 3 or time.perf_counter() < t_end):
         t0 = time.perf_counter()
         fn()
-        ts.append(time.perf_counter() - t0)
-    ts = np.asarray(ts)
+        times.append(time.perf_counter() - t0)
+    ts = np.asarray(times)
     return {"best_s": float(ts.min()), "median_s": float(np.median(ts)), "repeats": int(len(ts))}
 
 
 def warm_start_summary(cold, warm) -> dict:
     """Cold (default start) against warm (network's prediction first) results of solve_inverse
     (anything with success (n,), iterations (n,), solve_time (n,) s, residual (n,))."""
-    out = {}
+    out: dict[str, Any] = {}
     for name, r in (("cold", cold), ("warm", warm)):
         s = np.asarray(r.success, bool)
         out[name] = {

@@ -205,7 +205,7 @@ def _montecarlo_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
     if lvl is None or lvl < 0:
         lvl = int(np.argmin(np.abs(sp - 0.93)))
         rows_note = f"all networks at sparsity {sp[lvl]:.2f} (no network was optimally sparse)"
-        sel = [None] * len(files)
+        sel: list[np.ndarray | None] = [None] * len(files)
     else:
         rows_note = f"the networks optimally sparse at {sp[lvl]:.2f}"
         sel, off = [], 0
