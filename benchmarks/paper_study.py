@@ -167,12 +167,12 @@ def report(args, pr: nets.Protocol, info: dict | None = None, fresh: dict | None
         print("no finished pieces yet", file=sys.stderr)
         return {}
     split = pr.split
-    sparsity = runs[0]["sparsity"]
-    loss = np.concatenate([r[f"{split}_loss"] for r in runs])
-    loss_val = np.concatenate([r["val_loss"] for r in runs])
-    loss_train = np.concatenate([r["train_loss"] for r in runs])
-    ids = np.concatenate([r["network_id"] for r in runs])
-    n_batches = np.concatenate([r["n_batches"] for r in runs])
+    sparsity = runs[0].sparsity
+    loss = np.concatenate([r.loss(split) for r in runs])
+    loss_val = np.concatenate([r.val_loss for r in runs])
+    loss_train = np.concatenate([r.train_loss for r in runs])
+    ids = np.concatenate([r.network_id for r in runs])
+    n_batches = np.concatenate([r.n_batches for r in runs])
     lv = _optimal(loss, pr.threshold)
     opt_sp = [float(sparsity[v]) if v >= 0 else None for v in lv]
     names = info.get("input_names") or list(nets.PAPER_INPUT_NAMES)
@@ -180,7 +180,7 @@ def report(args, pr: nets.Protocol, info: dict | None = None, fresh: dict | None
     sel_p, sel_m, sel_rows = [], [], []
     off = 0
     for f, r in zip(done_files, runs, strict=True):
-        P = len(r["network_id"])
+        P = len(r.network_id)
         for j in range(P):
             level = int(lv[off + j])
             # ghost weights: entries pruned at one level and unpruned at the next (summed over levels)
@@ -204,7 +204,7 @@ def report(args, pr: nets.Protocol, info: dict | None = None, fresh: dict | None
             sel_m.append(m)
             sel_rows.append(off + j)
         off += P
-    wall = [float(r["meta"].get("seconds", np.nan)) for r in runs]
+    wall = [float(r.meta.get("seconds", np.nan)) for r in runs]
     res = {
         "protocol": pr.name,
         "protocol_config": json.loads(json.dumps(pr.to_json())),

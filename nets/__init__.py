@@ -18,6 +18,7 @@ from ._analysis import (
     optimal_levels,
 )
 from ._io import (
+    RunData,
     RunWriter,
     load_networks,
     mlp_from_meta,
@@ -58,6 +59,7 @@ __all__ = [
     "Predictor",
     "Protocol",
     "PruneConfig",
+    "RunData",
     "RunWriter",
     "SequenceResult",
     "Splits",

@@ -147,12 +147,12 @@ def analyze(
         raise ValueError(f"threshold must be > 0, got {threshold}")
     files = _run_files(source)
     runs = [read_run(f) for f in files]
-    sparsity = runs[0]["sparsity"]
+    sparsity = runs[0].sparsity
     for f, r in zip(files, runs, strict=False):
-        if not np.array_equal(r["sparsity"], sparsity):
+        if not np.array_equal(r.sparsity, sparsity):
             raise ValueError(f"{f}: its sparsity levels differ from {files[0]}")
-    loss = np.concatenate([r[f"{split}_loss"] for r in runs])
-    ids = np.concatenate([r["network_id"] for r in runs])
+    loss = np.concatenate([r.loss(split) for r in runs])
+    ids = np.concatenate([r.network_id for r in runs])
     L = len(sparsity)
     lv = optimal_levels(loss, threshold)
     counts = optimal_counts(lv, L)
@@ -165,7 +165,7 @@ def analyze(
         "sparsity": sparsity.tolist(),
         "median_dense_loss": float(np.nanmedian(loss[:, 0])),
         "median_dense_loss_by_split": {
-            s: float(np.nanmedian(np.concatenate([r[f"{s}_loss"][:, 0] for r in runs])))
+            s: float(np.nanmedian(np.concatenate([r.loss(s)[:, 0] for r in runs])))
             for s in ("train", "val", "test")
         },
         "optimal_count": {f"{s:.2f}": int(c) for s, c in zip(sparsity, counts, strict=False)},
@@ -182,12 +182,12 @@ def analyze(
         raise ValueError(f"level must be in 0 .. {L - 1}, got {level}")
     out["analysed_level"] = level
     out["analysed_sparsity"] = float(sparsity[level]) if level >= 0 else None
-    if level >= 0 and all(r["has_weights"] for r in runs):
+    if level >= 0 and all(r.has_weights for r in runs):
         n_layers, wm = 0, []
         off = 0
         for f, r in zip(files, runs, strict=False):
-            rows = np.flatnonzero(lv[off : off + len(r["network_id"])] == level)
-            off += len(r["network_id"])
+            rows = np.flatnonzero(lv[off : off + len(r.network_id)] == level)
+            off += len(r.network_id)
             if len(rows) == 0:
                 continue
             _, masks = read_level(f, level, rows)
@@ -197,7 +197,7 @@ def analyze(
             per_layer = [np.concatenate([w[i] for w in wm]) for i in range(n_layers)]
             names = (
                 input_names
-                or runs[0]["meta"].get("data", {}).get("input_names")
+                or runs[0].meta.get("data", {}).get("input_names")
                 or [f"x{j}" for j in range(per_layer[0].shape[1])]
             )
             out["n_analysed"] = int(len(per_layer[0]))

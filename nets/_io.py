@@ -24,14 +24,17 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import h5py
 import numpy as np
 
 from ._mlp import MLPConfig, MLPParams
 
-__all__ = ["save_networks", "load_networks", "RunWriter", "read_run", "read_level", "mlp_from_meta"]
+__all__ = ["save_networks", "load_networks", "RunData", "RunWriter", "read_run", "read_level",
+           "mlp_from_meta"]
 
 NETWORKS_FORMAT = "nets.networks"
 RUN_FORMAT = "nets.run"
@@ -227,23 +230,50 @@ def _open_run(path):
     return f
 
 
-def read_run(path) -> dict:
-    """Losses and metadata of a run file: keys sparsity, network_id, train_loss, val_loss, test_loss,
-    n_batches, stopped, batch_losses (list), meta, has_weights."""
+@dataclass(frozen=True)
+class RunData:
+    """What :func:`read_run` reads from a run file (P networks, L = 1 + len(schedule) levels).
+
+    sparsity (L,); network_id (P,) int; train_loss, val_loss, test_loss (P, L) float64 (NaN where
+    not evaluated); n_batches (P, L) batches trained; stopped (P, L) bool early-stopped;
+    batch_losses: list of L arrays (n_l, P); meta: the run's metadata dict (config, protocol, data,
+    ...); has_weights: whether per-level weights and masks were stored (:func:`read_level`).
+    """
+
+    sparsity: np.ndarray
+    network_id: np.ndarray
+    train_loss: np.ndarray
+    val_loss: np.ndarray
+    test_loss: np.ndarray
+    n_batches: np.ndarray
+    stopped: np.ndarray
+    batch_losses: list[np.ndarray]
+    meta: dict[str, Any]
+    has_weights: bool
+
+    def loss(self, split: str) -> np.ndarray:
+        """(P, L) losses of split "train", "val" or "test"."""
+        if split not in ("train", "val", "test"):
+            raise ValueError(f"unknown split {split!r}; use 'train', 'val' or 'test'")
+        return getattr(self, f"{split}_loss")
+
+
+def read_run(path: str | os.PathLike) -> RunData:
+    """Losses and metadata of a run file, as a :class:`RunData`."""
     with _open_run(path) as f:
-        out = {
-            "sparsity": f["sparsity"][()],
-            "network_id": f["network_id"][()],
-            "n_batches": f["n_batches"][()],
-            "stopped": f["stopped"][()],
-            "meta": json.loads(f.attrs["meta"]),
-            "has_weights": "weights" in f,
-        }
-        for k in ("train", "val", "test"):
-            out[f"{k}_loss"] = f[f"loss/{k}"][()]
         g = f["batch_loss"]
-        out["batch_losses"] = [g[k][()] for k in sorted(g.keys())]
-    return out
+        return RunData(
+            sparsity=f["sparsity"][()],
+            network_id=f["network_id"][()],
+            train_loss=f["loss/train"][()],
+            val_loss=f["loss/val"][()],
+            test_loss=f["loss/test"][()],
+            n_batches=f["n_batches"][()],
+            stopped=f["stopped"][()],
+            batch_losses=[g[k][()] for k in sorted(g.keys())],
+            meta=json.loads(f.attrs["meta"]),
+            has_weights="weights" in f,
+        )
 
 
 def read_level(path, level: int, rows=None) -> tuple[MLPParams, MLPParams]:

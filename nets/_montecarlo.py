@@ -134,7 +134,7 @@ def run_montecarlo(
         if path.exists():
             try:
                 r = read_run(path)
-                if np.array_equal(r["network_id"], ids):
+                if np.array_equal(r.network_id, ids):
                     print(f"batch {b}: done, skipped", file=log)
                     continue
             except (ValueError, OSError):

@@ -10,7 +10,17 @@ from ._cbuild import build_shared_library, cache_dir
 from ._files import FileLock, atomic_write, commit_file, fsync_dir, write_text_atomic
 from ._process import watch_parent
 from ._threads import per_thread
-from ._validate import check_batch, check_finite, int_field
+from ._validate import (
+    as_batch,
+    check_batch,
+    check_finite,
+    check_positive,
+    check_range,
+    check_vector,
+    first_bad,
+    int_field,
+)
 
-__all__ = ["FileLock", "atomic_write", "build_shared_library", "cache_dir", "check_batch", "check_finite",
-           "commit_file", "fsync_dir", "int_field", "per_thread", "watch_parent", "write_text_atomic"]
+__all__ = ["FileLock", "as_batch", "atomic_write", "build_shared_library", "cache_dir", "check_batch",
+           "check_finite", "check_positive", "check_range", "check_vector", "commit_file", "first_bad",
+           "fsync_dir", "int_field", "per_thread", "watch_parent", "write_text_atomic"]

@@ -11,6 +11,9 @@ import json
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+from .._util import as_batch
 
 __all__ = ["INPUT_NAMES", "OUTPUT_NAMES", "INPUT_UNITS", "OUTPUT_UNITS", "network_inputs",
            "network_outputs", "controls_from_outputs", "MinMaxScaler"]
@@ -27,11 +30,9 @@ _IN_FROM_XF = [0, 2, 6, 4]
 _OUT_FROM_XF = [1, 3, 7, 5]
 
 
-def _as2d(name: str, a, ncol: int) -> np.ndarray:
-    a = np.asarray(a, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != ncol:
-        raise ValueError(f"{name} must have shape (N, {ncol}), got {a.shape}")
-    return a
+def _as2d(name: str, a: ArrayLike, ncol: int) -> np.ndarray:
+    # non-finite entries pass: a dataset's failed rows are NaN
+    return as_batch(a, name, ncol, finite=False)
 
 
 def network_inputs(x0, xf) -> np.ndarray:

@@ -31,8 +31,9 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
-from .._util import build_shared_library
+from .._util import as_batch, build_shared_library
 from ..integrate import sx_to_lane_c
 
 __all__ = ["SparseConfig", "SparseNetwork", "LaneKernel", "compact_layers", "network_function",
@@ -401,12 +402,10 @@ class SparseNetwork:
         return (len(self.weights), self._meta, self._rowptr, self._col, self._val, self._bias,
                 self._xs, self._ys, self._maxw, work)
 
-    def _check(self, X) -> np.ndarray:
+    def _check(self, X: ArrayLike) -> np.ndarray:
         X = np.asarray(X)
-        if X.ndim != 2 or X.shape[1] != self.d_in:
-            raise ValueError(f"inputs must have shape (n, {self.d_in}), got {X.shape}")
-        if not np.all(np.isfinite(X)):
-            raise ValueError("inputs contain non-finite values")
+        if X.ndim != 2 or X.shape[1] != self.d_in or not np.all(np.isfinite(X)):
+            as_batch(X, "inputs", self.d_in)  # raises, naming the row and column
         return np.ascontiguousarray(X, self._dt)
 
     def predict(self, X, threads: int | None = None) -> np.ndarray:

@@ -37,14 +37,16 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
-from .._util import per_thread
-from ..integrate import check_batch, fast_integrate, simulate
+from .._util import as_batch, per_thread
+from ..integrate import fast_integrate, simulate
 from ..model import NU, NX, POSITION_INDEX, STATE_NAMES, VELOCITY_INDEX, MothParams
 from ._collocation import NLP_STATE_SCALE, RADAU_C, force_vector_rhs, radau_equations, radau_mesh
 from ._shooting import ShootingSettings, position_sensitivity, shooting_solve
@@ -334,16 +336,11 @@ def _solver_for(params, bounds, settings, horizon) -> _InverseSolver:
     return per_thread(_InverseSolver, params, bounds, settings, horizon)
 
 
-def _as_batch(name: str, a, ncol: int, n: int | None, colnames) -> np.ndarray:
+def _as_batch(name: str, a: ArrayLike, ncol: int, n: int | None,
+              colnames: Sequence[str] | None) -> np.ndarray:
+    """One row (ncol,) or a batch (N, ncol) as float64 (N, ncol); with n, N must equal x0's rows."""
     arr = np.asarray(a, dtype=np.float64) if not isinstance(a, np.ndarray) else a
-    if arr.ndim == 1:
-        arr = arr[None, :]
-    if arr.ndim != 2 or arr.shape[1] != ncol:
-        raise ValueError(f"{name}: expected shape ({ncol},) or (N, {ncol}), got {np.shape(a)}")
-    arr = check_batch(name, arr, ncol, colnames)
-    if n is not None and arr.shape[0] != n:
-        raise ValueError(f"{name}: has {arr.shape[0]} rows but x0 has {n}")
-    return arr
+    return as_batch(arr, name, ncol, columns=colnames, allow_1d=True, n_rows=n)
 
 
 def _gravity_guess(p: MothParams, b: InverseBounds, X0: np.ndarray) -> np.ndarray:

@@ -40,6 +40,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
+from .._util import first_bad
 from ..integrate import STATUS_NAMES
 from ..model import POSITION_INDEX
 
@@ -218,15 +219,16 @@ def _as_array(name: str, rows: Rows, limits: dict[str, tuple[float, float]], n: 
                             (name, i))
     a = np.asarray(rows, dtype=np.float64)
     bad = ~np.isfinite(a)
-    if bad.any():
-        i, j = (int(v) for v in np.argwhere(bad)[0])
+    rc = first_bad(bad)
+    if rc is not None:
+        i, j = rc
         raise EdgeError(f"{name}: row {i}, column {j} ({names[j]}): value {float(a[i, j])!r} is not finite "
                         f"({int(bad.sum())} non-finite values in all)", (name, i, j))
     lo = np.array([limits[c][0] for c in names])
     hi = np.array([limits[c][1] for c in names])
-    out = (a < lo) | (a > hi)
-    if out.any():
-        i, j = (int(v) for v in np.argwhere(out)[0])
+    rc = first_bad((a < lo) | (a > hi))
+    if rc is not None:
+        i, j = rc
         raise EdgeError(f"{name}: row {i}, column {j} ({names[j]}): value {float(a[i, j])!r} is outside the "
                         f"accepted range [{lo[j]:g}, {hi[j]:g}]", (name, i, j))
     return a

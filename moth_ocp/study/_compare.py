@@ -311,14 +311,14 @@ def _load_networks(run_path, cfg: CompareConfig):
     from nets import mlp_from_meta, read_level, read_run
 
     r = read_run(run_path)
-    meta = r["meta"]
+    meta = r.meta
     mlp = mlp_from_meta(meta["config"])
-    L = len(r["sparsity"])
+    L = len(r.sparsity)
     levels = range(L) if cfg.levels is None else cfg.levels
     nets = []
     row = cfg.network
-    if not 0 <= row < len(r["network_id"]):
-        raise ValueError(f"CompareConfig.network: row {row} not in the run ({len(r['network_id'])} networks)")
+    if not 0 <= row < len(r.network_id):
+        raise ValueError(f"CompareConfig.network: row {row} not in the run ({len(r.network_id)} networks)")
     for lv in levels:
         if not 0 <= lv < L:
             raise ValueError(f"CompareConfig.levels: level {lv} not in 0 .. {L - 1}")
@@ -328,12 +328,12 @@ def _load_networks(run_path, cfg: CompareConfig):
                 p,
                 m,
                 mlp,
-                f"level {lv} ({r['sparsity'][lv]:.2f})",
-                float(r["sparsity"][lv]),
+                f"level {lv} ({r.sparsity[lv]:.2f})",
+                float(r.sparsity[lv]),
                 {
                     "level": int(lv),
-                    "network_id": int(r["network_id"][row]),
-                    "test_loss_run": float(r["test_loss"][row, lv]),
+                    "network_id": int(r.network_id[row]),
+                    "test_loss_run": float(r.test_loss[row, lv]),
                 },
             )
         )
@@ -364,7 +364,7 @@ def compare(
     log = log or (lambda s: print(s, file=sys.stderr))
     t_all = time.perf_counter()
     run, mlp, nets = _load_networks(run_path, cfg)
-    dmeta = run["meta"].get("data", {})
+    dmeta = run.meta.get("data", {})
     data = load_network_data(
         dataset,
         test_fraction=dmeta.get("test_fraction", 0.1),
@@ -382,7 +382,7 @@ def compare(
         "run": str(run_path),
         "config": asdict(cfg),
         "mlp": asdict(mlp),
-        "sparsity": run["sparsity"].tolist(),
+        "sparsity": run.sparsity.tolist(),
         "n_test": int(len(raw[0])),
     }
     # sanity: the generating controls reproduce the targets with the reference integrator
@@ -486,8 +486,8 @@ def _montecarlo_optimal(cfg: CompareConfig, data, raw, nphys: int, log) -> dict:
     out: list[dict] = []
     for f in files:
         r = read_run(f)
-        mlp = mlp_from_meta(r["meta"]["config"])
-        lv = optimal_levels(r["val_loss"], cfg.threshold)
+        mlp = mlp_from_meta(r.meta["config"])
+        lv = optimal_levels(r.val_loss, cfg.threshold)
         for row in np.flatnonzero(lv >= 0):
             if len(out) >= cfg.n_montecarlo:
                 break
@@ -496,9 +496,9 @@ def _montecarlo_optimal(cfg: CompareConfig, data, raw, nphys: int, log) -> dict:
                 p,
                 m,
                 mlp,
-                f"net {int(r['network_id'][row])} @ {r['sparsity'][lv[row]]:.2f}",
-                float(r["sparsity"][lv[row]]),
-                {"network_id": int(r["network_id"][row]), "level": int(lv[row])},
+                f"net {int(r.network_id[row])} @ {r.sparsity[lv[row]]:.2f}",
+                float(r.sparsity[lv[row]]),
+                {"network_id": int(r.network_id[row]), "level": int(lv[row])},
             )
             a = _accuracy(net, data, raw, min(nphys, 50), log)
             out.append(a)
@@ -516,7 +516,7 @@ def sparse_predictor(run_path, level: int, row: int = 0, config=None):
     from ..inference import SparseNetwork, layers_from_params, scalers_from_meta
 
     r = read_run(run_path)
-    meta = r["meta"]
+    meta = r.meta
     mlp = mlp_from_meta(meta["config"])
     d = meta.get("data", {})
     if "x_scaler" not in d or "y_scaler" not in d:
@@ -526,7 +526,7 @@ def sparse_predictor(run_path, level: int, row: int = 0, config=None):
     ws, bs = layers_from_params(p, m, 0)
     net = SparseNetwork(ws, bs, mlp.activation, x_scaler=xs, y_scaler=ys, config=config)
     label = (
-        f"network {int(r['network_id'][row])} at sparsity {r['sparsity'][level]:.2f} "
+        f"network {int(r.network_id[row])} at sparsity {r.sparsity[level]:.2f} "
         f"(sparse C kernel, {net.nnz} weights)"
     )
     return net.predict, (xs.lo, xs.hi), label

@@ -115,14 +115,14 @@ def _plt():
 def _learning_axes(ax, r, row: int, opt_level: int | None):
     """Batch losses of network row through the levels, threshold line, level marks (paper Fig 2)."""
     off = 0
-    for lv, bl in enumerate(r["batch_losses"]):
+    for lv, bl in enumerate(r.batch_losses):
         y = np.asarray(bl)[:, row] if np.ndim(bl) == 2 and len(bl) else np.zeros(0)
         y = y[np.isfinite(y)]
         ax.plot(off + np.arange(len(y)), y, lw=0.6, color="C0")
         if lv:
             ls, c = ("-", "k") if opt_level == lv else (":", "0.6")
             ax.axvline(off, ls=ls, color=c, lw=1.2 if opt_level == lv else 0.6)
-        ax.plot(off + max(len(y) - 1, 0), r["val_loss"][row, lv], "o", ms=2.5, color="C1")
+        ax.plot(off + max(len(y) - 1, 0), r.val_loss[row, lv], "o", ms=2.5, color="C1")
         off += len(y)
     ax.axhline(THRESHOLD, ls="--", color="r", lw=1)
     ax.set_yscale("log")
@@ -140,9 +140,9 @@ def _montecarlo_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
     a = json.loads(apath.read_text())
     runs = [read_run(f) for f in files]
     r0 = runs[0]
-    sp = np.asarray(r0["sparsity"])
-    val = np.concatenate([r["val_loss"] for r in runs])
-    ids = np.concatenate([r["network_id"] for r in runs])
+    sp = np.asarray(r0.sparsity)
+    val = np.concatenate([r.val_loss for r in runs])
+    ids = np.concatenate([r.network_id for r in runs])
     opt = np.array([a["optimal_level"].get(str(int(i)), -1) for i in ids])
     plt = _plt()
     doc.h(2, "Training and pruning (paper Figs 2-5)")
@@ -160,7 +160,7 @@ def _montecarlo_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
     f.savefig(fig / "fig2_learning_curve.png", dpi=110)
     plt.close(f)
     doc.img("figures/fig2_learning_curve.png", "learning curve")
-    k = min(9, len(r0["network_id"]))
+    k = min(9, len(r0.network_id))
     f, axs = plt.subplots(3, 3, figsize=(11, 7.5), sharey=True)
     for j, ax in enumerate(np.ravel(axs)):
         if j < k:
@@ -210,7 +210,7 @@ def _montecarlo_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
         rows_note = f"the networks optimally sparse at {sp[lvl]:.2f}"
         sel, off = [], 0
         for r in runs:
-            n = len(r["network_id"])
+            n = len(r.network_id)
             sel.append(np.flatnonzero(opt[off : off + n] == lvl))
             off += n
     conns, layer_masks = [], []
@@ -223,7 +223,7 @@ def _montecarlo_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
     names = (
         a.get("input_connections")
         and [d["input"] for d in a["input_connections"]]
-        or r0["meta"].get("data", {}).get("input_names")
+        or r0.meta.get("data", {}).get("input_names")
         or [f"x{j}" for j in range(conns[0].shape[1])]
     )
     c = np.concatenate(conns)

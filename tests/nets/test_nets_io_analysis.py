@@ -108,8 +108,8 @@ def test_run_files_and_analysis(tmp_path):
     _fake_run(tmp_path / "batch_00000.h5", np.arange(3), sparsity, v1, rng)
     _fake_run(tmp_path / "batch_00001.h5", np.arange(3, 5), sparsity, v2, rng)
     r = read_run(tmp_path / "batch_00000.h5")
-    np.testing.assert_array_equal(r["val_loss"], v1)
-    assert len(r["batch_losses"]) == 3 and r["has_weights"]
+    np.testing.assert_array_equal(r.val_loss, v1)
+    assert len(r.batch_losses) == 3 and r.has_weights
     p, m = read_level(tmp_path / "batch_00001.h5", 1, rows=[1])
     assert p.weights[0].shape == (1, 10, 16) and m.weights[1].sum() == 128
     a = analyze(tmp_path, threshold=1e-3)

@@ -280,7 +280,7 @@ def test_montecarlo_resume_after_a_kill_is_identical(tmp_path, monkeypatch, name
     for a, b in zip(full, resumed, strict=True):
         ra, rb = read_run(a), read_run(b)
         for k in ("train_loss", "val_loss", "test_loss", "n_batches"):
-            np.testing.assert_array_equal(ra[k], rb[k])
+            np.testing.assert_array_equal(getattr(ra, k), getattr(rb, k))
         pa, ma = nets.read_level(a, 2)
         pb, mb = nets.read_level(b, 2)
         for x, y in zip(
