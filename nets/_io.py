@@ -30,6 +30,7 @@ from typing import Any
 
 import h5py
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._mlp import MLPConfig, MLPParams
 
@@ -54,7 +55,7 @@ def mlp_from_meta(meta: dict) -> MLPConfig:
 
 
 def save_networks(
-    path,
+    path: str | os.PathLike[str],
     params: MLPParams,
     masks: MLPParams | None = None,
     meta: dict | None = None,
@@ -117,7 +118,7 @@ def save_networks(
     return path
 
 
-def load_networks(path, with_extra: bool = False):
+def load_networks(path: str | os.PathLike[str], with_extra: bool = False):
     """Read a networks file -> (params, masks (float32 0/1), meta) [+ extra dict].  Never unpickles."""
     path = Path(path)
     if not path.exists():
@@ -152,7 +153,8 @@ def load_networks(path, with_extra: bool = False):
 class RunWriter:
     """Writes one run file level by level (see module docstring), renamed into place by ``finish``."""
 
-    def __init__(self, path, mlp: MLPConfig, network_ids, sparsity, *, store_weights: bool = True):
+    def __init__(self, path: str | os.PathLike[str], mlp: MLPConfig, network_ids: ArrayLike,
+                 sparsity: np.ndarray, *, store_weights: bool = True):
         self.path = Path(path)
         self.tmp = self.path.with_name(self.path.name + ".tmp")
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -276,7 +278,8 @@ def read_run(path: str | os.PathLike) -> RunData:
         )
 
 
-def read_level(path, level: int, rows=None) -> tuple[MLPParams, MLPParams]:
+def read_level(path: str | os.PathLike[str], level: int,
+               rows: ArrayLike | None = None) -> tuple[MLPParams, MLPParams]:
     """Stacked params and masks (float32 0/1) of one level; rows: optional sorted network rows."""
     with _open_run(path) as f:
         if "weights" not in f:
@@ -299,7 +302,8 @@ def read_level(path, level: int, rows=None) -> tuple[MLPParams, MLPParams]:
     return params, masks
 
 
-def run_sequence_to_file(path, params: MLPParams, ids, splits, mlp: MLPConfig, tc, pc, meta: dict, *,
+def run_sequence_to_file(path: str | os.PathLike[str], params: MLPParams, ids, splits, mlp: MLPConfig, tc, pc,
+                         meta: dict, *,
                          store_weights: bool = True, progress=None, **sequence_options):
     """:func:`nets.run_sequence` with every level written to the run file ``path`` as it finishes.
 

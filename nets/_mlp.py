@@ -15,6 +15,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = [
     "MLPConfig",
@@ -77,7 +78,7 @@ class MLPConfig:
         return [(self.sizes[i], self.sizes[i + 1]) for i in range(self.n_layers)]
 
 
-def network_keys(seed: int, ids) -> jax.Array:
+def network_keys(seed: int, ids: ArrayLike) -> jax.Array:
     """(P,) PRNG keys for network ids: fold_in(PRNGKey(seed), id); independent of how networks are batched."""
     base = jax.random.PRNGKey(int(seed))
     ids = jnp.asarray(np.asarray(ids, dtype=np.uint32))

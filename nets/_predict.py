@@ -11,9 +11,11 @@ scalers=...)``, or (older files, e.g. ``moth-ocp train`` output) the JSON ``{"lo
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._io import load_networks, mlp_from_meta
 from ._mlp import MLPParams
@@ -142,17 +144,17 @@ class Predictor:
             out[s : s + chunk] = h
         return out
 
-    def predict_scaled(self, X) -> np.ndarray:
+    def predict_scaled(self, X: ArrayLike) -> np.ndarray:
         """Physical inputs (N, 10) -> scaled outputs (N, 7) (float32)."""
         X = self._check(X, "X", self.n_in, self.input_names)
         return self._forward_scaled((X - self.scalers["x_lo"]) / self._xspan - 0.5)
 
-    def predict(self, X) -> np.ndarray:
+    def predict(self, X: ArrayLike) -> np.ndarray:
         """Physical inputs (N, 10) -> physical outputs (N, 7) (float64)."""
         ys = self.predict_scaled(X).astype(np.float64)
         return (ys + 0.5) * self._yspan + self.scalers["y_lo"]
 
-    def loss(self, X, Y) -> float:
+    def loss(self, X: ArrayLike, Y: ArrayLike) -> float:
         """The paper's scaled MSE (mean over outputs) on physical inputs X (N, 10) and outputs Y (N, 7)."""
         Y = self._check(Y, "Y", self.n_out, self.output_names)
         ys = self.predict_scaled(X).astype(np.float64)
@@ -186,7 +188,7 @@ def _scalers_of(get: dict, meta: dict, path) -> dict:
     )
 
 
-def load_predictors(path) -> list[Predictor]:
+def load_predictors(path: str | os.PathLike[str]) -> list[Predictor]:
     """All networks of a networks file (.npz/.h5, ``nets.save_networks``) as :class:`Predictor` s."""
     path = Path(path)
     params, masks, meta, extra = load_networks(path, with_extra=True)

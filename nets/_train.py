@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from numpy.typing import ArrayLike
 
 from ._mlp import MLPConfig, MLPParams, apply, mse
 
@@ -110,7 +111,7 @@ class PhaseLog(NamedTuple):
     stopped: np.ndarray
 
 
-def check_xy(X, Y, cfg: MLPConfig, name: str = "data") -> tuple[np.ndarray, np.ndarray]:
+def check_xy(X: ArrayLike, Y: ArrayLike, cfg: MLPConfig, name: str = "data") -> tuple[np.ndarray, np.ndarray]:
     """Validate scaled inputs (n, sizes[0]) and outputs (n, sizes[-1]); errors name the problem."""
     X = np.asarray(X)
     Y = np.asarray(Y)
@@ -228,8 +229,8 @@ def _block_fn(mlp: MLPConfig, cfg: TrainConfig) -> Callable:
 
 def train_phase(
     state: TrainState,
-    X,
-    Y,
+    X: np.ndarray | jax.Array,
+    Y: np.ndarray | jax.Array,
     mlp: MLPConfig,
     cfg: TrainConfig,
     *,
@@ -321,7 +322,8 @@ def _eval_fn(activation: str) -> Callable:
 
 
 def evaluate(
-    params: MLPParams, masks: MLPParams | None, X, Y, mlp: MLPConfig, max_rows: int = 4096
+    params: MLPParams, masks: MLPParams | None, X: ArrayLike, Y: ArrayLike, mlp: MLPConfig,
+    max_rows: int = 4096
 ) -> np.ndarray:
     """Loss (P,) float64 of each network on the whole split X (n, d_in), Y (n, d_out), in chunks.
 

@@ -9,12 +9,14 @@ P = 1), never pickle.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from typing import cast
 
 import numpy as np
 import torch
 import torch.nn.utils.prune as tprune
+from numpy.typing import ArrayLike
 from torch import nn
 
 from ._io import load_networks, mlp_from_meta, save_networks
@@ -149,7 +151,8 @@ def magnitude_prune(model: TorchMLP, sparsity: float, *, prune_biases: bool = Fa
 
 
 def train_torch(
-    model: TorchMLP, X, Y, cfg: TrainConfig | None = None, *, max_epochs: int | None = None, phase: int = 0
+    model: TorchMLP, X: ArrayLike, Y: ArrayLike, cfg: TrainConfig | None = None, *,
+    max_epochs: int | None = None, phase: int = 0
 ) -> np.ndarray:
     """Train one network with Adam and the paper's batch-level early stop; returns batch losses (n,).
 
@@ -186,7 +189,8 @@ def train_torch(
 
 
 def prune_sequence_torch(
-    model: TorchMLP, X, Y, cfg: TrainConfig, schedule, *, prune_biases: bool = False, level_epochs: int = 1
+    model: TorchMLP, X: ArrayLike, Y: ArrayLike, cfg: TrainConfig, schedule, *, prune_biases: bool = False,
+    level_epochs: int = 1
 ) -> list[np.ndarray]:
     """Masked sequential pruning of an already trained dense model; batch losses per level."""
     out = []
@@ -196,7 +200,7 @@ def prune_sequence_torch(
     return out
 
 
-def export_network(model: TorchMLP, path, meta: dict | None = None):
+def export_network(model: TorchMLP, path: str | os.PathLike[str], meta: dict | None = None):
     """Write the pruned network (effective weights + masks) as a networks file (.npz or .h5, P = 1)."""
     import dataclasses
 
@@ -206,7 +210,7 @@ def export_network(model: TorchMLP, path, meta: dict | None = None):
     )
 
 
-def load_network(path, index: int = 0, dtype=torch.float32) -> TorchMLP:
+def load_network(path: str | os.PathLike[str], index: int = 0, dtype=torch.float32) -> TorchMLP:
     """A TorchMLP (with its masks) from a networks file written by JAX or by :func:`export_network`."""
     params, masks, meta = load_networks(path)
     return from_jax(params, masks, mlp_from_meta(meta), index=index, dtype=dtype)

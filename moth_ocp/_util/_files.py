@@ -36,7 +36,7 @@ def atomic_write(path: str, write: Callable, *, tmp: str | None = None) -> None:
     fsync_dir(os.path.dirname(path) or ".")
 
 
-def write_text_atomic(path, text: str) -> None:
+def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
     """:func:`atomic_write` of a UTF-8 text (``path`` may be a str or a Path)."""
     atomic_write(os.fspath(path), lambda fh: fh.write(text.encode("utf-8")))
 

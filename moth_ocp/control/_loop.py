@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,7 +45,8 @@ class ClosedLoopResult:
 
 
 def run_closed_loop(task: Task, controller: Controller, simulator: PlantSimulator | None = None,
-                    strokes: int | None = None, progress=None) -> ClosedLoopResult:
+                    strokes: int | None = None,
+                    progress: Callable[[int, int], None] | None = None) -> ClosedLoopResult:
     """Run ``controller`` on ``simulator`` for ``strokes`` wing strokes (default: the task duration)."""
     sim = PlantSimulator() if simulator is None else simulator
     dt = controller.model.params.dt

@@ -23,6 +23,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..model import NU, NX, MothParams
 from ..ocp import NLP_STATE_SCALE, force_vector_rhs, radau_equations
@@ -185,7 +186,7 @@ class MPCController:
         w = np.array([weight * math.cos(alpha), weight * math.sin(alpha), 0.0]) / self.vscale
         return np.r_[np.tile(w, self.H), np.zeros(self.nS)]
 
-    def step(self, x, t: float, goal) -> np.ndarray:
+    def step(self, x: ArrayLike, t: float, goal: ArrayLike) -> np.ndarray:
         """Solve from state x (8,) to goal states (horizon, 8) at the next stroke ends.
 
         Returns the first stroke's controls (F, alpha, tau)."""

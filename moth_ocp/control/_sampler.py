@@ -9,6 +9,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..integrate import simulate
 from ..model import NX
@@ -89,7 +90,7 @@ class SamplingController:
         hi = np.array([s.F[1], s.alpha[1], s.tau[1]])
         return lo + (hi - lo) * self.rng.random((n, 3))
 
-    def step(self, x, t: float, goal) -> np.ndarray:
+    def step(self, x: ArrayLike, t: float, goal: ArrayLike) -> np.ndarray:
         t0 = time.perf_counter()
         s = self.settings
         u = self.draw(s.n_samples)

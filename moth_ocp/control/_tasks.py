@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,8 +40,8 @@ def rest_state(theta: float = math.pi / 4, x: float = 0.0, y: float = 0.0,
     return np.array([x, 0.0, y, 0.0, theta, 0.0, theta + math.pi + p.beta_R, 0.0])
 
 
-def hover_task(point=(0.0, 0.0), theta: float = math.pi / 4, duration: float = 0.5,
-               x0=None) -> Task:
+def hover_task(point: Sequence[float] = (0.0, 0.0), theta: float = math.pi / 4, duration: float = 0.5,
+               x0: ArrayLike | None = None) -> Task:
     """Hover at ``point`` (cm) with head-thorax angle theta (rad); starts at rest at the origin."""
     px, py = _check_vector("hover_task", "point", point, 2, nonneg=False)
     start = rest_state(theta) if x0 is None else np.asarray(x0, dtype=np.float64)
@@ -54,7 +54,7 @@ def hover_task(point=(0.0, 0.0), theta: float = math.pi / 4, duration: float = 0
 
 
 def flower_task(duration: float = 10.0, theta: float = math.pi / 4,
-                frequencies=FLOWER_FREQUENCIES) -> Task:
+                frequencies: Sequence[float] = FLOWER_FREQUENCIES) -> Task:
     """Flower tracking (docs/mpc.md): y_g = sum_f (1/f) sin(2 pi f t) cm, x_g = 0, theta_g = theta."""
     fr = np.asarray(frequencies, dtype=np.float64)
 

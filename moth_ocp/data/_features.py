@@ -35,7 +35,7 @@ def _as2d(name: str, a: ArrayLike, ncol: int) -> np.ndarray:
     return as_batch(a, name, ncol, finite=False)
 
 
-def network_inputs(x0, xf) -> np.ndarray:
+def network_inputs(x0: ArrayLike, xf: ArrayLike) -> np.ndarray:
     """x0 (N, 8), xf (N, 8) -> network inputs (N, 10) in INPUT_NAMES order.
 
     The initial position (x_i, y_i) is not an input: the model is translation invariant and
@@ -51,7 +51,7 @@ def network_inputs(x0, xf) -> np.ndarray:
     return np.concatenate([x0[:, _IN_FROM_X0], fin], axis=1)
 
 
-def network_outputs(u, xf) -> np.ndarray:
+def network_outputs(u: ArrayLike, xf: ArrayLike) -> np.ndarray:
     """u (N, 3) = (F, alpha, tau), xf (N, 8) -> network outputs (N, 7) in OUTPUT_NAMES order."""
     u = _as2d("u", u, 3)
     xf = _as2d("xf", xf, 8)
@@ -62,7 +62,7 @@ def network_outputs(u, xf) -> np.ndarray:
                            xf[:, _OUT_FROM_XF]], axis=1)
 
 
-def controls_from_outputs(y) -> np.ndarray:
+def controls_from_outputs(y: ArrayLike) -> np.ndarray:
     """Network outputs (N, 7) (or at least the first 3 columns) -> controls (N, 3) = (F, alpha, tau).
 
     alpha is returned in [0, 2 pi).
@@ -102,7 +102,7 @@ class MinMaxScaler:
         object.__setattr__(self, "hi", hi)
 
     @classmethod
-    def fit(cls, a) -> MinMaxScaler:
+    def fit(cls, a: ArrayLike) -> MinMaxScaler:
         """Fit on a (N, d) array (the training rows)."""
         a = np.asarray(a, dtype=np.float64)
         if a.ndim != 2 or a.shape[0] == 0:
@@ -118,14 +118,14 @@ class MinMaxScaler:
         span = self.hi - self.lo
         return np.where(span > 0, span, 1.0)  # a constant column maps to -0.5
 
-    def transform(self, a) -> np.ndarray:
+    def transform(self, a: ArrayLike) -> np.ndarray:
         """(N, d) physical -> (N, d) scaled to [-0.5, 0.5] on the training range."""
         a = np.asarray(a, dtype=np.float64)
         if a.shape[-1] != self.lo.size:
             raise ValueError(f"MinMaxScaler.transform: expected {self.lo.size} columns, got {a.shape}")
         return (a - self.lo) / self._span - 0.5
 
-    def inverse_transform(self, a) -> np.ndarray:
+    def inverse_transform(self, a: ArrayLike) -> np.ndarray:
         """(N, d) scaled -> (N, d) physical."""
         a = np.asarray(a, dtype=np.float64)
         if a.shape[-1] != self.lo.size:

@@ -90,8 +90,9 @@ class GenerateResult:
     already_complete: bool = False
 
 
-def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK_SIZE, workers: int = 1,
-                     threads: int = 1, overwrite: bool = False, progress: bool = False,
+def generate_dataset(path: str | os.PathLike[str], spec: DatasetSpec, *,
+                     chunk_size: int = DEFAULT_CHUNK_SIZE, workers: int = 1, threads: int = 1,
+                     overwrite: bool = False, progress: bool = False,
                      log: Callable[[str], None] | None = None, scheduler=None) -> GenerateResult:
     """Sample, integrate and write (or resume writing) the dataset ``spec`` to ``path`` (HDF5).
 

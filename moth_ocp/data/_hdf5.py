@@ -87,7 +87,7 @@ class Dataset:
         return f"Dataset({self.path!r}, n_rows={self.n_rows}, seed={self.seed}, method={self.method!r})"
 
 
-def open_dataset(path) -> Dataset:
+def open_dataset(path: str | os.PathLike[str]) -> Dataset:
     """Open and check (format, attributes, dataset names, shapes, dtypes) a dataset file; lazy arrays.
 
     Raises FileNotFoundError, or ValueError naming what is wrong for an unreadable or foreign file.
@@ -178,8 +178,9 @@ class ValidationReport:
         return "\n".join(lines)
 
 
-def validate_dataset(path, *, check_rows: int = 0, check_seed: int = 0, tol: float = 1e-6,
-                     check_inputs: bool = True, workers: int | None = None) -> ValidationReport:
+def validate_dataset(path: str | os.PathLike[str], *, check_rows: int = 0, check_seed: int = 0,
+                     tol: float = 1e-6, check_inputs: bool = True,
+                     workers: int | None = None) -> ValidationReport:
     """Check a dataset file thoroughly (streaming; memory bounded).
 
     Checks the format (:func:`open_dataset`), status values and counts, finiteness of x0/u

@@ -9,6 +9,7 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import DTypeLike
 
 from .._util import atomic_write
 from ..integrate import Status
@@ -73,11 +74,11 @@ class NetworkData:
             x0, u, xf = (_take_rows(d, idx) for d in (ds.x0, ds.u, ds.xf))
             return x0, u, xf
 
-    def save_scalers(self, path) -> None:
+    def save_scalers(self, path: str | os.PathLike[str]) -> None:
         save_scalers(path, self.x_scaler, self.y_scaler)
 
 
-def save_scalers(path, x_scaler: MinMaxScaler, y_scaler: MinMaxScaler) -> None:
+def save_scalers(path: str | os.PathLike[str], x_scaler: MinMaxScaler, y_scaler: MinMaxScaler) -> None:
     """Write both scalers as JSON (with the column names); no pickle."""
     for name, s in (("x_scaler", x_scaler), ("y_scaler", y_scaler)):
         if not isinstance(s, MinMaxScaler):
@@ -95,7 +96,7 @@ def save_scalers(path, x_scaler: MinMaxScaler, y_scaler: MinMaxScaler) -> None:
     atomic_write(path, lambda fh: fh.write(json.dumps(doc, indent=1).encode()))
 
 
-def load_scalers(path) -> tuple[MinMaxScaler, MinMaxScaler]:
+def load_scalers(path: str | os.PathLike[str]) -> tuple[MinMaxScaler, MinMaxScaler]:
     """Read scalers written by :func:`save_scalers`: (x_scaler, y_scaler)."""
     path = os.fspath(path)
     try:
@@ -129,8 +130,8 @@ def _fraction(name: str, v) -> float:
     return v
 
 
-def load_network_data(path, *, test_fraction: float = 0.1, val_fraction: float = 0.2,
-                      max_rows: int | None = None, dtype=np.float32) -> NetworkData:
+def load_network_data(path: str | os.PathLike[str], *, test_fraction: float = 0.1, val_fraction: float = 0.2,
+                      max_rows: int | None = None, dtype: DTypeLike = np.float32) -> NetworkData:
     """Read a dataset as the networks' scaled arrays (see :class:`NetworkData`).
 
     max_rows: use only the first ``max_rows`` rows of the file (None: all).  dtype: float dtype

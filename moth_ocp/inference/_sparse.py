@@ -26,8 +26,10 @@ import ctypes
 import os
 import threading
 import time
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
@@ -35,6 +37,9 @@ from numpy.typing import ArrayLike
 
 from .._util import as_batch, build_shared_library
 from ..integrate import sx_to_lane_c
+
+if TYPE_CHECKING:
+    from ..data import MinMaxScaler
 
 __all__ = ["SparseConfig", "SparseNetwork", "LaneKernel", "compact_layers", "network_function",
            "dense_forward", "layers_from_params"]
@@ -79,7 +84,8 @@ def _act_np(name: str):
     return np.tanh if name == "tanh" else np.arctan
 
 
-def dense_forward(weights, biases, X, activation: str = "tanh") -> np.ndarray:
+def dense_forward(weights: Sequence[np.ndarray], biases: Sequence[np.ndarray], X: ArrayLike,
+                  activation: str = "tanh") -> np.ndarray:
     """Plain float64 numpy forward pass: X (n, d_in) scaled -> (n, d_out) scaled (reference)."""
     act = _act_np(activation)
     h = np.asarray(X, np.float64)
@@ -90,7 +96,7 @@ def dense_forward(weights, biases, X, activation: str = "tanh") -> np.ndarray:
     return h
 
 
-def compact_layers(weights, biases, activation: str = "tanh"):
+def compact_layers(weights: Sequence[np.ndarray], biases: Sequence[np.ndarray], activation: str = "tanh"):
     """Exact structural simplification of a pruned MLP.
 
     weights: list of (n_in, n_out) arrays (zeros = pruned); biases: list of (n_out,).
@@ -130,7 +136,8 @@ def compact_layers(weights, biases, activation: str = "tanh"):
     return ws, bs, info
 
 
-def network_function(weights, biases, activation: str = "tanh", *, x_scaler=None, y_scaler=None,
+def network_function(weights: Sequence[np.ndarray], biases: Sequence[np.ndarray], activation: str = "tanh", *,
+                     x_scaler: MinMaxScaler | None = None, y_scaler: MinMaxScaler | None = None,
                      name: str = "moth_net") -> ca.Function:
     """The network as a CasADi SX Function ``name(x[d_in]) -> y[d_out]``.
 
@@ -326,7 +333,8 @@ class SparseNetwork:
     takes physical inputs (n, 10) and returns physical outputs (n, 7); otherwise scaled.
     """
 
-    def __init__(self, weights, biases, activation: str = "tanh", *, x_scaler=None, y_scaler=None,
+    def __init__(self, weights: Sequence[np.ndarray], biases: Sequence[np.ndarray], activation: str = "tanh",
+                 *, x_scaler: MinMaxScaler | None = None, y_scaler: MinMaxScaler | None = None,
                  config: SparseConfig | None = None):
         self.config = SparseConfig() if config is None else config
         if not isinstance(self.config, SparseConfig):
@@ -408,7 +416,7 @@ class SparseNetwork:
             as_batch(X, "inputs", self.d_in)  # raises, naming the row and column
         return np.ascontiguousarray(X, self._dt)
 
-    def predict(self, X, threads: int | None = None) -> np.ndarray:
+    def predict(self, X: ArrayLike, threads: int | None = None) -> np.ndarray:
         """Batched CSR kernel: X (n, d_in) -> (n, d_out), in the kernel's dtype."""
         X = self._check(X)
         n = len(X)
@@ -469,7 +477,7 @@ void net_serial(long n, const double *x, double *y) {{
             self._sx_lib = lib
         return self._sx_lib
 
-    def predict_one(self, x) -> np.ndarray:
+    def predict_one(self, x: ArrayLike) -> np.ndarray:
         """One query x (d_in,) -> (d_out,) float64 with the configured single-query path."""
         x = np.asarray(x, np.float64).ravel()
         if x.shape != (self.d_in,):
@@ -480,7 +488,7 @@ void net_serial(long n, const double *x, double *y) {{
             return y
         return self.predict_serial(x[None], path="csr")[0].astype(np.float64)
 
-    def predict_serial(self, X, path: str | None = None) -> np.ndarray:
+    def predict_serial(self, X: ArrayLike, path: str | None = None) -> np.ndarray:
         """Rows evaluated one query at a time inside C (for single-query latency): X (n, d_in)."""
         path = path or self.config.single_query
         if path == "sx":
@@ -537,7 +545,7 @@ class LaneKernel:
         self._lib.lane_batch.restype = None
         self._lib.lane_batch.argtypes = [ctypes.c_long, dp, dp]
 
-    def __call__(self, X) -> np.ndarray:
+    def __call__(self, X: ArrayLike) -> np.ndarray:
         X = np.ascontiguousarray(np.asarray(X, np.float64))
         if X.ndim != 2 or X.shape[1] != self.d_in:
             raise ValueError(f"inputs must have shape (n, {self.d_in}), got {X.shape}")

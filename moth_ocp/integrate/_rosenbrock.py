@@ -121,8 +121,9 @@ def _tolerances(rtol, atol) -> tuple[float, np.ndarray]:
 
 
 def fast_integrate(x0: np.ndarray, u: np.ndarray, params: MothParams, grid: np.ndarray, *,
-                   rtol: float | None = None, atol=None, fallback: bool = True,
-                   workers: int | None = None, max_steps: int | None = None, chunk: int = 4096):
+                   rtol: float | None = None, atol: float | np.ndarray | None = None, fallback: bool = True,
+                   workers: int | None = None, max_steps: int | None = None,
+                   chunk: int = 4096) -> tuple[np.ndarray, np.ndarray, dict]:
     """Rodas4 on validated arrays x0 (N, 8), u (N, 3) and grid (T,), grid[-1] > 0.
 
     Returns (xs (N, T, 8), status (N,) int8 of Status, info dict).  ``atol`` is a scalar times

@@ -10,7 +10,10 @@ Methods:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._util import check_batch as _check_batch
 from ..model import CONTROL_NAMES, NU, NX, STATE_NAMES, MothParams
@@ -20,7 +23,7 @@ from ._types import SimResult, Status
 __all__ = ["simulate", "check_batch"]
 
 
-def check_batch(name: str, a, ncol: int, colnames=None) -> np.ndarray:
+def check_batch(name: str, a: ArrayLike, ncol: int, colnames: Sequence[str] | None = None) -> np.ndarray:
     """Validate a float batch (N, ncol): shape, dtype and finiteness; errors name row and column.
 
     colnames: names of the columns for the messages (default: the state or control names when
@@ -42,8 +45,8 @@ def _check_grid(t_eval, horizon: float) -> np.ndarray:
     return t
 
 
-def simulate(x0, u, *, params: MothParams | None = None, method: str = "fast",
-             horizon: float | None = None, t_eval=None, rtol: float | None = None,
+def simulate(x0: ArrayLike, u: ArrayLike, *, params: MothParams | None = None, method: str = "fast",
+             horizon: float | None = None, t_eval: ArrayLike | None = None, rtol: float | None = None,
              atol: float | None = None, fallback: bool = True,
              workers: int | None = None, max_steps: int | None = None) -> SimResult:
     """Integrate a batch of trajectories with controls held constant.

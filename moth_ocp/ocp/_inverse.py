@@ -358,9 +358,10 @@ def _solve_rows(jobs, rows: list[int]) -> list[RowSolution]:
     return [solver.solve(X0[i], TG[i], VT[i], VW, None if G is None else G[i]) for i in rows]
 
 
-def solve_inverse(x0, target, *, params: MothParams | None = None,
+def solve_inverse(x0: ArrayLike, target: ArrayLike, *, params: MothParams | None = None,
                   bounds: InverseBounds | None = None, settings: InverseSettings | None = None,
-                  initial_guess=None, velocity_target=None, velocity_weights=None,
+                  initial_guess: ArrayLike | None = None, velocity_target: ArrayLike | None = None,
+                  velocity_weights: ArrayLike | None = None,
                   horizon: float | None = None, verify: bool = False,
                   workers: int | None = None) -> InverseResult:
     """Constant controls that take x0 to the target position after one stroke.

@@ -24,6 +24,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..data import controls_from_outputs, network_inputs
 
@@ -72,7 +73,7 @@ class NetworkController:
         x0[4], x0[6] = th, ph
         return network_inputs(x0[None], xf[None])
 
-    def step(self, x, t: float, goal) -> np.ndarray:
+    def step(self, x: ArrayLike, t: float, goal: ArrayLike) -> np.ndarray:
         t0 = time.perf_counter()
         g = np.asarray(goal, np.float64).reshape(-1, 8)[-1]
         src = np.asarray(x, np.float64) if (self.feedback == "state" or self.belief is None) else self.belief
@@ -92,7 +93,7 @@ class NetworkController:
         return u
 
 
-def out_of_range(X, lo, hi) -> dict:
+def out_of_range(X: ArrayLike, lo: ArrayLike, hi: ArrayLike) -> dict:
     """How many rows of network inputs X (n, 10) leave the training box [lo, hi], per input."""
     X = np.asarray(X, np.float64)
     bad = (X < lo) | (X > hi)

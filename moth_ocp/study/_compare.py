@@ -12,6 +12,7 @@ benchmark ``benchmarks/network_vs_optimizer.py`` and ``moth-ocp demo`` call it.
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -342,7 +343,7 @@ def _load_networks(run_path, cfg: CompareConfig):
 
 def compare(
     dataset,
-    run_path,
+    run_path: str | os.PathLike[str],
     cfg: CompareConfig | None = None,
     *,
     command: str | None = None,
@@ -505,7 +506,7 @@ def _montecarlo_optimal(cfg: CompareConfig, data, raw, nphys: int, log) -> dict:
     return {"threshold": cfg.threshold, "split": "val", "networks": out}
 
 
-def sparse_predictor(run_path, level: int, row: int = 0, config=None):
+def sparse_predictor(run_path: str | os.PathLike[str], level: int, row: int = 0, config=None):
     """The compiled sparse network of one run level as a physical predictor.
 
     Returns (predict: (n, 10) physical inputs -> (n, 7) physical outputs, (lo, hi) of the training

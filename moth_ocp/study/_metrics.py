@@ -8,9 +8,11 @@ outputs are in OUTPUT_NAMES order (Fx, Fy, tau, xdot_f, ydot_f, phidot_f, thetad
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..data import OUTPUT_NAMES
 from ..model import POSITION_INDEX, POSITION_NAMES, POSITION_UNITS
@@ -26,7 +28,7 @@ VEL_OUT_STATE = (1, 3, 7, 5)
 VEL_NAMES = ("xdot_f", "ydot_f", "phidot_f", "thetadot_f")
 
 
-def stats(a) -> dict:
+def stats(a: ArrayLike) -> dict:
     """Summary of errors a (n,): n, mean |a|, rms, median |a|, p95 |a|, max |a| (NaN dropped)."""
     a = np.asarray(a, np.float64).ravel()
     a = a[np.isfinite(a)]
@@ -43,12 +45,12 @@ def stats(a) -> dict:
     }
 
 
-def wrap_angle(a) -> np.ndarray:
+def wrap_angle(a: ArrayLike) -> np.ndarray:
     """Angles (any shape, rad) mapped to [-pi, pi)."""
     return np.mod(np.asarray(a, np.float64) + np.pi, 2 * np.pi) - np.pi
 
 
-def scaled_mse(pred, true) -> dict:
+def scaled_mse(pred: ArrayLike, true: ArrayLike) -> dict:
     """The paper's loss on scaled outputs pred, true (n, 7): mean over outputs of the MSE, plus
     the MSE of each output column."""
     pred, true = np.asarray(pred, np.float64), np.asarray(true, np.float64)
@@ -58,7 +60,7 @@ def scaled_mse(pred, true) -> dict:
     return {"loss": float(per.mean()), "per_output": per.tolist()}
 
 
-def output_errors(pred, true, names=OUTPUT_NAMES) -> dict:
+def output_errors(pred: ArrayLike, true: ArrayLike, names: Sequence[str] = OUTPUT_NAMES) -> dict:
     """Physical output errors pred - true (n, k): {name: stats}."""
     pred, true = np.asarray(pred, np.float64), np.asarray(true, np.float64)
     if pred.shape != true.shape or pred.ndim != 2 or pred.shape[1] != len(names):
@@ -68,7 +70,7 @@ def output_errors(pred, true, names=OUTPUT_NAMES) -> dict:
     return {n: stats(pred[:, j] - true[:, j]) for j, n in enumerate(names)}
 
 
-def control_errors(u_pred, u_true) -> dict:
+def control_errors(u_pred: ArrayLike, u_true: ArrayLike) -> dict:
     """Control errors of (n, 3) (F, alpha, tau) arrays: {"F", "alpha" (wrapped), "tau"}: stats."""
     u_pred, u_true = np.asarray(u_pred, np.float64), np.asarray(u_true, np.float64)
     if u_pred.shape != u_true.shape or u_pred.ndim != 2 or u_pred.shape[1] != 3:
@@ -78,7 +80,7 @@ def control_errors(u_pred, u_true) -> dict:
     return {"F": stats(d[:, 0]), "alpha": stats(d[:, 1]), "tau": stats(d[:, 2])}
 
 
-def final_position_errors(xf, target) -> dict:
+def final_position_errors(xf: ArrayLike, target: ArrayLike) -> dict:
     """Final-position error of simulated final states xf (n, 8) against target (n, 4) =
     (x_f, y_f, theta_f, phi_f): {"x", "y" (cm), "theta", "phi" (rad, wrapped)}: stats, and
     "max_abs_per_row" (n,) list-free summary stats of the row-wise max over the four."""
@@ -92,7 +94,7 @@ def final_position_errors(xf, target) -> dict:
     return out
 
 
-def velocity_errors(y_pred, xf) -> dict:
+def velocity_errors(y_pred: ArrayLike, xf: ArrayLike) -> dict:
     """Predicted final velocities (outputs 3..6 of y_pred (n, 7), physical) against the simulated
     final states xf (n, 8): {xdot_f, ydot_f (cm/s), phidot_f, thetadot_f (rad/s)}: stats."""
     y_pred, xf = np.asarray(y_pred, np.float64), np.asarray(xf, np.float64)
@@ -104,7 +106,7 @@ def velocity_errors(y_pred, xf) -> dict:
     }
 
 
-def tracking_rms(x, goal, idx=(0, 2, 4)) -> dict:
+def tracking_rms(x: ArrayLike, goal: ArrayLike, idx: Sequence[int] = (0, 2, 4)) -> dict:
     """RMS of x - goal over time for state columns idx (default x, y, theta): x, goal (T, 8)."""
     x, goal = np.asarray(x, np.float64), np.asarray(goal, np.float64)
     if x.shape != goal.shape:
@@ -120,7 +122,8 @@ def speedup(t_slow: float, t_fast: float) -> float:
     return float("inf") if t_fast == 0 else float(t_slow / t_fast)
 
 
-def time_call(fn, *, min_time: float = 0.2, max_repeats: int = 1000, warmup: int = 1) -> dict:
+def time_call(fn: Callable[..., object], *, min_time: float = 0.2, max_repeats: int = 1000,
+              warmup: int = 1) -> dict:
     """Wall time of fn() (s): warm-up calls, then repeats until min_time; best and median."""
     for _ in range(warmup):
         fn()

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import html
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -588,7 +589,7 @@ def _closed_loop_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> None:
         )
 
 
-def build_report(results_dir, out_dir=None) -> Path:
+def build_report(results_dir: str | os.PathLike[str], out_dir=None) -> Path:
     """Write OUT/index.md, OUT/index.html and OUT/figures/*.png from RESULTS_DIR; returns index.html."""
     res = Path(results_dir)
     if not res.is_dir():
