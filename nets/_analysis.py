@@ -8,6 +8,7 @@ computed over the networks whose optimal level is the analysed level (by default
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -98,7 +99,7 @@ def layer_table(weight_masks: list[np.ndarray]) -> list[dict]:
     return out
 
 
-def input_connections(w0_masks: np.ndarray, input_names) -> list[dict]:
+def input_connections(w0_masks: np.ndarray, input_names: Sequence[str]) -> list[dict]:
     """w0_masks (n, n_inputs, n_hidden) -> per input: remaining connections to the first hidden layer
     over the n networks (min, q25, median, q75, max, fraction of networks with none) (paper Fig 5)."""
     c = np.asarray(w0_masks).sum(axis=2)  # (n, n_inputs)
@@ -134,7 +135,8 @@ def _run_files(source) -> list[Path]:
 
 
 def analyze(
-    source, *, threshold: float = 1e-3, split: str = "val", level: int | None = None, input_names=None
+    source, *, threshold: float = 1e-3, split: str = "val", level: int | None = None,
+    input_names: Sequence[str] | None = None,
 ) -> dict:
     """Analysis of a run directory (batch_*.h5) or one run file; returns a JSON-ready dict.
 

@@ -118,7 +118,7 @@ def save_networks(
     return path
 
 
-def load_networks(path: str | os.PathLike[str], with_extra: bool = False):
+def load_networks(path: str | os.PathLike[str], with_extra: bool = False) -> tuple[Any, ...]:
     """Read a networks file -> (params, masks (float32 0/1), meta) [+ extra dict].  Never unpickles."""
     path = Path(path)
     if not path.exists():

@@ -17,10 +17,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, TextIO
 
 import numpy as np
 
@@ -63,7 +66,7 @@ class MonteCarloConfig:
         return np.arange(b * self.parallel, min((b + 1) * self.parallel, self.n_networks))
 
 
-def configs_to_json(**cfgs) -> dict:
+def configs_to_json(**cfgs: Any) -> dict:
     return {k: dataclasses.asdict(v) for k, v in cfgs.items()}
 
 
@@ -79,7 +82,7 @@ def _diff(a, b, prefix=""):
 
 def run_montecarlo(
     splits: Splits,
-    out_dir,
+    out_dir: str | os.PathLike[str],
     mlp: MLPConfig,
     tc: TrainConfig,
     pc: PruneConfig,
@@ -87,8 +90,8 @@ def run_montecarlo(
     *,
     data_info: dict | None = None,
     progress: bool = True,
-    log=None,
-    batches=None,
+    log: TextIO | None = None,
+    batches: Sequence[int] | None = None,
 ) -> list[Path]:
     """Run (or resume) the study; returns the batch file paths.  log: text stream (default sys.stderr).
 

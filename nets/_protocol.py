@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Any
 
 from ._mlp import MLPConfig
 from ._montecarlo import MonteCarloConfig
@@ -87,7 +88,7 @@ class Protocol:
             raise ValueError(f"Protocol.eval_train_rows: must be >= 1 or None, got {self.eval_train_rows}")
 
     @classmethod
-    def paper(cls, *, train: dict | None = None, prune: dict | None = None, **kw) -> Protocol:
+    def paper(cls, *, train: dict | None = None, prune: dict | None = None, **kw: Any) -> Protocol:
         """The authors' procedure (module docstring, points 1-6)."""
         tc = TrainConfig(
             learning_rate=5e-4,
@@ -108,7 +109,7 @@ class Protocol:
         return cls("paper", train=_replace(tc, train), prune=_replace(pc, prune), **kw)
 
     @classmethod
-    def improved(cls, *, train: dict | None = None, prune: dict | None = None, **kw) -> Protocol:
+    def improved(cls, *, train: dict | None = None, prune: dict | None = None, **kw: Any) -> Protocol:
         """The project's recipe (module docstring; measurements in IMPROVED_NOTES)."""
         tc = TrainConfig(
             learning_rate=1e-3,
@@ -133,7 +134,7 @@ class Protocol:
         kw.setdefault("eval_train_rows", 200_000)  # reported only: the validation split decides
         return cls("improved", train=_replace(tc, train), prune=_replace(pc, prune), **kw)
 
-    def montecarlo(self, n_networks: int, parallel: int, seed: int = 0, **kw) -> MonteCarloConfig:
+    def montecarlo(self, n_networks: int, parallel: int, seed: int = 0, **kw: Any) -> MonteCarloConfig:
         """The MonteCarloConfig of a study under this protocol (training split evaluated, capped)."""
         return MonteCarloConfig(
             n_networks=n_networks,
@@ -155,7 +156,7 @@ def _replace(cfg, over: dict | None):
 PROTOCOLS = {"paper": Protocol.paper, "improved": Protocol.improved}
 
 
-def get_protocol(name: str, **kw) -> Protocol:
+def get_protocol(name: str, **kw: Any) -> Protocol:
     """PROTOCOLS[name](**kw) with an error naming the choices."""
     try:
         return PROTOCOLS[name](**kw)

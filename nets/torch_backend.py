@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
+from pathlib import Path
 from typing import cast
 
 import numpy as np
@@ -200,7 +201,7 @@ def prune_sequence_torch(
     return out
 
 
-def export_network(model: TorchMLP, path: str | os.PathLike[str], meta: dict | None = None):
+def export_network(model: TorchMLP, path: str | os.PathLike[str], meta: dict | None = None) -> Path:
     """Write the pruned network (effective weights + masks) as a networks file (.npz or .h5, P = 1)."""
     import dataclasses
 

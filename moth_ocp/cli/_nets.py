@@ -155,7 +155,7 @@ def _bar(desc):
 
 
 # ---------------------------------------------------------------- train
-def add_arguments_train(p):
+def add_arguments_train(p: argparse.ArgumentParser) -> None:
     _add_data(p)
     _add_net(p)
     p.add_argument("--networks", type=int, default=1, help="networks trained at once (P)")
@@ -163,7 +163,7 @@ def add_arguments_train(p):
     p.add_argument("--out", required=True, help="networks file (.h5 or .npz)")
 
 
-def run_train(args) -> int:
+def run_train(args: argparse.Namespace) -> int:
     import dataclasses
 
     import numpy as np
@@ -206,7 +206,7 @@ def run_train(args) -> int:
 
 
 # ---------------------------------------------------------------- prune
-def add_arguments_prune(p):
+def add_arguments_prune(p: argparse.ArgumentParser) -> None:
     _add_data(p)
     _add_net(p)
     _add_prune(p)
@@ -224,7 +224,7 @@ def add_arguments_prune(p):
     p.add_argument("--out", required=True, help="run file (.h5)")
 
 
-def run_prune(args) -> int:
+def run_prune(args: argparse.Namespace) -> int:
     import dataclasses
 
     import jax.numpy as jnp
@@ -280,7 +280,7 @@ def run_prune(args) -> int:
 
 
 # ---------------------------------------------------------------- montecarlo
-def add_arguments_montecarlo(p):
+def add_arguments_montecarlo(p: argparse.ArgumentParser) -> None:
     _add_data(p)
     _add_net(p)
     _add_prune(p)
@@ -300,7 +300,7 @@ def add_arguments_montecarlo(p):
     )
 
 
-def run_montecarlo(args) -> int:
+def run_montecarlo(args: argparse.Namespace) -> int:
     from nets import MonteCarloConfig
     from nets import run_montecarlo as run
 
@@ -332,7 +332,7 @@ def run_montecarlo(args) -> int:
 
 
 # ---------------------------------------------------------------- analyze
-def add_arguments_analyze(p):
+def add_arguments_analyze(p: argparse.ArgumentParser) -> None:
     p.add_argument("source", help="montecarlo output directory or one run file")
     p.add_argument("--threshold", type=float, default=1e-3, help="loss threshold for optimal sparsity (1e-3)")
     p.add_argument("--split", choices=("val", "test", "train"), default="val")
@@ -340,7 +340,7 @@ def add_arguments_analyze(p):
     p.add_argument("--out", default=None, help="JSON output path")
 
 
-def run_analyze(args) -> int:
+def run_analyze(args: argparse.Namespace) -> int:
     from nets import analyze, format_report
 
     a = analyze(args.source, threshold=args.threshold, split=args.split, level=args.level)

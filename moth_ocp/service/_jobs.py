@@ -28,9 +28,12 @@ import threading
 import time
 import uuid
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .._util import FileLock, watch_parent
+
+if TYPE_CHECKING:  # the data layer loads when a job runs
+    from ..data import DatasetSpec
 
 __all__ = ["Job", "JobStore", "JobRunner", "STATES", "spec_to_doc", "doc_to_spec", "job_progress",
            "dataset_path", "ServerLock"]
@@ -55,13 +58,13 @@ CREATE TABLE IF NOT EXISTS jobs (
 """
 
 
-def spec_to_doc(spec) -> dict:
+def spec_to_doc(spec: DatasetSpec) -> dict:
     """A :class:`DatasetSpec` as JSON-able dict (what the job table stores)."""
     return {"n": spec.n, "seed": spec.seed, "params": spec.params.to_dict(), "ranges": spec.ranges.to_dict(),
             "method": spec.method, "rtol": spec.rtol, "atol": spec.atol}
 
 
-def doc_to_spec(doc: dict):
+def doc_to_spec(doc: dict) -> DatasetSpec:
     """Inverse of :func:`spec_to_doc` (validated again by DatasetSpec)."""
     from ..data import DatasetSpec
     from ..model import MothParams, SamplingRanges
@@ -121,7 +124,7 @@ class JobStore:
         con.execute("PRAGMA synchronous=FULL")  # a job the client was told about survives power loss
         return _Closing(con)
 
-    def create(self, spec, chunk_size: int) -> Job:
+    def create(self, spec: DatasetSpec, chunk_size: int) -> Job:
         """Record a new queued job for a DatasetSpec; returns it (a fresh random id)."""
         job_id = uuid.uuid4().hex[:16]
         doc = json.dumps(spec_to_doc(spec), sort_keys=True)

@@ -137,7 +137,7 @@ def time_call(fn: Callable[..., object], *, min_time: float = 0.2, max_repeats: 
     return {"best_s": float(ts.min()), "median_s": float(np.median(ts)), "repeats": int(len(ts))}
 
 
-def warm_start_summary(cold, warm) -> dict:
+def warm_start_summary(cold: Any, warm: Any) -> dict:
     """Cold (default start) against warm (network's prediction first) results of solve_inverse
     (anything with success (n,), iterations (n,), solve_time (n,) s, residual (n,))."""
     out: dict[str, Any] = {}

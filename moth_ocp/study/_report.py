@@ -589,7 +589,7 @@ def _closed_loop_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> None:
         )
 
 
-def build_report(results_dir: str | os.PathLike[str], out_dir=None) -> Path:
+def build_report(results_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None = None) -> Path:
     """Write OUT/index.md, OUT/index.html and OUT/figures/*.png from RESULTS_DIR; returns index.html."""
     res = Path(results_dir)
     if not res.is_dir():
