@@ -26,13 +26,16 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import h5py
 import numpy as np
 from numpy.typing import ArrayLike
 
 from ._mlp import MLPConfig, MLPParams
+
+if TYPE_CHECKING:
+    from ._sequence import SequenceResult
 
 __all__ = ["save_networks", "load_networks", "RunData", "RunWriter", "read_run", "read_level",
            "mlp_from_meta"]
@@ -197,7 +200,7 @@ class RunWriter:
             self.f[f"masks/W{i}"][:, level] = np.asarray(masks.weights[i]) > 0
             self.f[f"masks/b{i}"][:, level] = np.asarray(masks.biases[i]) > 0
 
-    def finish(self, result, meta: dict) -> Path:
+    def finish(self, result: SequenceResult, meta: dict) -> Path:
         """Write the losses of a SequenceResult and the metadata, then rename into place."""
         f = self.f
         for k in ("train", "val", "test"):

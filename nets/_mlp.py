@@ -85,7 +85,7 @@ def network_keys(seed: int, ids: ArrayLike) -> jax.Array:
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(ids)
 
 
-def init_params(key: jax.Array, cfg: MLPConfig, dtype=jnp.float32) -> MLPParams:
+def init_params(key: jax.Array, cfg: MLPConfig, dtype: jnp.dtype = jnp.float32) -> MLPParams:
     """One network's parameters from one PRNG key."""
     keys = jax.random.split(key, cfg.n_layers)
     ws, bs = [], []
@@ -101,7 +101,7 @@ def init_params(key: jax.Array, cfg: MLPConfig, dtype=jnp.float32) -> MLPParams:
     return MLPParams(tuple(ws), tuple(bs))
 
 
-def init_stacked(keys: jax.Array, cfg: MLPConfig, dtype=jnp.float32) -> MLPParams:
+def init_stacked(keys: jax.Array, cfg: MLPConfig, dtype: jnp.dtype = jnp.float32) -> MLPParams:
     """P networks from P keys (P,): weights (P, n_in, n_out), biases (P, n_out)."""
     return jax.vmap(lambda k: init_params(k, cfg, dtype))(keys)
 

@@ -12,7 +12,9 @@ scalers=...)``, or (older files, e.g. ``moth-ocp train`` output) the JSON ``{"lo
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -40,7 +42,7 @@ PAPER_OUTPUT_NAMES = ("Fx", "Fy", "tau", "xdot_f", "ydot_f", "phidot_f", "thetad
 _ACT = {"tanh": np.tanh, "arctan": np.arctan}
 
 
-def scalers_from(x_scaler, y_scaler) -> dict:
+def scalers_from(x_scaler: Any, y_scaler: Any) -> dict:
     """{"x_lo", "x_hi", "y_lo", "y_hi"} float64 arrays from scaler objects (anything with .lo/.hi,
     e.g. moth_ocp.MinMaxScaler) or dicts {"lo": ..., "hi": ...}; for ``save_networks(scalers=)``."""
 
@@ -76,8 +78,8 @@ class Predictor:
         masks: MLPParams,
         activation: str,
         scalers: dict,
-        input_names=PAPER_INPUT_NAMES,
-        output_names=PAPER_OUTPUT_NAMES,
+        input_names: Sequence[str] = PAPER_INPUT_NAMES,
+        output_names: Sequence[str] = PAPER_OUTPUT_NAMES,
         meta: dict | None = None,
     ):
         if activation not in _ACT:

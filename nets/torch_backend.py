@@ -44,7 +44,8 @@ _ACTS = {"tanh": torch.tanh, "arctan": torch.atan}
 class TorchMLP(nn.Module):
     """Fully connected net: x (n, sizes[0]) -> (n, sizes[-1]); hidden activation tanh or arctan."""
 
-    def __init__(self, cfg: MLPConfig | None = None, dtype=torch.float32, seed: int | None = None):
+    def __init__(self, cfg: MLPConfig | None = None, dtype: torch.dtype = torch.float32,
+                 seed: int | None = None):
         super().__init__()
         cfg = MLPConfig() if cfg is None else cfg
         self.cfg = cfg
@@ -97,7 +98,8 @@ def set_masks(model: TorchMLP, masks: MLPParams) -> TorchMLP:
 
 
 def from_jax(
-    params: MLPParams, masks: MLPParams | None, cfg: MLPConfig, index: int | None = 0, dtype=torch.float32
+    params: MLPParams, masks: MLPParams | None, cfg: MLPConfig, index: int | None = 0,
+    dtype: torch.dtype = torch.float32,
 ) -> TorchMLP:
     """A TorchMLP from JAX parameters: stacked (P, ...) with index, or one network (index None)."""
 
@@ -211,7 +213,8 @@ def export_network(model: TorchMLP, path: str | os.PathLike[str], meta: dict | N
     )
 
 
-def load_network(path: str | os.PathLike[str], index: int = 0, dtype=torch.float32) -> TorchMLP:
+def load_network(path: str | os.PathLike[str], index: int = 0,
+                 dtype: torch.dtype = torch.float32) -> TorchMLP:
     """A TorchMLP (with its masks) from a networks file written by JAX or by :func:`export_network`."""
     params, masks, meta = load_networks(path)
     return from_jax(params, masks, mlp_from_meta(meta), index=index, dtype=dtype)

@@ -171,7 +171,7 @@ def sx_to_python(f: ca.Function, name: str) -> str:
     return "\n".join(lines)
 
 
-def python_function(f: ca.Function, name: str):
+def python_function(f: ca.Function, name: str) -> Callable[..., tuple]:
     """Compile :func:`sx_to_python`'s source with ``exec`` into a plain Python function."""
     import math
 

@@ -21,12 +21,14 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from ..data import controls_from_outputs, network_inputs
+from ..model import MothParams
 
 __all__ = ["NetworkController", "ClosedLoopConfig", "run_closed_loop_study", "out_of_range"]
 
@@ -41,7 +43,9 @@ class NetworkController:
     """A trained network (``predict``: physical inputs (n, 10) -> physical outputs (n, 7)) as a
     controller.  feedback: "state" or "predicted" (see the module docstring)."""
 
-    def __init__(self, predict, params=None, feedback: str = "state", label: str = "network", x_range=None):
+    def __init__(self, predict: Callable[[np.ndarray], np.ndarray], params: MothParams | None = None,
+                 feedback: str = "state", label: str = "network",
+                 x_range: tuple[ArrayLike, ArrayLike] | None = None):
         from ..control import PredictionModel
 
         if feedback not in ("state", "predicted"):
@@ -130,7 +134,9 @@ class ClosedLoopConfig:
 
 
 def run_closed_loop_study(
-    predict, cfg: ClosedLoopConfig | None = None, *, x_range=None, label="network", log=print
+    predict: Callable[[np.ndarray], np.ndarray], cfg: ClosedLoopConfig | None = None, *,
+    x_range: tuple[ArrayLike, ArrayLike] | None = None, label: str = "network",
+    log: Callable[[str], object] = print,
 ) -> tuple[dict, dict]:
     """Run every controller on every task.  predict: physical (n, 10) -> physical (n, 7).
 
