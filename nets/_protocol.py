@@ -35,12 +35,15 @@ paper's schedule 0.15 ... 0.98, evaluation on whole splits, per-epoch reshufflin
 a fixed order; ``TrainConfig.shuffle=False`` restores it).
 
 ``improved`` - this project's recipe for the same question (what is the sparsest network under the
-threshold), chosen by measurement on a 300k-row dataset (see ``IMPROVED_NOTES``): per-network
-budgets (no coupling between networks, so results do not depend on the grouping), a fixed batch
-budget per phase with a cosine learning-rate decay inside each phase (instead of the early stop),
-a fresh Adam state per level, monotone masks (pruned weights stay pruned) with the project's
-round-half-up count, gradual pruning in sub-steps inside each level, and optimality judged on the
-validation split (held-out rows).
+threshold), chosen by measurement on a 300k-row dataset (see ``IMPROVED_NOTES``): LeCun
+initialisation N(0, 1/n_in), per-network budgets (no coupling between networks, so results do not
+depend on the grouping), a fixed batch budget per phase (dense 20,000 batches, 3,000 per level)
+with a cosine learning-rate decay inside each phase (5e-4 to 1e-5) instead of the early stop, one
+Adam state kept across levels, monotone masks (pruned weights stay pruned) with the project's
+round-half-up count, gradual pruning in 3 sub-steps inside each level, and optimality judged on the
+validation split (held-out rows; training loss evaluated on 200k rows, reported only).
+It is the best of the recipes measured so far by the 1e-3 criterion, not yet a proven improvement
+at high sparsity: see IMPROVED_NOTES.
 """
 
 from __future__ import annotations
@@ -58,8 +61,27 @@ __all__ = ["Protocol", "PROTOCOLS", "get_protocol", "IMPROVED_NOTES"]
 _SPLITS = ("train", "val", "test")
 
 IMPROVED_NOTES = """\
-Measured on /tmp/n300k.h5 (moth-ocp generate --n 300000 --seed 7), see the study report for the
-numbers; recipe kept: see Protocol.improved."""
+Measured on a 300k-row dataset (moth-ocp generate --n 300000 --seed 7; 216k train / 54k val rows),
+2 networks (seed 0, ids 0 and 1) per recipe, the paper's architecture and schedule, on the 2-core CPU
+under load (benchmarks/paper_study_compare.py; raw numbers in
+benchmarks/results/paper_study_small_compare.jsonl).  Val loss of network 0 / network 1:
+
+recipe                                   dense           0.65            0.93            opt. sparsity
+                                                                                         at 1e-3 (val)
+paper (Protocol.paper())                 1.0e-2/2.7e-2   7.8e-4/1.3e-3   1.6e-3/2.0e-3   0.75 / none
+v1: N(0,1)/5 init, lr 1e-3 cosine, fresh 9.9e-4/1.1e-2   1.8e-3/5.1e-3   1.7e-3/9.0e-3   0.45 / none
+    Adam per level, 8000 dense + 1500
+    batches per level, 3 sub-steps
+v2 = improved: LeCun init, lr 5e-4       5.2e-4/8.0e-4   5.7e-4/9.1e-4   1.7e-2/1.3e-2   0.65 / 0.65
+    cosine, Adam kept, same budgets
+
+Wall time per recipe: 816 s (paper), 1236 s (v1), 1259 s (v2).  Kept: v2 (best dense loss, the only
+recipe with every network under 1e-3; best median optimal sparsity counting "none" as 0).  Not
+kept: v1 (a fresh Adam at lr 1e-3 at every level spikes the loss, e.g. 1.5e-2 at 0.85).  Open:
+v2 breaks down from 0.75 on, earlier than the paper's N(0,1)/5 networks (which hold ~1.6e-3 up to
+0.93); a longer budget near 0.85-0.95 or the paper's init with v2's budgets are the next things to
+measure.  Not measured for lack of time: the substeps (3 vs 1), cosine vs constant lr, and
+early stop vs fixed budget one at a time."""
 
 
 @dataclass(frozen=True)
@@ -110,8 +132,9 @@ class Protocol:
     @classmethod
     def improved(cls, *, train: dict | None = None, prune: dict | None = None, **kw) -> Protocol:
         """The project's recipe (module docstring; measurements in IMPROVED_NOTES)."""
+        mlp = MLPConfig(init="lecun")  # N(0, 1/n_in): dense loss 5e-4..8e-4 vs 1e-2..2.7e-2 (notes)
         tc = TrainConfig(
-            learning_rate=1e-3,
+            learning_rate=5e-4,
             batch_size=128,
             early_stopping=False,  # fixed budgets instead
             stop_rule="network",
@@ -122,7 +145,7 @@ class Protocol:
             dense_batches=20_000,
         )
         pc = PruneConfig(
-            reset_optimizer=True,
+            reset_optimizer=False,  # a fresh Adam at a high lr shocks the pruned net (notes: v1)
             level_epochs=100,
             level_batches=3_000,
             count_rule="round",
@@ -131,6 +154,7 @@ class Protocol:
         )
         kw.setdefault("split", "val")
         kw.setdefault("eval_train_rows", 200_000)  # reported only: the validation split decides
+        kw.setdefault("mlp", mlp)
         return cls("improved", train=_replace(tc, train), prune=_replace(pc, prune), **kw)
 
     def montecarlo(self, n_networks: int, parallel: int, seed: int = 0, **kw) -> MonteCarloConfig:

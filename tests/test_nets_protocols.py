@@ -61,7 +61,9 @@ def small(protocol: Protocol, schedule=(0.5, 0.8, 0.9), **train) -> Protocol:
     pc = dataclasses.replace(
         protocol.prune, schedule=schedule, **({"level_batches": 50} if protocol.prune.level_batches else {})
     )
-    return dataclasses.replace(protocol, mlp=MLP, train=tc, prune=pc)
+    return dataclasses.replace(
+        protocol, mlp=dataclasses.replace(protocol.mlp, sizes=MLP.sizes), train=tc, prune=pc
+    )
 
 
 def test_protocol_defaults_say_which_is_which():
@@ -72,6 +74,7 @@ def test_protocol_defaults_say_which_is_which():
     assert p.split == "train" and p.eval_train_rows == 1_000_000 and p.threshold == 1e-3
     assert i.train.stop_rule == "network" and not i.train.joint_grad_scale and i.train.lr_schedule == "cosine"
     assert i.prune.mask_rule == "monotone" and i.prune.count_rule == "round" and i.split == "val"
+    assert i.mlp.init == "lecun" and p.mlp.init == "normal" and p.mlp.init_scale == 0.2
     assert nets.PROTOCOLS["paper"]() == p and nets.get_protocol("improved") == i
     assert Protocol.paper(train={"max_epochs": 2}).train.max_epochs == 2
     with pytest.raises(ValueError, match="protocol: one of"):
@@ -179,7 +182,7 @@ def test_ghost_weights_return_under_paper_never_under_improved():
             assert [[int(m[j].sum()) for m in seen[lv]] for j in range(2)] == [want] * 2
 
 
-def test_adam_state_carried_under_paper_reset_under_improved(monkeypatch):
+def test_adam_state_carried_or_reset(monkeypatch):
     import nets._sequence as seq
 
     starts = []
@@ -190,12 +193,13 @@ def test_adam_state_carried_under_paper_reset_under_improved(monkeypatch):
         return real(state, *a, **k)
 
     monkeypatch.setattr(seq, "train_phase", spy)
-    for name in ("paper", "improved"):
+    reset = Protocol.paper(prune={"reset_optimizer": True})  # the project's PruneConfig default
+    for pr in (Protocol.paper(), Protocol.improved(), reset):
         starts.clear()
-        pr = small(nets.get_protocol(name))
+        pr = small(pr)
         r = run_sequence(nets_(np.arange(2)), splits(), pr.mlp, pr.train, pr.prune)
         done = np.cumsum(r.n_batches.max(axis=0))  # batches run so far, before each later level
-        if name == "paper":
+        if not pr.prune.reset_optimizer:
             assert starts[1:] == done[:-1].tolist() and starts[-1] > 0  # one Adam state throughout
         else:
             assert starts == [0] * 4  # fresh Adam at every level
