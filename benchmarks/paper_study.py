@@ -149,7 +149,7 @@ def _optimal(loss, threshold):
 def report(args, pr: nets.Protocol, info: dict | None = None, fresh: dict | None = None) -> dict:
     """The JSON report from the finished pieces (and the optimal networks file)."""
     out = Path(args.out) / pr.name
-    files = nets._montecarlo.batch_paths(out)
+    files = sorted(out.glob("batch_*.h5"))  # one file per finished network batch
     runs, done_files = [], []
     for f in files:
         try:

@@ -14,7 +14,7 @@ import numpy as np
 
 import moth_ocp
 import nets
-from nets._analysis import optimal_levels
+from nets import optimal_levels
 
 P = int(sys.argv[1])
 names = sys.argv[2].split(",")

@@ -41,9 +41,19 @@ from ._montecarlo import MonteCarloConfig, run_montecarlo
 from ._predict import PAPER_INPUT_NAMES, PAPER_OUTPUT_NAMES, Predictor, load_predictors, scalers_from
 from ._protocol import PROTOCOLS, Protocol, get_protocol
 from ._prune import DEFAULT_SCHEDULE, PruneConfig, apply_masks, magnitude_masks, mask_counts, prune_count
-from ._sequence import SequenceResult, Splits, run_sequence, train_dense
+from ._sequence import SequenceResult, Splits, run_sequence, train_dense, train_eval_rows
 from ._sequence import _eval_all as eval_all
-from ._train import PhaseLog, TrainConfig, TrainState, check_xy, evaluate, init_state, restart, train_phase
+from ._train import (
+    PhaseLog,
+    TrainConfig,
+    TrainState,
+    check_xy,
+    evaluate,
+    init_state,
+    lr_factor,
+    restart,
+    train_phase,
+)
 
 __all__ = [
     "DEFAULT_SCHEDULE",
@@ -97,5 +107,7 @@ __all__ = [
     "run_sequence_to_file",
     "save_networks",
     "train_dense",
+    "train_eval_rows",
+    "lr_factor",
     "train_phase",
 ]

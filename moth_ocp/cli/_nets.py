@@ -293,6 +293,28 @@ def add_arguments_montecarlo(p):
     )
     p.add_argument("--out", required=True, help="output directory (rerun to resume)")
     p.add_argument(
+        "--protocol",
+        choices=("paper", "improved"),
+        default=None,
+        help="a named procedure (nets.Protocol): 'paper' = the authors' published procedure (joint "
+        "early stop, one Adam for the whole sequence, int(cN)+1 counts with masks rebuilt each level, "
+        "optimality on the training split); 'improved' = this project's recipe (fixed budgets, cosine "
+        "learning rate, monotone masks, gradual pruning, validation split).  Network, training and "
+        "pruning flags that differ from their defaults override the protocol's values.  Without "
+        "--protocol the flags alone define the study (default: none)",
+    )
+    p.add_argument("--dense-batches", type=int, default=None,
+                   help="batch budget of the dense phase (default: the protocol's; none without --protocol)")
+    p.add_argument("--level-batches", type=int, default=None,
+                   help="batch budget of each pruning level (default: the protocol's; none without --protocol)")
+    p.add_argument(
+        "--eval-train-rows",
+        type=int,
+        default=None,
+        help="evaluate the training split on this many fixed random rows (default: the protocol's; all rows "
+        "without --protocol)",
+    )
+    p.add_argument(
         "--scheduler",
         default=None,
         metavar="tcp://HOST:8786",
@@ -300,20 +322,74 @@ def add_arguments_montecarlo(p):
     )
 
 
+# montecarlo flag -> (config, field) it overrides under --protocol
+_PROTOCOL_OVERRIDES = {
+    "lr": ("train", "learning_rate"), "batch_size": ("train", "batch_size"),
+    "max_epochs": ("train", "max_epochs"), "data_seed": ("train", "data_seed"), "block": ("train", "block"),
+    "schedule": ("prune", "schedule"), "mode": ("prune", "mode"), "scope": ("prune", "scope"),
+    "prune_biases": ("prune", "prune_biases"), "level_epochs": ("prune", "level_epochs"),
+    "dense_batches": ("train", "dense_batches"), "level_batches": ("prune", "level_batches"),
+}
+
+
+def _protocol_configs(args, n_in: int, n_out: int):
+    """(mlp, train, prune, montecarlo) configs of ``--protocol`` with the explicitly changed flags applied."""
+    import dataclasses
+
+    from nets import get_protocol
+
+    defaults = argparse.ArgumentParser()
+    add_arguments_montecarlo(defaults)
+    default = vars(defaults.parse_args(["--data", "-", "--out", "-"]))
+    over: dict[str, dict] = {"train": {}, "prune": {}}
+    for flag, (cfg, name) in _PROTOCOL_OVERRIDES.items():
+        if getattr(args, flag) != default[flag]:
+            over[cfg][name] = getattr(args, flag)
+    if args.no_early_stop:
+        over["train"]["early_stopping"] = False
+    if args.no_shuffle:
+        over["train"]["shuffle"] = False
+    if args.keep_optimizer:
+        over["prune"]["reset_optimizer"] = False
+    kw = {} if args.eval_train_rows is None else {"eval_train_rows": args.eval_train_rows}
+    pr = get_protocol(args.protocol, train=over["train"], prune=over["prune"], **kw)
+    mlp = pr.mlp
+    changed = {f: getattr(args, f) for f in ("hidden", "activation", "init", "init_scale")
+               if getattr(args, f) != default[f]}
+    if changed or mlp.sizes[0] != n_in or mlp.sizes[-1] != n_out:
+        sizes = (n_in, *changed.pop("hidden", mlp.sizes[1:-1]), n_out)
+        mlp = dataclasses.replace(mlp, sizes=sizes, **changed)
+    mc = pr.montecarlo(args.networks, args.parallel, args.seed, store_weights=not args.no_weights)
+    if args.no_train_eval:
+        mc = dataclasses.replace(mc, eval_train=False)
+    return pr, mlp, pr.train, pr.prune, mc
+
+
 def run_montecarlo(args) -> int:
     from nets import MonteCarloConfig
     from nets import run_montecarlo as run
 
-    mc = MonteCarloConfig(
-        n_networks=args.networks,
-        parallel=args.parallel,
-        seed=args.seed,
-        store_weights=not args.no_weights,
-        eval_train=not args.no_train_eval,
-    )
     splits, info = _load(args)
-    mlp, tc = _configs(args, splits.X_train.shape[1], splits.Y_train.shape[1])
-    pc = _prune_config(args)
+    if args.protocol:
+        pr, mlp, tc, pc, mc = _protocol_configs(args, splits.X_train.shape[1], splits.Y_train.shape[1])
+        info = {**info, "protocol": pr.name, "optimality_split": pr.split, "threshold": pr.threshold}
+        print(f"protocol {pr.name}: optimality on the {pr.split} split at {pr.threshold:g}", file=sys.stderr)
+    else:
+        mc = MonteCarloConfig(
+            n_networks=args.networks,
+            parallel=args.parallel,
+            seed=args.seed,
+            store_weights=not args.no_weights,
+            eval_train=not args.no_train_eval,
+            eval_train_rows=args.eval_train_rows,
+        )
+        mlp, tc = _configs(args, splits.X_train.shape[1], splits.Y_train.shape[1])
+        pc = _prune_config(args)
+        if args.dense_batches is not None or args.level_batches is not None:
+            import dataclasses
+
+            tc = dataclasses.replace(tc, dense_batches=args.dense_batches)
+            pc = dataclasses.replace(pc, level_batches=args.level_batches)
     t = time.time()
     if getattr(args, "scheduler", None):
         from ..distributed import montecarlo_dask
@@ -335,7 +411,12 @@ def run_montecarlo(args) -> int:
 def add_arguments_analyze(p):
     p.add_argument("source", help="montecarlo output directory or one run file")
     p.add_argument("--threshold", type=float, default=1e-3, help="loss threshold for optimal sparsity (1e-3)")
-    p.add_argument("--split", choices=("val", "test", "train"), default="val")
+    p.add_argument(
+        "--split",
+        choices=("val", "test", "train"),
+        default=None,
+        help="split whose loss decides optimality (default: the run's --protocol split, else val)",
+    )
     p.add_argument("--level", type=int, default=None, help="level index for the layer table (default: mode)")
     p.add_argument("--out", default=None, help="JSON output path")
 
@@ -343,8 +424,13 @@ def add_arguments_analyze(p):
 def run_analyze(args) -> int:
     from nets import analyze, format_report
 
-    a = analyze(args.source, threshold=args.threshold, split=args.split, level=args.level)
     src = Path(args.source)
+    split = args.split
+    if split is None:  # a montecarlo run made with --protocol records the split that decides optimality
+        manifest = src / "manifest.json"
+        data = json.loads(manifest.read_text()).get("data", {}) if manifest.is_file() else {}
+        split = data.get("optimality_split", "val")
+    a = analyze(args.source, threshold=args.threshold, split=split, level=args.level)
     out = (
         Path(args.out)
         if args.out

@@ -91,3 +91,25 @@ def test_cli_bad_input(tmp_path, capsys):
     assert main(["train", "--data", str(bad), "--out", str(tmp_path / "n.h5"), *NET]) == 2
     assert "error" in capsys.readouterr().err
     assert main(["train", "--data", str(tmp_path / "none.h5"), "--out", str(tmp_path / "n.h5"), *NET]) == 2
+
+
+@pytest.mark.parametrize("protocol", ["paper", "improved"])
+def test_montecarlo_protocol(dataset, tmp_path, protocol):
+    """--protocol selects the named procedure; changed flags override it; analyze uses its split."""
+    mc = tmp_path / protocol
+    args = ["montecarlo", "--data", str(dataset), "--networks", "2", "--parallel", "2",
+            "--protocol", protocol, "--schedule", "0.5", "--hidden", "8,8", "--batch-size", "32",
+            "--eval-train-rows", "100", "--dense-batches", "20", "--level-batches", "10", "--out", str(mc)]
+    assert main(args) == 0
+    manifest = json.loads((mc / "manifest.json").read_text())
+    cfg = manifest["config"]
+    assert cfg["mlp"]["sizes"] == [10, 8, 8, 7] and cfg["train"]["batch_size"] == 32
+    assert cfg["prune"]["schedule"] == [0.5] and cfg["prune"]["level_batches"] == 10
+    assert manifest["data"]["protocol"] == protocol
+    if protocol == "paper":
+        assert cfg["train"]["stop_rule"] == "joint" and cfg["prune"]["mask_rule"] == "rebuild"
+        assert manifest["data"]["optimality_split"] == "train"
+    else:
+        assert cfg["prune"]["mask_rule"] == "monotone" and cfg["mlp"]["init"] == "lecun"
+        assert manifest["data"]["optimality_split"] == "val"
+    assert main(["analyze", str(mc), "--threshold", "1.0"]) == 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import sys
 
 import jax
 import numpy as np
@@ -30,7 +31,6 @@ from nets import (
     run_sequence,
     train_phase,
 )
-from nets._train import lr_factor
 
 MLP = MLPConfig(sizes=(10, 16, 16, 7))
 SMALL = dict(batch_size=32, window=20, min_batches=40, check_every=10, block=25)
@@ -183,7 +183,7 @@ def test_ghost_weights_return_under_paper_never_under_improved():
 
 
 def test_adam_state_carried_or_reset(monkeypatch):
-    import nets._sequence as seq
+    seq = sys.modules[run_sequence.__module__]  # white box: spy on the training call inside run_sequence
 
     starts = []
     real = seq.train_phase
@@ -209,9 +209,9 @@ def test_optimality_split_and_train_subset():
     sp = splits()
     pr = small(Protocol.paper())
     r = run_sequence(nets_(np.arange(2)), sp, pr.mlp, pr.train, pr.prune, eval_train_rows=300)
-    rows = nets._sequence.train_eval_rows(len(sp.X_train), 300, pr.train.data_seed)
+    rows = nets.train_eval_rows(len(sp.X_train), 300, pr.train.data_seed)
     assert len(rows) == 300 and np.all(np.diff(rows) > 0)
-    np.testing.assert_array_equal(rows, nets._sequence.train_eval_rows(len(sp.X_train), 300, 0))  # fixed
+    np.testing.assert_array_equal(rows, nets.train_eval_rows(len(sp.X_train), 300, 0))  # fixed
     np.testing.assert_allclose(
         r.train_loss[:, -1], evaluate(r.params, r.masks, sp.X_train[rows], sp.Y_train[rows], MLP), rtol=1e-6
     )
@@ -224,7 +224,7 @@ def test_optimality_split_and_train_subset():
 
 def test_cosine_schedule_and_batch_budget():
     cfg = TrainConfig(lr_schedule="cosine", lr_final=0.1)
-    f = [float(lr_factor(cfg, jax.numpy.asarray(t), jax.numpy.asarray(100))) for t in (0, 50, 100, 150)]
+    f = [float(nets.lr_factor(cfg, jax.numpy.asarray(t), jax.numpy.asarray(100))) for t in (0, 50, 100, 150)]
     np.testing.assert_allclose(f, [1.0, 0.55, 0.1, 0.1], rtol=1e-6)
     X, Y = data()
     p = nets_(np.arange(2))
@@ -234,7 +234,7 @@ def test_cosine_schedule_and_batch_budget():
 
 
 def test_gradual_pruning_reaches_the_target_in_substeps(monkeypatch):
-    import nets._sequence as seq
+    seq = sys.modules[run_sequence.__module__]  # white box: spy on the training call inside run_sequence
 
     pr = small(Protocol.improved(), schedule=(0.6, 0.9))
     assert pr.prune.substeps == 3
@@ -261,9 +261,7 @@ def test_montecarlo_resume_after_a_kill_is_identical(tmp_path, monkeypatch, name
     mc = MonteCarloConfig(n_networks=5, parallel=2, seed=3, eval_train_rows=200)
     full = run_montecarlo(sp, tmp_path / "full", pr.mlp, pr.train, pr.prune, mc, progress=False)
 
-    import nets._io as io
-
-    real = io.RunWriter.write_level
+    real = nets.RunWriter.write_level
     calls = {"n": 0}
 
     def dying(self, level, params, masks):
@@ -272,12 +270,12 @@ def test_montecarlo_resume_after_a_kill_is_identical(tmp_path, monkeypatch, name
             raise KeyboardInterrupt("killed")  # a kill in the middle of the second batch
         return real(self, level, params, masks)
 
-    monkeypatch.setattr(io.RunWriter, "write_level", dying)
+    monkeypatch.setattr(nets.RunWriter, "write_level", dying)
     with pytest.raises(KeyboardInterrupt):
         run_montecarlo(sp, tmp_path / "cut", pr.mlp, pr.train, pr.prune, mc, progress=False)
     names = sorted(p.name for p in (tmp_path / "cut").iterdir())
     assert names == ["batch_00000.h5", "manifest.json"]  # only the batch in progress was lost
-    monkeypatch.setattr(io.RunWriter, "write_level", real)
+    monkeypatch.setattr(nets.RunWriter, "write_level", real)
     stamp = (tmp_path / "cut" / "batch_00000.h5").stat().st_mtime_ns
     resumed = run_montecarlo(sp, tmp_path / "cut", pr.mlp, pr.train, pr.prune, mc, progress=False)
     assert (tmp_path / "cut" / "batch_00000.h5").stat().st_mtime_ns == stamp  # not recomputed
