@@ -306,7 +306,7 @@ def add_arguments_montecarlo(p):
     p.add_argument("--dense-batches", type=int, default=None,
                    help="batch budget of the dense phase (default: the protocol's; none without --protocol)")
     p.add_argument("--level-batches", type=int, default=None,
-                   help="batch budget of each pruning level (default: the protocol's; none without --protocol)")
+                   help="batch budget of each pruning level (default: the protocol's; none without it)")
     p.add_argument(
         "--eval-train-rows",
         type=int,
