@@ -34,6 +34,7 @@ import numpy as np
 
 from .._util import build_shared_library
 from ..integrate import sx_to_lane_c
+from ._blocked import BlockedKernel
 
 __all__ = ["SparseConfig", "SparseNetwork", "LaneKernel", "compact_layers", "network_function",
            "dense_forward", "layers_from_params"]
@@ -280,17 +281,25 @@ def _csr_lib(real: str, lanes: int) -> ctypes.CDLL:
 
 @dataclass(frozen=True)
 class SparseConfig:
-    """dtype: "float64" or "float32" (the CSR kernel's arithmetic); lanes: queries per block of the
-    batched kernel (>= 1); threads: batch threads (None: all cores); compact: apply
-    :func:`compact_layers`; single_query: "sx" (CasADi codegen, compiled -O2) or "csr" (the
-    kernel with one lane); min_rows_per_thread: smaller batches run on one thread."""
+    """dtype: "float64" or "float32" (the batched kernels' arithmetic); threads: batch threads
+    (None: all cores); compact: apply :func:`compact_layers`; min_rows_per_thread: smaller batches
+    run on one thread.
+
+    kernel: "blocked" (``_kernels.c``: batch as the inner dimension, blocks of ``vectors`` 64-byte
+    vectors of queries, per layer sparse or dense as ``layer_modes`` says: "auto" times both at
+    load time, or "sparse"/"dense") or "csr" (the earlier kernel, ``lanes`` queries per block).
+    single_query: "c" (one C call for the whole network, float64), "sx" (CasADi codegen,
+    compiled -O2) or "csr" (the CSR kernel with one lane)."""
 
     dtype: str = "float64"
     lanes: int = 16
     threads: int | None = None
     compact: bool = True
-    single_query: str = "sx"
+    single_query: str = "c"
     min_rows_per_thread: int = 4096
+    kernel: str = "blocked"
+    vectors: int = 4
+    layer_modes: str = "auto"
 
     def __post_init__(self) -> None:
         if self.dtype not in ("float64", "float32"):
@@ -299,8 +308,15 @@ class SparseConfig:
             raise ValueError(f"SparseConfig.lanes must be an integer in [1, 256], got {self.lanes!r}")
         if self.threads is not None and (not isinstance(self.threads, int) or self.threads < 1):
             raise ValueError(f"SparseConfig.threads must be None or an integer >= 1, got {self.threads!r}")
-        if self.single_query not in ("sx", "csr"):
-            raise ValueError(f"SparseConfig.single_query must be 'sx' or 'csr', got {self.single_query!r}")
+        if self.single_query not in ("c", "sx", "csr"):
+            raise ValueError(f"SparseConfig.single_query must be 'c', 'sx' or 'csr', got {self.single_query!r}")
+        if self.kernel not in ("blocked", "csr"):
+            raise ValueError(f"SparseConfig.kernel must be 'blocked' or 'csr', got {self.kernel!r}")
+        if not isinstance(self.vectors, int) or not 1 <= self.vectors <= 8:
+            raise ValueError(f"SparseConfig.vectors must be an integer in [1, 8], got {self.vectors!r}")
+        if self.layer_modes not in ("auto", "sparse", "dense"):
+            raise ValueError("SparseConfig.layer_modes must be 'auto', 'sparse' or 'dense', "
+                             f"got {self.layer_modes!r}")
         if not isinstance(self.min_rows_per_thread, int) or self.min_rows_per_thread < 1:
             raise ValueError("SparseConfig.min_rows_per_thread must be an integer >= 1, "
                              f"got {self.min_rows_per_thread!r}")
@@ -355,6 +371,11 @@ class SparseNetwork:
         self._dt = np.float64 if self.config.dtype == "float64" else np.float32
         self._pack()
         self._lib = _csr_lib("double" if self._dt == np.float64 else "float", self.config.lanes)
+        self._blk = None
+        if self.config.kernel == "blocked":
+            self._blk = BlockedKernel(self.weights, self.biases, activation, self._xs, self._ys, self._dt,
+                                      self.config.vectors, self.config.layer_modes)
+        self._one = None
         self._sx_lib = None
         self.compile_seconds: dict[str, float] = {}
 
@@ -401,12 +422,19 @@ class SparseNetwork:
         return (len(self.weights), self._meta, self._rowptr, self._col, self._val, self._bias,
                 self._xs, self._ys, self._maxw, work)
 
+    @property
+    def layer_modes(self) -> list[str]:
+        """The batched kernel's choice per layer ("sparse"/"dense"; all "csr" for kernel="csr")."""
+        return list(self._blk.modes) if self._blk is not None else ["csr"] * len(self.weights)
+
     def _check(self, X) -> np.ndarray:
         X = np.asarray(X)
         if X.ndim != 2 or X.shape[1] != self.d_in:
             raise ValueError(f"inputs must have shape (n, {self.d_in}), got {X.shape}")
-        if not np.all(np.isfinite(X)):
-            raise ValueError("inputs contain non-finite values")
+        bad = ~np.isfinite(X)
+        if bad.any():
+            r, c = np.argwhere(bad)[0]
+            raise ValueError(f"inputs contain non-finite values (first: row {r}, column {c} = {X[r, c]!r})")
         return np.ascontiguousarray(X, self._dt)
 
     def predict(self, X, threads: int | None = None) -> np.ndarray:
@@ -418,6 +446,8 @@ class SparseNetwork:
             return Y
         t = threads or self.config.threads or os.cpu_count() or 1
         t = max(1, min(t, n // self.config.min_rows_per_thread))
+        if self._blk is not None:
+            return self._blk(X, t)
         if t == 1:
             self._lib.csr_forward(n, X, Y, *self._args(self.config.lanes))
             return Y
@@ -472,6 +502,8 @@ void net_serial(long n, const double *x, double *y) {{
 
     def predict_one(self, x) -> np.ndarray:
         """One query x (d_in,) -> (d_out,) float64 with the configured single-query path."""
+        if self.config.single_query == "c":
+            return self._one_kernel().one(x)
         x = np.asarray(x, np.float64).ravel()
         if x.shape != (self.d_in,):
             raise ValueError(f"a single query has {self.d_in} values, got {x.shape}")
@@ -481,9 +513,30 @@ void net_serial(long n, const double *x, double *y) {{
             return y
         return self.predict_serial(x[None], path="csr")[0].astype(np.float64)
 
+    def _one_kernel(self) -> BlockedKernel:
+        """The float64 single-query kernel (``one_forward``: one C call per query)."""
+        if self._one is None:
+            if self._blk is not None and self._dt == np.float64:
+                self._one = self._blk
+            else:
+                self._one = BlockedKernel(self.weights, self.biases, self.activation,
+                                          _affine(self.x_scaler, self.d_in, False),
+                                          _affine(self.y_scaler, self.d_out, True), np.float64, 1, "sparse")
+        return self._one
+
+    def predict_fast_one(self):
+        """A bare function x (d_in,) -> y (d_out,) float64: the "c" single-query path without the
+        dispatch of :meth:`predict_one` (for the tightest Python loop)."""
+        return self._one_kernel().one
+
     def predict_serial(self, X, path: str | None = None) -> np.ndarray:
         """Rows evaluated one query at a time inside C (for single-query latency): X (n, d_in)."""
         path = path or self.config.single_query
+        if path == "c":
+            X = np.asarray(X, np.float64)
+            if X.ndim != 2 or X.shape[1] != self.d_in:
+                raise ValueError(f"inputs must have shape (n, {self.d_in}), got {X.shape}")
+            return self._one_kernel().serial(X)
         if path == "sx":
             X = np.ascontiguousarray(np.asarray(X, np.float64))
             if X.ndim != 2 or X.shape[1] != self.d_in:
@@ -492,7 +545,7 @@ void net_serial(long n, const double *x, double *y) {{
             self._sx().net_serial(len(X), X, Y)
             return Y
         if path != "csr":
-            raise ValueError(f"path must be 'sx' or 'csr', got {path!r}")
+            raise ValueError(f"path must be 'c', 'sx' or 'csr', got {path!r}")
         X = self._check(X)
         Y = np.empty((len(X), self.d_out), self._dt)
         self._lib.csr_serial(len(X), X, Y, *self._args(1))

@@ -1,0 +1,188 @@
+"""The batched kernel of ``_kernels.c`` (batch as the inner, contiguous dimension): packing of a
+compacted network, the per-layer choice between the sparse (CSR) and the dense kernel, and the
+ctypes binding.  Used by :class:`moth_ocp.inference.SparseNetwork`."""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from .._util import build_shared_library
+
+__all__ = ["BlockedKernel", "blocked_lib"]
+
+_SRC = Path(__file__).with_name("_kernels.c")
+_FLAGS = ["-O3", "-march=native", "-fno-math-errno", "-ffp-contract=fast", "-pthread"]
+_LOCK = threading.Lock()
+_LIBS: dict[tuple[str, int], ctypes.CDLL] = {}
+_ACT = {"tanh": 1, "arctan": 2}
+
+
+def blocked_lib(real: str, nv: int) -> ctypes.CDLL:
+    """The compiled kernel for ``real`` ("double"/"float") with ``nv`` 64-byte vectors per block."""
+    key = (real, int(nv))
+    with _LOCK:
+        if key not in _LIBS:
+            flags = [*_FLAGS, f"-DREAL={real}", f"-DREAL_IS_DOUBLE={int(real == 'double')}", f"-DNV={int(nv)}"]
+            path = build_shared_library(_SRC.read_text(), f"moth_blocked_{real}_{nv}", flags,
+                                        link_flags=("-fPIC", "-shared"), what="the batched sparse kernel",
+                                        no_compiler="sparse inference needs a C compiler (gcc or cc on "
+                                        "PATH, or $CC)")
+            lib = ctypes.CDLL(str(path))
+            dt = np.float64 if real == "double" else np.float32
+            rp = np.ctypeslib.ndpointer(dt, flags="C_CONTIGUOUS")
+            ip = np.ctypeslib.ndpointer(np.int32, flags="C_CONTIGUOUS")
+            lib.blk_forward.restype = ctypes.c_int
+            lib.blk_forward.argtypes = [ctypes.c_long, rp, rp, ctypes.c_int, ip, ip, ip, rp, rp, rp, rp, rp,
+                                        ctypes.c_int, ctypes.c_int]
+            lib.blk_time_layer.restype = ctypes.c_double
+            lib.blk_time_layer.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_int, ip, ip, ip,
+                                           rp, rp, rp, ctypes.c_int]
+            lib.blk_lanes.restype = ctypes.c_int
+            vp = ctypes.c_void_p
+            lib.one_make.restype = vp
+            lib.one_make.argtypes = [ctypes.c_int, ip, ip, ip, rp, rp, rp, rp, ctypes.c_int]
+            lib.one_free.restype = None
+            lib.one_free.argtypes = [vp]
+            lib.one_forward.restype = ctypes.c_int
+            lib.one_forward.argtypes = [vp, vp, vp]
+            lib.one_serial.restype = ctypes.c_int
+            lib.one_serial.argtypes = [vp, ctypes.c_long, vp, vp]
+            _LIBS[key] = lib
+        return _LIBS[key]
+
+
+class BlockedKernel:
+    """A compacted network packed for ``blk_forward``.
+
+    weights: (n_in, n_out) float64 per layer (zeros = pruned); biases (n_out,); activation of the
+    hidden layers; xs/ys: (2 d,) affine maps (scale, shift) of inputs and outputs.  dtype: float64
+    or float32; nv: 64-byte vectors per query block (block = nv * 8 float64 or nv * 16 float32
+    queries).  modes: per layer "sparse", "dense" or "auto" (time both on one block at load time
+    and keep the faster; a layer denser than ``dense_above`` is dense without timing).
+    """
+
+    def __init__(self, weights, biases, activation: str, xs, ys, dtype=np.float64, nv: int = 4,
+                 modes="auto", dense_above: float = 0.6):
+        if activation not in _ACT:
+            raise ValueError(f"activation must be one of {sorted(_ACT)}, got {activation!r}")
+        self.dtype = np.dtype(dtype)
+        if self.dtype not in (np.float64, np.float32):
+            raise ValueError(f"dtype must be float64 or float32, got {self.dtype}")
+        self.nv = int(nv)
+        if not 1 <= self.nv <= 8:
+            raise ValueError(f"nv (vectors per block) must be in [1, 8], got {nv!r}")
+        self._lib = blocked_lib("double" if self.dtype == np.float64 else "float", self.nv)
+        self.lanes = int(self._lib.blk_lanes())
+        nl = len(weights)
+        if isinstance(modes, str):
+            modes = [modes] * nl
+        if len(modes) != nl or any(m not in ("sparse", "dense", "auto") for m in modes):
+            raise ValueError(f"modes: one of 'sparse', 'dense', 'auto' per layer ({nl}), got {modes!r}")
+        meta, rowptr, col, val, bias, dense = [], [], [], [], [], []
+        roff = noff = boff = doff = 0
+        for i, (w, b) in enumerate(zip(weights, biases, strict=True)):
+            wt = np.asarray(w, np.float64).T  # (n_out, n_in)
+            r, c = np.nonzero(wt)
+            rp = np.concatenate([[0], np.cumsum(np.bincount(r, minlength=wt.shape[0]))]).astype(np.int32)
+            a = 0 if i == nl - 1 else _ACT[activation]
+            meta += [wt.shape[1], wt.shape[0], roff, noff, boff, a, 0, doff]
+            rowptr.append(rp)
+            col.append(c.astype(np.int32))
+            val.append(wt[r, c])
+            bias.append(np.asarray(b, np.float64))
+            dense.append(wt.ravel())
+            roff, noff, boff, doff = roff + len(rp), noff + len(c), boff + wt.shape[0], doff + wt.size
+        self._meta = np.asarray(meta, np.int32)
+        self._rowptr = np.ascontiguousarray(np.concatenate(rowptr), np.int32)
+        self._col = np.ascontiguousarray(np.concatenate(col + [np.zeros(1, np.int32)]), np.int32)
+        self._val = np.ascontiguousarray(np.concatenate(val + [np.zeros(1)]), self.dtype)
+        self._bias = np.ascontiguousarray(np.concatenate(bias), self.dtype)
+        self._dense = np.ascontiguousarray(np.concatenate(dense), self.dtype)
+        self._xs = np.ascontiguousarray(xs, self.dtype)
+        self._ys = np.ascontiguousarray(ys, self.dtype)
+        self.d_in, self.d_out = int(weights[0].shape[0]), int(weights[-1].shape[1])
+        self._maxw = int(max([self.d_in] + [np.shape(w)[1] for w in weights]))
+        self.layer_times: list[dict] = []
+        chosen = []
+        for i, (w, m) in enumerate(zip(weights, modes, strict=True)):
+            density = np.count_nonzero(w) / max(1, np.size(w))
+            t = {}
+            if m == "auto" and density <= dense_above:
+                reps = max(3, int(2e5 / max(1, self.lanes * max(np.count_nonzero(w), 1))))
+                t = {mode: min(self._time_layer(i, k, reps) for _ in range(3))
+                     for k, mode in ((0, "sparse"), (1, "dense"))}
+                m = "dense" if t["dense"] < t["sparse"] else "sparse"
+            elif m == "auto":
+                m = "dense"
+            self.layer_times.append({"density": float(density), "mode": m, **{f"{k}_s": v for k, v in t.items()}})
+            chosen.append(m)
+            self._meta[8 * i + 6] = 1 if m == "dense" else 0
+        self.modes = chosen
+
+    # ------------------------------------------------------------ single query
+    def _one_handle(self):
+        h = getattr(self, "_one", None)
+        if h is None:
+            h = self._lib.one_make(len(self._meta) // 8, self._meta, self._rowptr, self._col, self._val,
+                                   self._bias, self._xs, self._ys, self._maxw)
+            if not h:
+                raise MemoryError("the single-query kernel could not allocate its buffers")
+            self._one = h
+            self._x1 = np.zeros(self.d_in)
+            self._y1 = np.zeros(self.d_out)
+            self._x1p, self._y1p = self._x1.ctypes.data, self._y1.ctypes.data
+            self._fwd1 = self._lib.one_forward
+        return h
+
+    def one(self, x) -> np.ndarray:
+        """One query x (d_in,) float64 -> (d_out,) float64 with one C call (x is validated in C)."""
+        h = self._one_handle()
+        if np.ndim(x) != 1 or len(x) != self.d_in:
+            raise ValueError(f"a single query has {self.d_in} values, got shape {np.shape(x)}")
+        self._x1[:] = x
+        rc = self._fwd1(h, self._x1p, self._y1p)
+        if rc:
+            raise ValueError(f"input {rc - 1} is not finite ({self._x1[rc - 1]!r})")
+        return self._y1.copy()
+
+    def serial(self, X) -> np.ndarray:
+        """Rows X (n, d_in) float64 evaluated one query at a time inside C."""
+        h = self._one_handle()
+        X = np.ascontiguousarray(X, np.float64)
+        Y = np.empty((len(X), self.d_out))
+        rc = self._lib.one_serial(h, len(X), X.ctypes.data, Y.ctypes.data)
+        if rc:
+            raise ValueError(f"input {rc - 1} of a row is not finite")
+        return Y
+
+    def __del__(self):
+        h = getattr(self, "_one", None)
+        if h:
+            self._lib.one_free(h)
+            self._one = None
+
+    def _time_layer(self, layer: int, mode: int, reps: int) -> float:
+        m = self._meta.copy()
+        return float(self._lib.blk_time_layer(layer, mode, reps, len(m) // 8, m, self._rowptr, self._col,
+                                              self._val, self._bias, self._dense, self._maxw))
+
+    def __call__(self, X: np.ndarray, threads: int = 1) -> np.ndarray:
+        """X (n, d_in) C-contiguous in the kernel dtype -> (n, d_out)."""
+        n = len(X)
+        Y = np.empty((n, self.d_out), self.dtype)
+        if n:
+            rc = self._lib.blk_forward(n, X, Y, len(self._meta) // 8, self._meta, self._rowptr, self._col,
+                                       self._val, self._bias, self._dense, self._xs, self._ys, self._maxw,
+                                       max(1, int(threads)))
+            if rc != 0:
+                raise MemoryError("the batched sparse kernel could not allocate its work buffers")
+        return Y
+
+
+def default_threads() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)

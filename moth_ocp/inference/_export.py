@@ -1,0 +1,218 @@
+"""C source of one compacted network, generated from its nonzeros: the single-query kernel and the
+dependency-free C99 export (``moth-ocp export-c``).
+
+:func:`network_c_source` writes ``int NAME(const double in[d_in], double out[d_out])``: physical
+inputs to physical outputs (the min-max scalers baked in), returning 0, or 1 + the index of the
+first non-finite input (the outputs are then NaN).  Two implementations in one file:
+
+* with GCC/Clang (``__GNUC__``, unless ``MOTH_PORTABLE`` is defined): output neurons in tiles of
+  ``tile`` lanes held in vector registers; for each input feature with a nonzero weight into a
+  tile, one broadcast-FMA (the weights of a tile are stored densely, the tiles only where a weight
+  is nonzero); a vectorised tanh (exp-based in double, |error| < 1e-15; a rational in float).
+* otherwise (any C99 compiler, e.g. a microcontroller): straight CSR loops over the nonzeros and
+  libm's tanh/atan.
+
+Both compute in ``real`` (double by default).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["network_c_source", "network_c_header", "affine_maps"]
+
+
+def affine_maps(x_scaler, y_scaler, d_in: int, d_out: int) -> tuple[np.ndarray, np.ndarray]:
+    """(2 d_in,) scale/shift taking physical inputs to scaled, (2 d_out,) scaled outputs to physical."""
+    def aff(s, d, inverse):
+        if s is None:
+            return np.concatenate([np.ones(d), np.zeros(d)])
+        lo, hi = np.asarray(s.lo, np.float64), np.asarray(s.hi, np.float64)
+        span = np.where(hi > lo, hi - lo, 1.0)
+        return np.concatenate([span, 0.5 * span + lo]) if inverse else np.concatenate(
+            [1.0 / span, -lo / span - 0.5])
+    return aff(x_scaler, d_in, False), aff(y_scaler, d_out, True)
+
+
+def _num(v: float, real: str) -> str:
+    s = repr(float(v))
+    if s in ("inf", "-inf", "nan"):
+        raise ValueError(f"non-finite constant {s} in the network")
+    return s + ("f" if real == "float" else "")
+
+
+def _arr(vals, real: str, per_line: int = 6) -> str:
+    vals = [_num(v, real) for v in np.ravel(vals)]
+    if not vals:
+        vals = ["0"]
+    return ",\n  ".join(", ".join(vals[i:i + per_line]) for i in range(0, len(vals), per_line))
+
+
+_VEC_TANH = {
+    "double": r"""
+static mv m_recip(mv d) {
+#if defined(__AVX512VL__) && MOTH_TILE == 4
+  mv r = (mv)_mm256_rcp14_pd((__m256d)d);
+  r = r * (2 - d * r);
+  return r * (2 - d * r);
+#elif defined(__AVX512F__) && MOTH_TILE == 8
+  mv r = (mv)_mm512_rcp14_pd((__m512d)d);
+  r = r * (2 - d * r);
+  return r * (2 - d * r);
+#else
+  return 1 / d;
+#endif
+}
+/* tanh(x) = sign(x) (1 - 2 / (exp(2|x|) + 1)), exp(y) = 2^n p(r), |r| <= ln2 / 2 */
+static mv m_tanh(mv x) {
+  const mi sgn = (mi){0} + (long long)0x8000000000000000ULL;
+  const mi xs = (mi)x & sgn;
+  mv ax = (mv)((mi)x ^ xs);
+  const mi lt = ax < 19.5;
+  ax = (mv)(((mi)ax & lt) | ((mi)((mv){0} + 19.5) & ~lt));
+  {
+    const mv y = ax + ax;
+    const mv t = y * 1.4426950408889634 + 6755399441055744.0;
+    const mv nf = t - 6755399441055744.0;
+    const mv r = y - nf * 0.6931471803691238 - nf * 1.9082149292705877e-10;
+    mv p = (mv){0} + 1.0 / 479001600.0;
+    mi n;
+    mv e;
+    p = p * r + 1.0 / 39916800.0; p = p * r + 1.0 / 3628800.0; p = p * r + 1.0 / 362880.0;
+    p = p * r + 1.0 / 40320.0; p = p * r + 1.0 / 5040.0; p = p * r + 1.0 / 720.0;
+    p = p * r + 1.0 / 120.0; p = p * r + 1.0 / 24.0; p = p * r + 1.0 / 6.0;
+    p = p * r + 0.5; p = p * r + 1.0; p = p * r + 1.0;
+    n = __builtin_convertvector(nf, mi);
+    e = p * (mv)((n + 1023) << 52);
+    return (mv)((mi)(1 - 2 * m_recip(e + 1)) | xs);
+  }
+}
+""",
+    "float": r"""
+static mv m_recip(mv d) {
+#if defined(__AVX512VL__) && MOTH_TILE == 8
+  mv r = (mv)_mm256_rcp14_ps((__m256)d);
+  return r * (2 - d * r);
+#elif defined(__AVX512F__) && MOTH_TILE == 16
+  mv r = (mv)_mm512_rcp14_ps((__m512)d);
+  return r * (2 - d * r);
+#else
+  return 1 / d;
+#endif
+}
+/* Eigen's rational tanh (degree 13 / 6) on [-7.99881, 7.99881], |error| < 4e-7 in float */
+static mv m_tanh(mv x) {
+  const mi lo = x < -7.99881172180175781f, hi = x > 7.99881172180175781f;
+  mv x2, p, q;
+  x = (mv)(((mi)x & ~(lo | hi)) | ((mi)((mv){0} - 7.99881172180175781f) & lo)
+           | ((mi)((mv){0} + 7.99881172180175781f) & hi));
+  x2 = x * x;
+  p = (mv){0} - 2.76076847742355e-16f;
+  p = p * x2 + 2.00018790482477e-13f; p = p * x2 - 8.60467152213735e-11f;
+  p = p * x2 + 5.12229709037114e-08f; p = p * x2 + 1.48572235717979e-05f;
+  p = p * x2 + 6.37261928875436e-04f; p = p * x2 + 4.89352455891786e-03f;
+  p = p * x;
+  q = (mv){0} + 1.19825839466702e-06f;
+  q = q * x2 + 1.18534705686654e-04f; q = q * x2 + 2.26843463243900e-03f;
+  q = q * x2 + 4.89352518554385e-03f;
+  return p * m_recip(q);
+}
+""",
+}
+
+
+def network_c_header(name: str, d_in: int, d_out: int, guard: str, comment: str) -> str:
+    return (f"{comment}\n#ifndef {guard}\n#define {guard}\n\n#ifdef __cplusplus\nextern \"C\" {{\n#endif\n\n"
+            f"/* physical inputs in[{d_in}] -> physical outputs out[{d_out}]; returns 0, or 1 + the index of\n"
+            f"   the first non-finite input (out is then all NaN) */\n"
+            f"int {name}(const double in[{d_in}], double out[{d_out}]);\n\n"
+            f"#ifdef __cplusplus\n}}\n#endif\n\n#endif /* {guard} */\n")
+
+
+def network_c_source(weights, biases, activation: str, xs, ys, *, name: str = "predict",
+                     real: str = "double", header: str | None = None, comment: str = "") -> str:
+    """C source for one (compacted) network; see the module docstring.
+
+    weights (n_in, n_out) / biases per layer (zeros = pruned); xs/ys from :func:`affine_maps`;
+    real: "double" or "float" arithmetic; header: a file name to #include (the export).
+    """
+    if activation not in ("tanh", "arctan"):
+        raise ValueError(f"activation must be 'tanh' or 'arctan', got {activation!r}")
+    if real not in ("double", "float"):
+        raise ValueError(f"real must be 'double' or 'float', got {real!r}")
+    tile = 8 if real == "double" else 16  # 64-byte vectors for the activation pass
+    ws = [np.asarray(w, np.float64) for w in weights]
+    bs = [np.asarray(b, np.float64).ravel() for b in biases]
+    d_in, d_out, nl = ws[0].shape[0], ws[-1].shape[1], len(ws)
+    widths = [d_in] + [w.shape[1] for w in ws]
+    maxp = max(-(-n // tile) * tile for n in widths)
+    sfx = "f" if real == "float" else ""
+    vb = tile * (8 if real == "double" else 4)
+    isz = "long long" if real == "double" else "int"
+    L = [comment, "#include <math.h>"]
+    if header:
+        L.append(f'#include "{header}"')
+    L += ["", "#if defined(__GNUC__) && !defined(MOTH_PORTABLE)", "#define MOTH_VEC 1",
+          "#if defined(__AVX512F__)", "#include <immintrin.h>", "#endif", "#else", "#define MOTH_VEC 0",
+          "#endif", f"#define MOTH_TILE {tile}", f"typedef {real} m_real;", "",
+          f"static const double m_xs[{2 * d_in}] = {{\n  {_arr(xs, 'double')}}};",
+          f"static const double m_ys[{2 * d_out}] = {{\n  {_arr(ys, 'double')}}};", ""]
+    L += ["#if MOTH_VEC",
+          f"__extension__ typedef m_real mv __attribute__((vector_size({vb}), aligned({vb})));",
+          f"__extension__ typedef {isz} mi __attribute__((vector_size({vb})));",
+          (_VEC_TANH[real].replace("defined(__AVX512VL__) && MOTH_TILE == 4", "0")
+           .replace("defined(__AVX512VL__) && MOTH_TILE == 8", "0")) if activation == "tanh" else
+          "static mv m_tanh(mv x) { int j; for (j = 0; j < MOTH_TILE; ++j) x[j] = "
+          f"atan{sfx}(x[j]); return x; }}",
+          "/* the activation of n values, one vector at a time (g is padded to whole vectors) */",
+          "static void m_act(m_real *g, int n) {",
+          "  int q;", "  for (q = 0; q < n; q += MOTH_TILE) *(mv *)(g + q) = m_tanh(*(mv *)(g + q));", "}",
+          "#else",
+          "static void m_act(m_real *g, int n) {", "  int q;",
+          f"  for (q = 0; q < n; ++q) g[q] = {'tanh' if activation == 'tanh' else 'atan'}{sfx}(g[q]);", "}",
+          "#endif", ""]
+    for li, (w, b) in enumerate(zip(ws, bs, strict=True)):
+        wt = w.T
+        r, c = np.nonzero(wt)
+        rp = np.concatenate([[0], np.cumsum(np.bincount(r, minlength=wt.shape[0]))])
+        L.append(f"static const int m_rp{li}[{len(rp)}] = {{\n  {_ints(rp)}}};")
+        L.append(f"static const int m_ci{li}[{max(1, len(c))}] = {{\n  {_ints(c) if len(c) else '0'}}};")
+        L.append(f"static const m_real m_v{li}[{max(1, len(c))}] = {{\n  {_arr(wt[r, c], real)}}};")
+        L.append(f"static const m_real m_b{li}[{len(b)}] = {{\n  {_arr(b, real)}}};")
+        L += [f"static void m_layer{li}(const m_real *h, m_real *g) {{", "  int i, p, e;",
+              f"  for (i = 0; i < {wt.shape[0]}; ++i) {{",
+              f"    m_real a0 = m_b{li}[i], a1 = 0, a2 = 0, a3 = 0;",
+              f"    p = m_rp{li}[i]; e = m_rp{li}[i + 1];",
+              "    for (; p + 4 <= e; p += 4) {",
+              f"      a0 += m_v{li}[p] * h[m_ci{li}[p]]; a1 += m_v{li}[p + 1] * h[m_ci{li}[p + 1]];",
+              f"      a2 += m_v{li}[p + 2] * h[m_ci{li}[p + 2]]; a3 += m_v{li}[p + 3] * h[m_ci{li}[p + 3]];",
+              "    }",
+              f"    for (; p < e; ++p) a0 += m_v{li}[p] * h[m_ci{li}[p]];",
+              "    g[i] = (a0 + a1) + (a2 + a3);", "  }"]
+        if li < nl - 1:
+            L.append(f"  m_act(g, {wt.shape[0]});")
+        L.append("}")
+    L += ["", f"int {name}(const double in[{d_in}], double out[{d_out}]) {{",
+          "#if MOTH_VEC",
+          f"  mv buf0[{maxp // tile}], buf1[{maxp // tile}];",
+          "  m_real *h = (m_real *)buf0, *g = (m_real *)buf1;",
+          "#else",
+          f"  m_real buf0[{maxp}], buf1[{maxp}];",
+          "  m_real *h = buf0, *g = buf1;",
+          "#endif",
+          "  int k, j;",
+          f"  for (k = 0; k < {d_in}; ++k) {{",
+          "    if (!(in[k] - in[k] == 0.0)) { /* NaN or infinite */",
+          f"      for (j = 0; j < {d_out}; ++j) out[j] = (double)NAN;",
+          "      return 1 + k;", "    }", "  }",
+          f"  for (k = 0; k < {d_in}; ++k) h[k] = (m_real)(in[k] * m_xs[k] + m_xs[{d_in} + k]);"]
+    for li in range(nl):
+        L.append(f"  m_layer{li}(h, g); {{ m_real *t = h; h = g; g = t; }}")
+    L += [f"  for (k = 0; k < {d_out}; ++k) out[k] = (double)h[k] * m_ys[k] + m_ys[{d_out} + k];",
+          "  return 0;", "}", ""]
+    return "\n".join(L)
+
+
+def _ints(v, per_line: int = 16) -> str:
+    v = [str(int(a)) for a in np.ravel(v)]
+    return ",\n  ".join(", ".join(v[i:i + per_line]) for i in range(0, len(v), per_line))

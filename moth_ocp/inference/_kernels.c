@@ -1,0 +1,379 @@
+/* Batched inference kernel for (compacted, pruned) MLPs: batch as the inner, contiguous dimension.
+ *
+ * Compiled by moth_ocp/inference/_blocked.py with -DREAL=double|float -DNV=<vectors per block>.
+ * Activations are stored feature-major per block of B = NV * VL queries (VL = 64 bytes / sizeof
+ * REAL): h[k * B + j] is feature k of query j.  A sparse layer walks its CSR rows (one row per
+ * output neuron) and does, per nonzero, one broadcast-FMA on NV vectors held in registers; a dense
+ * layer (chosen where it is faster) blocks 4 output neurons x NV vectors.  The activation is
+ * applied to the accumulators before they are stored (tanh: exp-based, |error| < 1e-15 in double,
+ * < 1e-7 in float; arctan: libm).  Query blocks are split over pthreads.
+ *
+ * meta, 8 ints per layer: n_in, n_out, rowptr offset, nnz offset, bias offset, activation
+ * (0 linear, 1 tanh, 2 arctan), mode (0 sparse CSR, 1 dense), dense offset (into dense[]).
+ * Dense weights of a layer: (n_out, n_in) row-major.
+ */
+#define _POSIX_C_SOURCE 200809L
+#define _ISOC11_SOURCE
+#include <math.h>
+#include <pthread.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
+
+typedef REAL real;
+#define VL ((int)(64 / sizeof(real)))
+#define B (NV * VL)
+#ifndef DEFER
+#define DEFER 1
+#endif
+typedef real V __attribute__((vector_size(64)));
+#if REAL_IS_DOUBLE
+typedef long long VI __attribute__((vector_size(64)));
+#else
+typedef int VI __attribute__((vector_size(64)));
+#endif
+
+static inline V splat(real a) { return a - (V){0}; }
+
+static inline V vrecip(V d) {
+#if defined(__AVX512F__)
+#if REAL_IS_DOUBLE
+  V r = (V)_mm512_rcp14_pd((__m512d)d);
+  r = r * (2 - d * r);
+  return r * (2 - d * r);
+#else
+  V r = (V)_mm512_rcp14_ps((__m512)d);
+  return r * (2 - d * r);
+#endif
+#else
+  return 1 / d;
+#endif
+}
+
+#if !REAL_IS_DOUBLE
+/* float: Eigen's rational minimax tanh (numerator degree 13, denominator 6) on [-7.99881, 7.99881];
+   |error| < 4e-7 in float arithmetic */
+static inline V vtanh(V x) {
+  const VI lo = x < (real)-7.99881172180175781f, hi = x > (real)7.99881172180175781f;
+  x = (V)(((VI)x & ~(lo | hi)) | ((VI)splat(-7.99881172180175781f) & lo) | ((VI)splat(7.99881172180175781f) & hi));
+  const V x2 = x * x;
+  V p = splat(-2.76076847742355e-16f);
+  p = p * x2 + 2.00018790482477e-13f;
+  p = p * x2 + -8.60467152213735e-11f;
+  p = p * x2 + 5.12229709037114e-08f;
+  p = p * x2 + 1.48572235717979e-05f;
+  p = p * x2 + 6.37261928875436e-04f;
+  p = p * x2 + 4.89352455891786e-03f;
+  p = p * x;
+  V q = splat(1.19825839466702e-06f);
+  q = q * x2 + 1.18534705686654e-04f;
+  q = q * x2 + 2.26843463243900e-03f;
+  q = q * x2 + 4.89352518554385e-03f;
+  return p * vrecip(q);
+}
+#else
+/* tanh(x) = sign(x) (1 - 2 / (exp(2|x|) + 1)); exp(y) = 2^n p(r), |r| <= ln2/2 */
+static inline V vtanh(V x) {
+#if REAL_IS_DOUBLE
+  const real clampv = 19.5, magic = 6755399441055744.0; /* 1.5 * 2^52 */
+  const VI sgn = (VI){0} + (long long)0x8000000000000000ULL;
+#else
+  const real clampv = 9.0f, magic = 12582912.0f; /* 1.5 * 2^23 */
+  const VI sgn = (VI){0} + (int)0x80000000U;
+#endif
+  const VI xs = (VI)x & sgn;
+  V ax = (V)((VI)x ^ xs);
+  const VI lt = ax < clampv;
+  ax = (V)(((VI)ax & lt) | ((VI)splat(clampv) & ~lt));
+  V y = ax + ax;
+  V t = y * (real)1.4426950408889634 + magic;
+  V nf = t - magic;
+  V r = y - nf * (real)0.6931471803691238 - nf * (real)1.9082149292705877e-10;
+#if REAL_IS_DOUBLE
+  V p = splat(1.0 / 479001600.0);
+  p = p * r + 1.0 / 39916800.0;
+  p = p * r + 1.0 / 3628800.0;
+  p = p * r + 1.0 / 362880.0;
+  p = p * r + 1.0 / 40320.0;
+  p = p * r + 1.0 / 5040.0;
+  p = p * r + 1.0 / 720.0;
+  p = p * r + 1.0 / 120.0;
+  p = p * r + 1.0 / 24.0;
+  p = p * r + 1.0 / 6.0;
+  p = p * r + 0.5;
+  p = p * r + 1.0;
+  p = p * r + 1.0;
+  VI n = __builtin_convertvector(nf, VI);
+  V sc = (V)((n + 1023) << 52);
+#else
+  V p = splat(1.0f / 5040.0f);
+  p = p * r + 1.0f / 720.0f;
+  p = p * r + 1.0f / 120.0f;
+  p = p * r + 1.0f / 24.0f;
+  p = p * r + 1.0f / 6.0f;
+  p = p * r + 0.5f;
+  p = p * r + 1.0f;
+  p = p * r + 1.0f;
+  VI n = __builtin_convertvector(nf, VI);
+  V sc = (V)((n + 127) << 23);
+#endif
+  V e = p * sc;
+  V th = 1 - 2 * vrecip(e + 1);
+  return (V)((VI)th | xs);
+}
+#endif
+
+static inline V vact(V a, int act) {
+  if (act == 1) return vtanh(a);
+  if (act == 2) {
+    for (int j = 0; j < VL; ++j) a[j] = atan(a[j]);
+  }
+  return a;
+}
+
+static inline void store_act(real *restrict g, V *a, int act) {
+  V *o = (V *)g;
+  if (act == 1) {
+    for (int q = 0; q < NV; ++q) o[q] = vtanh(a[q]);
+  } else if (act == 2) {
+    for (int q = 0; q < NV; ++q) o[q] = vact(a[q], 2);
+  } else {
+    for (int q = 0; q < NV; ++q) o[q] = a[q];
+  }
+}
+
+static void sparse_layer(const real *restrict h, real *restrict g, int no, int act,
+                         const int *restrict rp, const int *restrict ci, const real *restrict v,
+                         const real *restrict bb) {
+  for (int i = 0; i < no; ++i) {
+    V a[NV], c[NV];
+    for (int q = 0; q < NV; ++q) { a[q] = splat(bb[i]); c[q] = splat(0); }
+    int p = rp[i];
+    const int e = rp[i + 1];
+    for (; p + 2 <= e; p += 2) {
+      const V w0 = splat(v[p]), w1 = splat(v[p + 1]);
+      const V *h0 = (const V *)(h + (long)ci[p] * B);
+      const V *h1 = (const V *)(h + (long)ci[p + 1] * B);
+      for (int q = 0; q < NV; ++q) { a[q] += w0 * h0[q]; c[q] += w1 * h1[q]; }
+    }
+    if (p < e) {
+      const V w0 = splat(v[p]);
+      const V *h0 = (const V *)(h + (long)ci[p] * B);
+      for (int q = 0; q < NV; ++q) a[q] += w0 * h0[q];
+    }
+    for (int q = 0; q < NV; ++q) a[q] += c[q];
+    store_act(g + (long)i * B, a, act == 1 && DEFER ? 0 : act);
+  }
+  if (act == 1 && DEFER) {
+    V *o = (V *)g;
+    for (long q = 0; q < (long)no * NV; ++q) o[q] = vtanh(o[q]);
+  }
+}
+
+#define RB 4
+static void dense_layer(const real *restrict h, real *restrict g, int ni, int no, int act,
+                        const real *restrict W, const real *restrict bb) {
+  int i = 0;
+  for (; i + RB <= no; i += RB) {
+    V a[RB][NV];
+    for (int r = 0; r < RB; ++r)
+      for (int q = 0; q < NV; ++q) a[r][q] = splat(bb[i + r]);
+    const real *w0 = W + (long)i * ni;
+    for (int k = 0; k < ni; ++k) {
+      const V *hk = (const V *)(h + (long)k * B);
+      for (int r = 0; r < RB; ++r) {
+        const V w = splat(w0[(long)r * ni + k]);
+        for (int q = 0; q < NV; ++q) a[r][q] += w * hk[q];
+      }
+    }
+    for (int r = 0; r < RB; ++r) store_act(g + (long)(i + r) * B, a[r], act);
+  }
+  for (; i < no; ++i) {
+    V a[NV];
+    for (int q = 0; q < NV; ++q) a[q] = splat(bb[i]);
+    const real *wi = W + (long)i * ni;
+    for (int k = 0; k < ni; ++k) {
+      const V w = splat(wi[k]);
+      const V *hk = (const V *)(h + (long)k * B);
+      for (int q = 0; q < NV; ++q) a[q] += w * hk[q];
+    }
+    store_act(g + (long)i * B, a, act);
+  }
+}
+
+typedef struct {
+  int nl, maxw;
+  const int *meta, *rowptr, *col;
+  const real *val, *bias, *dense, *xs, *ys;
+} Net;
+
+static void layer(const Net *nt, int l, const real *h, real *g) {
+  const int *mt = nt->meta + 8 * l;
+  if (mt[6] == 1)
+    dense_layer(h, g, mt[0], mt[1], mt[5], nt->dense + mt[7], nt->bias + mt[4]);
+  else
+    sparse_layer(h, g, mt[1], mt[5], nt->rowptr + mt[2], nt->col + mt[3], nt->val + mt[3],
+                 nt->bias + mt[4]);
+}
+
+static void run_blocks(const Net *nt, long b0, long b1, long n, const real *x, real *y, real *work) {
+  int d_in = nt->meta[0], d_out = nt->meta[8 * (nt->nl - 1) + 1];
+  real *h0 = work, *h1 = work + (long)nt->maxw * B;
+  for (long b = b0; b < b1; b += B) {
+    int m = (n - b) < B ? (int)(n - b) : B;
+    real *h = h0, *g = h1;
+    for (int k = 0; k < d_in; ++k) {
+      const real a = nt->xs[k], c = nt->xs[d_in + k];
+      for (int j = 0; j < m; ++j) h[k * B + j] = x[(b + j) * d_in + k] * a + c;
+      for (int j = m; j < B; ++j) h[k * B + j] = 0;
+    }
+    for (int l = 0; l < nt->nl; ++l) {
+      layer(nt, l, h, g);
+      real *t = h; h = g; g = t;
+    }
+    for (int j = 0; j < m; ++j)
+      for (int k = 0; k < d_out; ++k) y[(b + j) * d_out + k] = h[k * B + j] * nt->ys[k] + nt->ys[d_out + k];
+  }
+}
+
+typedef struct {
+  const Net *nt;
+  long b0, b1, n;
+  const real *x;
+  real *y;
+  int rc;
+} Job;
+
+static void *worker(void *arg) {
+  Job *jb = (Job *)arg;
+  real *work = aligned_alloc(64, sizeof(real) * 2 * (size_t)jb->nt->maxw * B);
+  if (!work) { jb->rc = -1; return NULL; }
+  run_blocks(jb->nt, jb->b0, jb->b1, jb->n, jb->x, jb->y, work);
+  free(work);
+  jb->rc = 0;
+  return NULL;
+}
+
+int blk_lanes(void) { return B; }
+
+/* n queries x (n, d_in) row-major -> y (n, d_out); nthreads >= 1.  Returns 0, or -1 (memory). */
+int blk_forward(long n, const real *x, real *y, int nl, const int *meta, const int *rowptr, const int *col,
+                const real *val, const real *bias, const real *dense, const real *xs, const real *ys,
+                int maxw, int nthreads) {
+  Net nt = {nl, maxw, meta, rowptr, col, val, bias, dense, xs, ys};
+  long nb = (n + B - 1) / B;
+  if (nthreads < 1) nthreads = 1;
+  if (nthreads > nb) nthreads = (int)(nb > 0 ? nb : 1);
+  if (nthreads > 64) nthreads = 64;
+  Job jobs[64];
+  pthread_t th[64];
+  for (int t = 0; t < nthreads; ++t) {
+    jobs[t] = (Job){&nt, (nb * t / nthreads) * B, (nb * (t + 1) / nthreads) * B, n, x, y, 0};
+    if (jobs[t].b1 > n) jobs[t].b1 = n;
+  }
+  int started[64] = {0};
+  for (int t = 1; t < nthreads; ++t) started[t] = pthread_create(&th[t], NULL, worker, &jobs[t]) == 0;
+  worker(&jobs[0]);
+  int rc = jobs[0].rc;
+  for (int t = 1; t < nthreads; ++t) {
+    if (started[t]) pthread_join(th[t], NULL);
+    else worker(&jobs[t]);
+    rc |= jobs[t].rc;
+  }
+  return rc;
+}
+
+/* seconds per call of layer l on one block (reps calls), for choosing sparse or dense */
+double blk_time_layer(int l, int mode, int reps, int nl, const int *meta, const int *rowptr, const int *col,
+                      const real *val, const real *bias, const real *dense, int maxw) {
+  int mt[8 * 64];
+  if (nl > 64 || l < 0 || l >= nl) return -1;
+  memcpy(mt, meta, sizeof(int) * 8 * (size_t)nl);
+  mt[8 * l + 6] = mode;
+  Net nt = {nl, maxw, mt, rowptr, col, val, bias, dense, NULL, NULL};
+  real *work = aligned_alloc(64, sizeof(real) * 2 * (size_t)maxw * B);
+  if (!work) return -1;
+  for (long q = 0; q < 2L * maxw * B; ++q) work[q] = (real)((q * 7919 % 1000) / 1000.0 - 0.5);
+  struct timespec t0, t1;
+  clock_gettime(CLOCK_MONOTONIC, &t0);
+  for (int r = 0; r < reps; ++r) layer(&nt, l, work, work + (long)maxw * B);
+  clock_gettime(CLOCK_MONOTONIC, &t1);
+  free(work);
+  return ((t1.tv_sec - t0.tv_sec) + 1e-9 * (t1.tv_nsec - t0.tv_nsec)) / reps;
+}
+
+/* ---------------------------------------------------------------- single query: one C call
+   A handle holds the network arrays (owned by the caller) and the work buffers.  CSR rows with four
+   partial sums; the activation is applied to the whole layer output, one vector at a time. */
+typedef struct {
+  Net nt;
+  real *buf;
+} One;
+
+void *one_make(int nl, const int *meta, const int *rowptr, const int *col, const real *val,
+               const real *bias, const real *xs, const real *ys, int maxw) {
+  One *o = malloc(sizeof(One));
+  if (!o) return NULL;
+  int wpad = ((maxw + VL - 1) / VL) * VL;
+  o->buf = aligned_alloc(64, sizeof(real) * 2 * (size_t)wpad);
+  if (!o->buf) { free(o); return NULL; }
+  memset(o->buf, 0, sizeof(real) * 2 * (size_t)wpad);
+  o->nt = (Net){nl, wpad, meta, rowptr, col, val, bias, NULL, xs, ys};
+  return o;
+}
+
+void one_free(void *p) {
+  One *o = p;
+  if (o) { free(o->buf); free(o); }
+}
+
+/* x (d_in) physical -> y (d_out); returns 0, or 1 + index of the first non-finite input */
+int one_forward(void *p, const double *x, double *y) {
+  const One *o = p;
+  const Net *nt = &o->nt;
+  int d_in = nt->meta[0], d_out = nt->meta[8 * (nt->nl - 1) + 1];
+  real *h = o->buf, *g = o->buf + nt->maxw;
+  for (int k = 0; k < d_in; ++k) {
+    if (!(x[k] - x[k] == 0.0)) return 1 + k;
+    h[k] = (real)(x[k] * nt->xs[k] + nt->xs[d_in + k]);
+  }
+  for (int l = 0; l < nt->nl; ++l) {
+    const int *mt = nt->meta + 8 * l;
+    const int no = mt[1], act = mt[5];
+    const int *rp = nt->rowptr + mt[2], *ci = nt->col + mt[3];
+    const real *v = nt->val + mt[3], *bb = nt->bias + mt[4];
+    for (int i = 0; i < no; ++i) {
+      real a0 = bb[i], a1 = 0, a2 = 0, a3 = 0;
+      int q = rp[i];
+      const int e = rp[i + 1];
+      for (; q + 4 <= e; q += 4) {
+        a0 += v[q] * h[ci[q]]; a1 += v[q + 1] * h[ci[q + 1]];
+        a2 += v[q + 2] * h[ci[q + 2]]; a3 += v[q + 3] * h[ci[q + 3]];
+      }
+      for (; q < e; ++q) a0 += v[q] * h[ci[q]];
+      g[i] = (a0 + a1) + (a2 + a3);
+    }
+    if (act == 1) {
+      for (int q = 0; q < no; q += VL) *(V *)(g + q) = vtanh(*(V *)(g + q));
+    } else if (act == 2) {
+      for (int q = 0; q < no; ++q) g[q] = (real)atan(g[q]);
+    }
+    real *t = h; h = g; g = t;
+  }
+  for (int k = 0; k < d_out; ++k) y[k] = (double)h[k] * nt->ys[k] + nt->ys[d_out + k];
+  return 0;
+}
+
+/* n single queries in a row (the single-query latency measured inside C) */
+int one_serial(void *p, long n, const double *x, double *y) {
+  const One *o = p;
+  int d_in = o->nt.meta[0], d_out = o->nt.meta[8 * (o->nt.nl - 1) + 1];
+  for (long r = 0; r < n; ++r) {
+    int rc = one_forward(p, x + r * d_in, y + r * d_out);
+    if (rc) return rc;
+  }
+  return 0;
+}
