@@ -20,6 +20,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "montecarlo": ("moth_ocp.cli._nets", "Monte Carlo study over random initialisations"),
     "analyze": ("moth_ocp.cli._nets", "optimal sparsity and layer analysis of a Monte Carlo run"),
     "serve": ("moth_ocp.cli._serve", "HTTP API: simulate, inverse and dataset jobs"),
+    "export-c": ("moth_ocp.cli._export", "write one network as dependency-free C99 (weights baked in)"),
 }
 
 

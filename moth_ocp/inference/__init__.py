@@ -1,6 +1,10 @@
 """Network inference: the sparse kernels for pruned networks (``_sparse.py``: exact compaction,
-CasADi SX and CSR paths, the lane-parallel kernel)."""
+CasADi SX and CSR paths, the lane-parallel kernel), ``_blocked.py`` + ``_kernels.c`` (the batched
+kernel with batch as the inner dimension, and the one-call single query) and ``_export.py`` (C99
+export of one network)."""
 
+from ._blocked import BlockedKernel
+from ._export import export_network_c, network_c_source
 from ._sparse import (
     LaneKernel,
     SparseConfig,
@@ -11,5 +15,5 @@ from ._sparse import (
     network_function,
 )
 
-__all__ = ["LaneKernel", "SparseConfig", "SparseNetwork", "compact_layers", "dense_forward",
+__all__ = ["BlockedKernel", "export_network_c", "network_c_source", "LaneKernel", "SparseConfig", "SparseNetwork", "compact_layers", "dense_forward",
            "layers_from_params", "network_function"]

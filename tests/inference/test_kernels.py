@@ -1,0 +1,118 @@
+"""The batched kernel (batch as the inner dimension) and the one-call single query agree with the
+JAX forward pass: random and trained networks, all-dead layers, one surviving neuron, batch sizes
+1, 7 and 10001, float32 and float64, sparse and dense layer kernels."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from moth_ocp.data import MinMaxScaler
+from moth_ocp.inference import SparseConfig, SparseNetwork, dense_forward
+from nets import (MLPConfig, TrainConfig, apply, init_stacked, init_state, magnitude_masks, network_keys,
+                  train_phase)
+
+MLP = MLPConfig(sizes=(10, 40, 40, 16, 7))
+
+
+def _jax(ws, bs, X, activation="tanh"):
+    p = type(init_stacked(network_keys(0, [0]), MLP))(tuple(jnp.asarray(w, jnp.float32) for w in ws),
+                                                        tuple(jnp.asarray(b, jnp.float32) for b in bs))
+    return np.asarray(apply(p, jnp.asarray(X, jnp.float32), activation), np.float64)
+
+
+def _random(sparsity=0.8, seed=0, sizes=MLP.sizes, scale=0.5):
+    rng = np.random.default_rng(seed)
+    ws, bs = [], []
+    for a, b in zip(sizes[:-1], sizes[1:], strict=True):
+        w = (rng.normal(size=(a, b)) * scale).astype(np.float32).astype(np.float64)
+        w.ravel()[np.argsort(np.abs(w).ravel())[:int(sparsity * w.size)]] = 0.0
+        ws.append(w)
+        bs.append((rng.normal(size=b) * 0.1).astype(np.float32).astype(np.float64))
+    return ws, bs
+
+
+def _trained():
+    """A small network trained a few steps with nets, then magnitude pruned."""
+    rng = np.random.default_rng(1)
+    X = rng.uniform(-0.5, 0.5, (512, 10)).astype(np.float32)
+    Y = (0.4 * np.tanh(X @ rng.normal(size=(10, 7)))).astype(np.float32)
+    tc = TrainConfig(batch_size=32, window=10, min_batches=20, check_every=10, block=8, max_epochs=1)
+    p = init_stacked(network_keys(0, [0]), MLP)
+    st, _ = train_phase(init_state(p, jax.tree_util.tree_map(jnp.ones_like, p), tc), X, Y, MLP, tc, max_epochs=1)
+    m = magnitude_masks(st.params, None, 0.85)
+    ws = [np.asarray(w[0] * mm[0], np.float64) for w, mm in zip(st.params.weights, m.weights, strict=True)]
+    bs = [np.asarray(b[0] * mm[0], np.float64) for b, mm in zip(st.params.biases, m.biases, strict=True)]
+    return ws, bs
+
+
+X_ALL = np.random.default_rng(5).uniform(-0.5, 0.5, (10001, 10))
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+@pytest.mark.parametrize("modes", ["auto", "sparse", "dense"])
+@pytest.mark.parametrize("which", ["random", "trained"])
+def test_batched_matches_jax(dtype, modes, which):
+    ws, bs = _random() if which == "random" else _trained()
+    net = SparseNetwork(ws, bs, config=SparseConfig(dtype=dtype, layer_modes=modes, vectors=2,
+                                                    min_rows_per_thread=1000))
+    assert net.layer_modes and all(m in ("sparse", "dense") for m in net.layer_modes)
+    ref = _jax(ws, bs, X_ALL)
+    exact = dense_forward(ws, bs, X_ALL)
+    for n in (1, 7, 10001):
+        Y = net.predict(X_ALL[:n])
+        assert Y.shape == (n, 7) and Y.dtype == np.dtype(dtype)
+        assert np.abs(Y - ref[:n]).max() <= 1e-5
+        if dtype == "float64":
+            assert np.abs(Y - exact[:n]).max() <= 1e-12
+    np.testing.assert_array_equal(net.predict(X_ALL, threads=1), net.predict(X_ALL, threads=2))
+
+
+def test_single_query_and_serial_match():
+    ws, bs = _random(sparsity=0.9)
+    rng = np.random.default_rng(3)
+    xs = MinMaxScaler(rng.uniform(-2, -1, 10), rng.uniform(1, 2, 10))
+    ys = MinMaxScaler(rng.uniform(-5, -1, 7), rng.uniform(1, 5, 7))
+    for dtype in ("float64", "float32"):
+        net = SparseNetwork(ws, bs, x_scaler=xs, y_scaler=ys, config=SparseConfig(dtype=dtype))
+        Xp = xs.inverse_transform(X_ALL[:7])
+        ref = ys.inverse_transform(dense_forward(ws, bs, X_ALL[:7]))
+        np.testing.assert_allclose(net.predict_one(Xp[0]), ref[0], rtol=0, atol=1e-10 * np.abs(ref).max())
+        np.testing.assert_allclose(net.predict_serial(Xp, path="c"), ref, rtol=0, atol=1e-10 * np.abs(ref).max())
+        one = net.predict_fast_one()
+        np.testing.assert_allclose(one(Xp[3]), ref[3], rtol=0, atol=1e-10 * np.abs(ref).max())
+        tol = 1e-12 if dtype == "float64" else 1e-5
+        np.testing.assert_allclose(ys.transform(net.predict(Xp)), dense_forward(ws, bs, X_ALL[:7]), atol=tol)
+
+
+def test_all_dead_layer_and_single_survivor():
+    ws, bs = _random(sparsity=0.7)
+    dead = [w.copy() for w in ws]
+    dead[1][:] = 0.0  # no weight into the second hidden layer: constant tanh(b)
+    one = [w.copy() for w in ws]
+    keep = one[2][:, 5].copy()
+    one[2][:] = 0.0
+    one[2][:, 5] = keep  # one surviving neuron in the third hidden layer
+    for w in (dead, one):
+        for dtype in ("float64", "float32"):
+            net = SparseNetwork(w, bs, config=SparseConfig(dtype=dtype))
+            ref = _jax(w, bs, X_ALL[:1000])
+            for n in (1, 7, 1000):
+                assert np.abs(net.predict(X_ALL[:n]) - ref[:n]).max() <= 1e-5
+            assert np.abs(net.predict_serial(X_ALL[:7], path="c") - ref[:7]).max() <= 1e-5
+    assert SparseNetwork(one, bs).info["hidden_widths"][2] == 1
+
+
+def test_bad_input_is_named():
+    ws, bs = _random()
+    net = SparseNetwork(ws, bs)
+    X = X_ALL[:5].copy()
+    X[3, 4] = np.nan
+    with pytest.raises(ValueError, match="row 3, column 4"):
+        net.predict(X)
+    with pytest.raises(ValueError, match="input 4 is not finite"):
+        net.predict_one(X[3])
+    with pytest.raises(ValueError, match="10 values"):
+        net.predict_one(X[3, :9])
+    with pytest.raises(ValueError, match="layer_modes"):
+        SparseConfig(layer_modes="fast")
