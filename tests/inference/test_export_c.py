@@ -1,0 +1,140 @@
+"""`moth-ocp export-c`: the C99 source compiles with gcc -std=c99 -Wall -Wextra -Werror -pedantic
+(vectorised and portable) and agrees with the JAX forward pass to 1e-6 in scaled outputs; bad
+input gives a clear error."""
+
+import shutil
+import subprocess
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from moth_ocp.cli import main as cli_main
+from moth_ocp.data import MinMaxScaler, save_scalers
+from moth_ocp.inference import export_network_c
+from nets import MLPConfig, MLPParams, apply, save_networks
+
+pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+
+MLP = MLPConfig(sizes=(10, 48, 48, 16, 7))
+HARNESS = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include "predict.h"
+int main(int argc, char **argv) {
+  long n = atol(argv[1]);
+  FILE *fi = fopen(argv[2], "rb"), *fo = fopen(argv[3], "wb");
+  double in[10], out[7];
+  if (argc < 4 || !fi || !fo) return 2;
+  for (long r = 0; r < n; ++r) {
+    double rc;
+    if (fread(in, sizeof in, 1, fi) != 1) return 3;
+    rc = predict(in, out);
+    fwrite(out, sizeof out, 1, fo);
+    fwrite(&rc, sizeof rc, 1, fo);
+  }
+  fclose(fi); fclose(fo);
+  return 0;
+}
+"""
+
+
+def _meta(mlp, scalers=True):
+    m = {"mlp": {"sizes": list(mlp.sizes), "activation": mlp.activation, "init": mlp.init,
+                 "init_scale": mlp.init_scale, "bias_init": mlp.bias_init}}
+    if scalers:
+        rng = np.random.default_rng(0)
+        m["data"] = {"x_scaler": {"lo": rng.uniform(-3, -1, 10).tolist(), "hi": rng.uniform(1, 3, 10).tolist()},
+                     "y_scaler": {"lo": rng.uniform(-9, -1, 7).tolist(), "hi": rng.uniform(1, 9, 7).tolist()}}
+    return m
+
+
+@pytest.fixture(scope="module")
+def netfile(tmp_path_factory):
+    d = tmp_path_factory.mktemp("exp")
+    p, m = _numpy_nets(MLP, 2, 0.8)
+    path = save_networks(d / "nets.h5", p, m, _meta(MLP))
+    return path, p, m
+
+
+def _numpy_nets(mlp, P, sparsity, seed=0):
+    """P networks with layer-wise magnitude pruning (numpy: no JAX compilation in the fixture)."""
+    rng = np.random.default_rng(seed)
+    ws, bs, mw, mb = [], [], [], []
+    for a, b in mlp.weight_shapes():
+        w = rng.normal(size=(P, a, b)).astype(np.float32) * 0.2
+        k = int(sparsity * a * b)
+        mask = np.ones_like(w)
+        for i in range(P):
+            mask[i].ravel()[np.argsort(np.abs(w[i]).ravel())[:k]] = 0
+        ws.append(w * mask)
+        mw.append(mask)
+        bs.append(rng.normal(size=(P, b)).astype(np.float32) * 0.1)
+        mb.append(np.ones((P, b), np.float32))
+    return MLPParams(tuple(ws), tuple(bs)), MLPParams(tuple(mw), tuple(mb))
+
+
+def _compile(src_dir, flags):
+    (src_dir / "main.c").write_text(HARNESS)
+    exe = src_dir / ("run" + str(abs(hash(tuple(flags)))))
+    r = subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", *flags,
+                        str(src_dir / "predict.c"), str(src_dir / "main.c"), "-o", str(exe), "-lm"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return exe
+
+
+def _run(exe, X, tmp):
+    fi, fo = tmp / "in.bin", tmp / "out.bin"
+    np.ascontiguousarray(X, np.float64).tofile(fi)
+    subprocess.run([str(exe), str(len(X)), str(fi), str(fo)], check=True)
+    z = np.fromfile(fo, np.float64).reshape(len(X), 8)
+    return z[:, :7], z[:, 7]
+
+
+@pytest.mark.parametrize("flags", [["-O2", "-march=native"], ["-O2", "-DMOTH_PORTABLE"], ["-O0"]])
+def test_export_compiles_and_matches_jax(netfile, tmp_path, flags):
+    path, p, m = netfile
+    out = tmp_path / "c"
+    assert cli_main(["export-c", str(path), "--out", str(out), "--index", "1"]) == 0
+    text = (out / "predict.c").read_text()
+    for s in ("10-48-48-16-7", "sha256", "xdot_i [cm/s]", "thetadot_f [rad/s]", "sparsity 0.", "weights nonzero"):
+        assert s in text
+    exe = _compile(out, flags)
+    meta = _meta(MLP)["data"]
+    xs = MinMaxScaler(np.array(meta["x_scaler"]["lo"]), np.array(meta["x_scaler"]["hi"]))
+    ys = MinMaxScaler(np.array(meta["y_scaler"]["lo"]), np.array(meta["y_scaler"]["hi"]))
+    Xs = np.random.default_rng(2).uniform(-0.5, 0.5, (300, 10))
+    Y, rc = _run(exe, xs.inverse_transform(Xs), tmp_path)
+    assert (rc == 0).all()
+    p1 = type(p)(tuple(w[1] for w in p.weights), tuple(b[1] for b in p.biases))
+    m1 = type(m)(tuple(w[1] for w in m.weights), tuple(b[1] for b in m.biases))
+    ref = np.asarray(apply(p1, jnp.asarray(Xs, jnp.float32), MLP.activation, m1), np.float64)
+    assert np.abs(ys.transform(Y) - ref).max() <= 1e-6
+    # NaN input: the index is returned and the outputs are NaN
+    Xb = xs.inverse_transform(Xs[:3])
+    Xb[1, 6] = np.nan
+    Y, rc = _run(exe, Xb, tmp_path)
+    assert rc.tolist() == [0, 7, 0] and np.isnan(Y[1]).all() and np.isfinite(Y[[0, 2]]).all()
+
+
+def test_export_bad_input(tmp_path, netfile, capsys):
+    other = MLPConfig(sizes=(10, 16, 5))
+    bad = save_networks(tmp_path / "other.h5", _numpy_nets(other, 1, 0.5)[0], None, _meta(other))
+    with pytest.raises(ValueError, match="architecture 10-16-5.*7 outputs"):
+        export_network_c(bad, tmp_path / "o")
+    assert cli_main(["export-c", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert "architecture 10-16-5" in capsys.readouterr().err
+    noscal = save_networks(tmp_path / "noscal.npz", _numpy_nets(MLP, 1, 0.5)[0], None, _meta(MLP, scalers=False))
+    with pytest.raises(ValueError, match="no scalers.*--scalers"):
+        export_network_c(noscal, tmp_path / "o")
+    d = _meta(MLP)["data"]
+    sf = tmp_path / "scalers.json"
+    save_scalers(sf, MinMaxScaler(np.array(d["x_scaler"]["lo"]), np.array(d["x_scaler"]["hi"])),
+                 MinMaxScaler(np.array(d["y_scaler"]["lo"]), np.array(d["y_scaler"]["hi"])))
+    r = export_network_c(noscal, tmp_path / "o2", scalers_file=sf)
+    assert r["sizes"] == list(MLP.sizes)
+    with pytest.raises(ValueError, match="--index 5 is out of range"):
+        export_network_c(netfile[0], tmp_path / "o", index=5)
+    with pytest.raises(ValueError, match="C identifier"):
+        export_network_c(netfile[0], tmp_path / "o", name="1bad")
