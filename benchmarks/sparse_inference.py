@@ -1,0 +1,313 @@
+"""Sparse inference at the machine's rate (issue 13): batched FLOP rate against the best dense forward
+pass, single-query latency from Python and in C (the exported C), agreement with JAX.
+
+    .venv/bin/python -m benchmarks.sparse_inference [--sparsity S] [--quick] [--out FILE]
+
+The paper architecture 10-400-400-400-16-7, randomly initialised (nets.init_stacked, seed 0) and
+magnitude-pruned layer-wise to S (nets.magnitude_masks) - the construction of
+benchmarks/network_vs_optimizer.py; timing does not depend on the weight values, the compaction
+depends on where the zeros are.  Without --quick, also a sweep over S = 0.5 ... 0.98.
+
+Figures (best of repeated timings; the machine may be shared, see machine.load_average_*):
+  dense_flops_per_s             2 x 330,512 x queries/s of the best dense forward pass (JAX jit,
+                                torch, numpy BLAS; float32) at batch --batch (>= 10,000)
+  sparse_effective_flops_per_s  2 x nonzeros after compaction x queries/s (blocked kernel, float32
+                                and float64, all cores) at the same batch
+  sparse_queries_per_s, single_query_python_s (SparseNetwork.predict_fast_one and predict_one),
+  single_query_c_s (the `moth-ocp export-c` source, timed in C by a harness compiled here),
+  agreement_max_abs_scaled (against the JAX forward pass), compaction (nonzeros, hidden widths,
+  per-layer density and the kernel chosen per layer), speedup over the optimizer per query.
+Writes JSON (default benchmarks/results/sparse_inference.json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+N_DENSE = 330_512
+SWEEP = (0.5, 0.7, 0.8, 0.9, 0.93, 0.95, 0.98)
+
+_HARNESS = r"""
+#include <time.h>
+/* best seconds per query over `reps` rounds of `n` queries (the rows of x cycled) */
+double bench_predict(long n, int reps, const double *x, long rows, double *y) {
+  double best = 1e30;
+  for (int r = 0; r < reps; ++r) {
+    struct timespec t0, t1;
+    clock_gettime(CLOCK_MONOTONIC, &t0);
+    for (long q = 0; q < n; ++q) predict(x + (q % rows) * 10, y + (q % rows) * 7);
+    clock_gettime(CLOCK_MONOTONIC, &t1);
+    double t = ((t1.tv_sec - t0.tv_sec) + 1e-9 * (t1.tv_nsec - t0.tv_nsec)) / n;
+    if (t < best) best = t;
+  }
+  return best;
+}
+"""
+
+
+def best_time(fn, *, min_time: float, min_repeats: int = 5, max_repeats: int = 100_000) -> dict:
+    """Best and median wall time of fn() over repeats lasting at least min_time seconds."""
+    fn()
+    ts = []
+    t_end = time.perf_counter() + min_time
+    while len(ts) < max_repeats and (len(ts) < min_repeats or time.perf_counter() < t_end):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return {"best_s": float(min(ts)), "median_s": float(np.median(ts)), "repeats": len(ts)}
+
+
+def pruned_paper_network(sparsity: float):
+    import jax
+
+    from nets import MLPConfig, init_stacked, magnitude_masks, network_keys
+
+    mlp = MLPConfig()
+    params = init_stacked(network_keys(0, [0]), mlp)
+    masks = magnitude_masks(params, None, sparsity)
+    params = jax.tree_util.tree_map(lambda p, m: p * m, params, masks)
+    return mlp, jax.device_get(params), jax.device_get(masks)
+
+
+def jax_forward(mlp, params, masks):
+    import jax
+    import jax.numpy as jnp
+
+    from nets import apply
+
+    p = type(params)(tuple(jnp.asarray(w[0]) for w in params.weights), tuple(jnp.asarray(b[0]) for b in params.biases))
+    m = None if masks is None else type(masks)(tuple(jnp.asarray(w[0]) for w in masks.weights),
+                                                tuple(jnp.asarray(b[0]) for b in masks.biases))
+    f = jax.jit(lambda x: apply(p, x, mlp.activation, m))
+    return lambda X: f(jnp.asarray(X, jnp.float32)).block_until_ready()
+
+
+def dense_rates(mlp, params, X, min_time: float, log) -> dict:
+    """The dense forward passes available (float32), queries/s and FLOP/s at batch len(X)."""
+    out = {}
+    f = jax_forward(mlp, params, None)
+    Xj = np.asarray(X, np.float32)
+    out["jax_jit"] = best_time(lambda: f(Xj), min_time=min_time)
+    ws = [np.asarray(w[0], np.float32) for w in params.weights]
+    bs = [np.asarray(b[0], np.float32) for b in params.biases]
+
+    def np_forward():
+        h = Xj
+        for i, (w, b) in enumerate(zip(ws, bs, strict=True)):
+            h = h @ w
+            h += b
+            if i < len(ws) - 1:
+                np.tanh(h, out=h)
+        return h
+
+    out["numpy_blas"] = best_time(np_forward, min_time=min_time)
+    try:
+        import torch
+
+        from nets.torch_backend import from_jax
+
+        torch.set_grad_enabled(False)
+        tm = from_jax(params, None, mlp, index=0).eval()
+        tX = torch.as_tensor(Xj)
+        out["torch"] = best_time(lambda: tm(tX), min_time=min_time)
+    except ImportError as e:
+        out["torch"] = {"unavailable": str(e)}
+    for k, v in out.items():
+        if "best_s" in v:
+            v["queries_per_s"] = len(X) / v["best_s"]
+            v["flops_per_s"] = 2 * N_DENSE * v["queries_per_s"]
+            log(f"  dense {k}: {v['queries_per_s']:.3g} queries/s, {v['flops_per_s'] / 1e9:.1f} GFLOP/s")
+    return out
+
+
+def exported_c(ws, bs, activation, X, reps: int = 400, n: int = 200):
+    """single_query_c_s of the exported C source (identity scalers), timed in C; and its outputs."""
+    from moth_ocp._util import build_shared_library
+    from moth_ocp.inference import compact_layers, network_c_source
+    from moth_ocp.inference._export import affine_maps
+
+    cw, cb, _ = compact_layers(ws, bs, activation)
+    xs, ys = affine_maps(None, None, cw[0].shape[0], cw[-1].shape[1])
+    src = network_c_source(cw, cb, activation, xs, ys) + _HARNESS
+    t0 = time.perf_counter()
+    lib = ctypes.CDLL(str(build_shared_library(src, "moth_export_bench", ["-O3", "-march=native", "-std=gnu99"],
+                                               link_flags=("-fPIC", "-shared"))))
+    compile_s = time.perf_counter() - t0
+    dp = np.ctypeslib.ndpointer(np.float64, flags="C_CONTIGUOUS")
+    lib.bench_predict.restype = ctypes.c_double
+    lib.bench_predict.argtypes = [ctypes.c_long, ctypes.c_int, dp, ctypes.c_long, dp]
+    Xc = np.ascontiguousarray(X, np.float64)
+    Y = np.zeros((len(Xc), 7))
+    lib.bench_predict(len(Xc), 1, Xc, len(Xc), Y)  # every row once: the outputs
+    best = lib.bench_predict(n, reps, Xc, len(Xc), np.zeros((len(Xc), 7)))
+    return float(best), Y, compile_s
+
+
+def measure(sparsity: float, batch: int, min_time: float, threads: int | None, log, dense: dict | None = None,
+            mlp_params=None) -> dict:
+    from moth_ocp.inference import SparseConfig, SparseNetwork, layers_from_params
+
+    mlp, params, masks = mlp_params or pruned_paper_network(sparsity)
+    ws, bs = layers_from_params(params, masks, 0)
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-0.5, 0.5, (batch, 10))
+    ref = np.asarray(jax_forward(mlp, params, masks)(X[:2000]), np.float64)
+    res: dict = {"sparsity": sparsity, "batch": batch}
+    nets = {}
+    for dt in ("float32", "float64"):
+        t0 = time.perf_counter()
+        nets[dt] = SparseNetwork(ws, bs, mlp.activation, config=SparseConfig(dtype=dt, threads=threads))
+        res[f"load_s_{dt}"] = time.perf_counter() - t0
+    sp = nets["float64"]
+    res["compaction"] = {"n_dense": sp.n_dense, "nnz_pruned": sp.nnz_pruned, "nnz_after": sp.nnz,
+                         "hidden_widths": sp.info["hidden_widths"],
+                         "reduction_vs_dense": sp.n_dense / max(1, sp.nnz),
+                         "layers": {dt: n._blk.layer_times for dt, n in nets.items()}}
+    agree = {}
+    batched = {}
+    for dt, net in nets.items():
+        Xd = np.ascontiguousarray(X, dt)
+        agree[dt] = float(np.abs(net.predict(Xd[:2000]) - ref).max())
+        r = best_time(lambda net=net, Xd=Xd: net.predict(Xd), min_time=min_time)
+        r["queries_per_s"] = batch / r["best_s"]
+        r["effective_flops_per_s"] = 2 * sp.nnz * r["queries_per_s"]
+        batched[dt] = r
+        log(f"  sparse {sparsity} {dt}: {r['queries_per_s']:.3g} queries/s, "
+            f"{r['effective_flops_per_s'] / 1e9:.1f} effective GFLOP/s (batch {batch})")
+    res["batched"] = batched
+    # single query from Python (one C call per query)
+    one = sp.predict_fast_one()
+    x1 = X[0].copy()
+    r1 = best_time(lambda: one(x1), min_time=min_time, min_repeats=1000)
+    r2 = best_time(lambda: sp.predict_one(x1), min_time=min_time, min_repeats=1000)
+    r3 = best_time(lambda: sp.predict_serial(X[:200], path="c"), min_time=min_time)
+    agree["single_query_c_path"] = float(np.abs(sp.predict_serial(X[:200], path="c") - ref[:200]).max())
+    t_c, Yc, comp = exported_c(ws, bs, mlp.activation, X[:200])
+    agree["exported_c"] = float(np.abs(Yc - ref[:200]).max())
+    res["single_query"] = {"python_predict_fast_one": r1, "python_predict_one": r2,
+                           "kernel_serial_in_c_per_query_s": r3["best_s"] / 200,
+                           "exported_c_in_c_per_query_s": t_c, "exported_c_compile_s": comp}
+    log(f"  single query {sparsity}: python {r1['best_s'] * 1e6:.2f} us (median {r1['median_s'] * 1e6:.2f}), "
+        f"kernel in C {r3['best_s'] / 200 * 1e6:.2f} us, exported C in C {t_c * 1e6:.2f} us")
+    res["agreement_max_abs_scaled"] = agree
+    best_dt = max(batched, key=lambda k: batched[k]["queries_per_s"])
+    res["sparse_queries_per_s"] = batched[best_dt]["queries_per_s"]
+    res["sparse_effective_flops_per_s"] = batched[best_dt]["effective_flops_per_s"]
+    res["sparse_best_dtype"] = best_dt
+    res["single_query_python_s"] = r1["best_s"]
+    res["single_query_c_s"] = t_c
+    if dense is not None:
+        res["dense_flops_per_s"] = dense["best_flops_per_s"]
+        res["sparse_over_dense_flops"] = {dt: batched[dt]["effective_flops_per_s"] / dense["best_flops_per_s"]
+                                          for dt in batched}
+        res["sparse_over_dense_queries"] = res["sparse_queries_per_s"] / dense["best_queries_per_s"]
+    return res
+
+
+def optimizer_latency() -> dict:
+    """The optimizer's single-problem latency from the committed results."""
+    out = {}
+    try:
+        d = json.loads((ROOT / "benchmarks/results/network_vs_optimizer.json").read_text())
+        out["network_vs_optimizer_mean_s"] = float(d["trained"]["optimizer"]["solve_time"]["mean_abs"])
+    except (OSError, KeyError, ValueError):
+        pass
+    try:
+        d = json.loads((ROOT / "benchmarks/results/inverse_mpc.json").read_text())
+        out["inverse_mpc_p50_s"] = float(d["inverse"]["solve_time_ms"]["p50"]) / 1e3
+    except (OSError, KeyError, ValueError):
+        pass
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sparsity", type=float, default=0.93, help="sparsity of the main measurement (0.93)")
+    ap.add_argument("--quick", action="store_true", help="only --sparsity, no sweep")
+    ap.add_argument("--batch", type=int, default=10_000, help="batch of the rate measurements (>= 10000)")
+    ap.add_argument("--min-time", type=float, default=1.0, help="seconds per timing (1.0)")
+    ap.add_argument("--threads", type=int, default=None, help="threads of the sparse kernel (all cores)")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "sparse_inference.json"))
+    args = ap.parse_args(argv)
+    if args.batch < 10_000:
+        ap.error("--batch must be >= 10000 (the issue's rate measurements)")
+    if not 0.0 <= args.sparsity < 1.0:
+        ap.error("--sparsity must be in [0, 1)")
+    log = print
+    out: dict = {"command": "python -m benchmarks.sparse_inference " + " ".join(sys.argv[1:] if argv is None else argv),
+                 "machine": {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine(),
+                             "load_average_at_start": os.getloadavg()}}
+    t0 = time.perf_counter()
+    mp = pruned_paper_network(args.sparsity)
+    X = np.random.default_rng(0).uniform(-0.5, 0.5, (args.batch, 10))
+    log(f"dense 10-400-400-400-16-7, batch {args.batch}")
+    dense = dense_rates(mp[0], mp[1], X, args.min_time, log)
+    bestk = max((k for k in dense if "flops_per_s" in dense[k]), key=lambda k: dense[k]["flops_per_s"])
+    dense["best"] = bestk
+    dense["best_flops_per_s"] = dense[bestk]["flops_per_s"]
+    dense["best_queries_per_s"] = dense[bestk]["queries_per_s"]
+    out["dense"] = dense
+    log(f"sparse at {args.sparsity}")
+    main_res = measure(args.sparsity, args.batch, args.min_time, args.threads, log, dense, mp)
+    # the dense rate again after the sparse measurement (load changes during the run)
+    d2 = dense_rates(mp[0], mp[1], X, args.min_time, log)
+    out["dense_after"] = d2
+    best2 = max(v["flops_per_s"] for v in d2.values() if "flops_per_s" in v)
+    out["dense_flops_per_s"] = max(dense["best_flops_per_s"], best2)
+    main_res["dense_flops_per_s"] = out["dense_flops_per_s"]
+    main_res["sparse_over_dense_flops"] = {dt: main_res["batched"][dt]["effective_flops_per_s"]
+                                           / out["dense_flops_per_s"] for dt in main_res["batched"]}
+    out["main"] = main_res
+    opt = optimizer_latency()
+    t_opt = opt.get("network_vs_optimizer_mean_s")
+    out["optimizer"] = {**opt, "compared_to": "network_vs_optimizer_mean_s (the optimizer's mean solve time of "
+                        "one inverse problem in benchmarks/results/network_vs_optimizer.json)"}
+    for k in ("sparse_effective_flops_per_s", "sparse_queries_per_s", "single_query_python_s", "single_query_c_s",
+              "agreement_max_abs_scaled", "compaction"):
+        out[k] = main_res[k]
+    agree = main_res["agreement_max_abs_scaled"]
+    targets = {
+        "sparse_effective_flops_per_s >= 0.5 x dense_flops_per_s":
+            out["sparse_effective_flops_per_s"] >= 0.5 * out["dense_flops_per_s"],
+        "single_query_python_s <= 2e-6": out["single_query_python_s"] <= 2e-6,
+        "single_query_c_s <= 1e-6": out["single_query_c_s"] <= 1e-6,
+        "agreement float32 and float64 <= 1e-5": max(agree["float32"], agree["float64"]) <= 1e-5,
+    }
+    if t_opt:
+        out["speedup_vs_optimizer_single_query_python"] = t_opt / out["single_query_python_s"]
+        out["speedup_vs_optimizer_single_query_c"] = t_opt / out["single_query_c_s"]
+        out["speedup_vs_optimizer_batched"] = t_opt * out["sparse_queries_per_s"]
+        targets["speedup over the optimizer per query (Python) >= 1000"] = \
+            out["speedup_vs_optimizer_single_query_python"] >= 1000
+    out["targets_met"] = targets
+    if not args.quick:
+        out["sweep"] = []
+        for s in SWEEP:
+            log(f"sweep: sparsity {s}")
+            out["sweep"].append(main_res if s == args.sparsity else
+                                measure(s, args.batch, args.min_time, args.threads, log, dense))
+    out["machine"]["load_average_at_end"] = os.getloadavg()
+    out["seconds"] = time.perf_counter() - t0
+    p = Path(args.out)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(json.dumps(out, indent=1, default=float))
+    summary = {k: out[k] for k in ("dense_flops_per_s", "sparse_effective_flops_per_s", "sparse_queries_per_s",
+                                   "single_query_python_s", "single_query_c_s", "agreement_max_abs_scaled")}
+    print(json.dumps(summary, indent=1, default=float))
+    print(json.dumps(targets, indent=1))
+    print(f"-> {p}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
