@@ -45,7 +45,8 @@ def blocked_lib(real: str, nv: int) -> ctypes.CDLL:
             lib.blk_lanes.restype = ctypes.c_int
             vp = ctypes.c_void_p
             lib.one_make.restype = vp
-            lib.one_make.argtypes = [ctypes.c_int, ip, ip, ip, rp, rp, rp, rp, ctypes.c_int]
+            dp = np.ctypeslib.ndpointer(np.float64, flags="C_CONTIGUOUS")
+            lib.one_make.argtypes = [ctypes.c_int, ip, ip, ip, rp, rp, dp, dp, ctypes.c_int]
             lib.one_free.restype = None
             lib.one_free.argtypes = [vp]
             lib.one_forward.restype = ctypes.c_int
@@ -97,6 +98,10 @@ class BlockedKernel:
             bias.append(np.asarray(b, np.float64))
             dense.append(wt.ravel())
             roff, noff, boff, doff = roff + len(rp), noff + len(c), boff + wt.shape[0], doff + wt.size
+        self._weights = [np.asarray(w, np.float64) for w in weights]
+        self._biases = [np.asarray(b, np.float64) for b in biases]
+        self._activation = activation
+        self._xs_in, self._ys_in = np.asarray(xs, np.float64), np.asarray(ys, np.float64)
         self._meta = np.asarray(meta, np.int32)
         self._rowptr = np.ascontiguousarray(np.concatenate(rowptr), np.int32)
         self._col = np.ascontiguousarray(np.concatenate(col + [np.zeros(1, np.int32)]), np.int32)
@@ -125,11 +130,54 @@ class BlockedKernel:
         self.modes = chosen
 
     # ------------------------------------------------------------ single query
+    def _pack_tiles(self) -> None:
+        """The single query's layout: output tiles of one vector (see ``one_forward``)."""
+        vl = 64 // self.dtype.itemsize
+        tmeta, tptr, ek, ew, bt = [], [], [], [], []
+        toff = eoff = 0
+        nl = len(self._weights)
+        for i, (w, b) in enumerate(zip(self._weights, self._biases, strict=True)):
+            n_in, n_out = w.shape
+            nt = -(-n_out // vl)
+            wp = np.zeros((n_in, nt * vl))
+            wp[:, :n_out] = w
+            bp = np.zeros(nt * vl)
+            bp[:n_out] = b
+            ptr = [0]
+            for t in range(nt):
+                blk = wp[:, t * vl:(t + 1) * vl]
+                ks = np.flatnonzero(np.any(blk != 0, axis=1))
+                ek.append(ks.astype(np.int32))
+                ew.append(blk[ks])
+                ptr.append(ptr[-1] + len(ks))
+            a = 0 if i == nl - 1 else _ACT[self._activation]
+            tmeta += [n_in, n_out, nt, toff, eoff, a]
+            tptr.append(np.asarray(ptr, np.int32))
+            bt.append(bp)
+            toff += nt + 1
+            eoff += ptr[-1]
+        self._tmeta = np.asarray(tmeta, np.int32)
+        self._tptr = np.ascontiguousarray(np.concatenate(tptr), np.int32)
+        self._ek = np.ascontiguousarray(np.concatenate(ek + [np.zeros(1, np.int32)]), np.int32)
+        # 64-byte aligned vectors: over-allocate and slice
+        def aligned(a):
+            a = np.asarray(a, self.dtype).ravel()
+            raw = np.zeros(a.size + vl, self.dtype)
+            off = (-raw.ctypes.data % 64) // self.dtype.itemsize
+            out = raw[off:off + a.size]
+            out[:] = a
+            return out
+        self._ew = aligned(np.concatenate(ew + [np.zeros((1, vl))]))
+        self._bt = aligned(np.concatenate(bt))
+        self._xs64 = np.ascontiguousarray(self._xs_in, np.float64)
+        self._ys64 = np.ascontiguousarray(self._ys_in, np.float64)
+
     def _one_handle(self):
         h = getattr(self, "_one", None)
         if h is None:
-            h = self._lib.one_make(len(self._meta) // 8, self._meta, self._rowptr, self._col, self._val,
-                                   self._bias, self._xs, self._ys, self._maxw)
+            self._pack_tiles()
+            h = self._lib.one_make(len(self._tmeta) // 6, self._tmeta, self._tptr, self._ek, self._ew, self._bt,
+                                   self._xs64, self._ys64, self._maxw)
             if not h:
                 raise MemoryError("the single-query kernel could not allocate its buffers")
             self._one = h

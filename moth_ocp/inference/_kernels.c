@@ -306,22 +306,28 @@ double blk_time_layer(int l, int mode, int reps, int nl, const int *meta, const 
 }
 
 /* ---------------------------------------------------------------- single query: one C call
-   A handle holds the network arrays (owned by the caller) and the work buffers.  CSR rows with four
-   partial sums; the activation is applied to the whole layer output, one vector at a time. */
+   Output neurons in tiles of VL lanes (one vector register); a tile lists the input features with a
+   nonzero weight into it (ek) and their weights as dense VL-vectors (ew): one broadcast-FMA each,
+   four partial accumulators.  The handle holds pointers to the caller's arrays and the buffers.
+   tmeta, 6 ints per layer: n_in, n_out, tiles, tile-pointer offset, entry offset, activation;
+   bias tiles follow each other (tiles x VL). */
 typedef struct {
-  Net nt;
-  real *buf;
+  int nl, wpad;
+  const int *tmeta, *tptr, *ek;
+  const V *ew, *bt;
+  const double *xs, *ys;
+  V *buf;
 } One;
 
-void *one_make(int nl, const int *meta, const int *rowptr, const int *col, const real *val,
-               const real *bias, const real *xs, const real *ys, int maxw) {
+void *one_make(int nl, const int *tmeta, const int *tptr, const int *ek, const real *ew, const real *bt,
+               const double *xs, const double *ys, int maxw) {
   One *o = malloc(sizeof(One));
   if (!o) return NULL;
-  int wpad = ((maxw + VL - 1) / VL) * VL;
-  o->buf = aligned_alloc(64, sizeof(real) * 2 * (size_t)wpad);
+  int wpad = (maxw + VL - 1) / VL;
+  o->buf = aligned_alloc(64, sizeof(V) * 2 * (size_t)wpad);
   if (!o->buf) { free(o); return NULL; }
-  memset(o->buf, 0, sizeof(real) * 2 * (size_t)wpad);
-  o->nt = (Net){nl, wpad, meta, rowptr, col, val, bias, NULL, xs, ys};
+  memset(o->buf, 0, sizeof(V) * 2 * (size_t)wpad);
+  *o = (One){nl, wpad, tmeta, tptr, ek, (const V *)ew, (const V *)bt, xs, ys, o->buf};
   return o;
 }
 
@@ -333,44 +339,46 @@ void one_free(void *p) {
 /* x (d_in) physical -> y (d_out); returns 0, or 1 + index of the first non-finite input */
 int one_forward(void *p, const double *x, double *y) {
   const One *o = p;
-  const Net *nt = &o->nt;
-  int d_in = nt->meta[0], d_out = nt->meta[8 * (nt->nl - 1) + 1];
-  real *h = o->buf, *g = o->buf + nt->maxw;
+  int d_in = o->tmeta[0], d_out = o->tmeta[6 * (o->nl - 1) + 1];
+  V *hv = o->buf, *gv = o->buf + o->wpad;
+  real *h = (real *)hv;
+  const V *bt = o->bt;
   for (int k = 0; k < d_in; ++k) {
     if (!(x[k] - x[k] == 0.0)) return 1 + k;
-    h[k] = (real)(x[k] * nt->xs[k] + nt->xs[d_in + k]);
+    h[k] = (real)(x[k] * o->xs[k] + o->xs[d_in + k]);
   }
-  for (int l = 0; l < nt->nl; ++l) {
-    const int *mt = nt->meta + 8 * l;
-    const int no = mt[1], act = mt[5];
-    const int *rp = nt->rowptr + mt[2], *ci = nt->col + mt[3];
-    const real *v = nt->val + mt[3], *bb = nt->bias + mt[4];
-    for (int i = 0; i < no; ++i) {
-      real a0 = bb[i], a1 = 0, a2 = 0, a3 = 0;
-      int q = rp[i];
-      const int e = rp[i + 1];
-      for (; q + 4 <= e; q += 4) {
-        a0 += v[q] * h[ci[q]]; a1 += v[q + 1] * h[ci[q + 1]];
-        a2 += v[q + 2] * h[ci[q + 2]]; a3 += v[q + 3] * h[ci[q + 3]];
+  for (int l = 0; l < o->nl; ++l) {
+    const int *mt = o->tmeta + 6 * l;
+    const int nt = mt[2], act = mt[5];
+    const int *tp = o->tptr + mt[3], *ek = o->ek + mt[4];
+    const V *ew = o->ew + mt[4];
+    h = (real *)hv;
+    for (int t = 0; t < nt; ++t) {
+      V a0 = bt[t], a1 = splat(0), a2 = splat(0), a3 = splat(0);
+      int e = tp[t];
+      const int end = tp[t + 1];
+      for (; e + 4 <= end; e += 4) {
+        a0 += splat(h[ek[e]]) * ew[e];
+        a1 += splat(h[ek[e + 1]]) * ew[e + 1];
+        a2 += splat(h[ek[e + 2]]) * ew[e + 2];
+        a3 += splat(h[ek[e + 3]]) * ew[e + 3];
       }
-      for (; q < e; ++q) a0 += v[q] * h[ci[q]];
-      g[i] = (a0 + a1) + (a2 + a3);
+      for (; e < end; ++e) a0 += splat(h[ek[e]]) * ew[e];
+      a0 = (a0 + a1) + (a2 + a3);
+      gv[t] = act == 1 ? vtanh(a0) : act == 2 ? vact(a0, 2) : a0;
     }
-    if (act == 1) {
-      for (int q = 0; q < no; q += VL) *(V *)(g + q) = vtanh(*(V *)(g + q));
-    } else if (act == 2) {
-      for (int q = 0; q < no; ++q) g[q] = (real)atan(g[q]);
-    }
-    real *t = h; h = g; g = t;
+    bt += nt;
+    V *tv = hv; hv = gv; gv = tv;
   }
-  for (int k = 0; k < d_out; ++k) y[k] = (double)h[k] * nt->ys[k] + nt->ys[d_out + k];
+  h = (real *)hv;
+  for (int k = 0; k < d_out; ++k) y[k] = (double)h[k] * o->ys[k] + o->ys[d_out + k];
   return 0;
 }
 
 /* n single queries in a row (the single-query latency measured inside C) */
 int one_serial(void *p, long n, const double *x, double *y) {
   const One *o = p;
-  int d_in = o->nt.meta[0], d_out = o->nt.meta[8 * (o->nt.nl - 1) + 1];
+  int d_in = o->tmeta[0], d_out = o->tmeta[6 * (o->nl - 1) + 1];
   for (long r = 0; r < n; ++r) {
     int rc = one_forward(p, x + r * d_in, y + r * d_out);
     if (rc) return rc;

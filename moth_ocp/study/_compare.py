@@ -238,9 +238,11 @@ def _latency(net: _Net, dense: _Net, data, cfg: CompareConfig, t_opt: float | No
         single["torch_masked_python_call"] = time_call(lambda: tm_p(t1), min_time=cfg.min_time)
     x1 = np.asarray(X1[0], np.float64)
     single["sparse_python_call"] = time_call(lambda: sp["float64"].predict_one(x1), min_time=cfg.min_time)
+    fast_one = sp["float64"].predict_fast_one()  # the blocked kernel's one-call single query
+    single["sparse_fast_python_call"] = time_call(lambda: fast_one(x1), min_time=cfg.min_time)
     nser = 2000
     Xser = np.asarray(Xs[:nser], np.float64)
-    for path in ("csr", "sx"):
+    for path in ("c", "csr", "sx"):
         t0 = time.perf_counter()
         Yser = sp["float64"].predict_serial(Xser[:10], path=path)  # compiles on first use
         comp = time.perf_counter() - t0
@@ -265,10 +267,10 @@ def _latency(net: _Net, dense: _Net, data, cfg: CompareConfig, t_opt: float | No
             tb = torch.as_tensor(Xb)
             row["torch_dense"] = time_call(lambda tb=tb: tm_d(tb), min_time=mt)
             row["torch_masked"] = time_call(lambda tb=tb: tm_p(tb), min_time=mt)
-        row["sparse_csr_float64"] = time_call(lambda Xb64=Xb64: sp["float64"].predict(Xb64), min_time=mt)
-        row["sparse_csr_float32"] = time_call(lambda Xb=Xb: sp["float32"].predict(Xb), min_time=mt)
+        row["sparse_blocked_float64"] = time_call(lambda Xb64=Xb64: sp["float64"].predict(Xb64), min_time=mt)
+        row["sparse_blocked_float32"] = time_call(lambda Xb=Xb: sp["float32"].predict(Xb), min_time=mt)
         if n <= 100_000:
-            row["dense_csr_float64"] = time_call(lambda Xb64=Xb64: dn.predict(Xb64), min_time=mt)
+            row["dense_blocked_float64"] = time_call(lambda Xb64=Xb64: dn.predict(Xb64), min_time=mt)
         for v in row.values():
             v["queries_per_s"] = n / v["best_s"]
             v["per_query_s"] = v["best_s"] / n
@@ -276,15 +278,15 @@ def _latency(net: _Net, dense: _Net, data, cfg: CompareConfig, t_opt: float | No
         log(f"  batch {n}: " + ", ".join(f"{k} {v['queries_per_s']:.3g}/s" for k, v in row.items()))
     big = rows[str(nmax)]
     best_sparse_q = max(
-        big["sparse_csr_float64"]["queries_per_s"], big["sparse_csr_float32"]["queries_per_s"]
+        big["sparse_blocked_float64"]["queries_per_s"], big["sparse_blocked_float32"]["queries_per_s"]
     )
-    best_single = min(single["sparse_csr_in_c"]["per_query_s"], single["sparse_sx_in_c"]["per_query_s"])
+    best_single = min(single[f"sparse_{p}_in_c"]["per_query_s"] for p in ("c", "csr", "sx"))
     ref_rows = rows[str(max(b for b in cfg.batch_sizes if b <= 100_000))]
     out["summary"] = {
         "sparse_single_query_s": best_single,
         "sparse_batched_queries_per_s": best_sparse_q,
         "sparse_over_dense_same_kernel_batched": speedup(
-            ref_rows["dense_csr_float64"]["best_s"], ref_rows["sparse_csr_float64"]["best_s"]
+            ref_rows["dense_blocked_float64"]["best_s"], ref_rows["sparse_blocked_float64"]["best_s"]
         ),
         "sparse_over_dense_same_kernel_single": speedup(
             single["dense_csr_in_c"]["per_query_s"], single["sparse_csr_in_c"]["per_query_s"]
