@@ -22,6 +22,32 @@ _LIBS: dict[tuple[str, int], ctypes.CDLL] = {}
 _ACT = {"tanh": 1, "arctan": 2}
 
 
+_EXT: list = []
+
+
+def _one_ext():
+    """The CPython extension ``_one_ext.c`` (None when Python's headers or a compiler are missing)."""
+    with _LOCK:
+        if not _EXT:
+            try:
+                import importlib.machinery
+                import importlib.util
+                import sysconfig
+
+                inc = sysconfig.get_paths()["include"]
+                path = build_shared_library(_SRC.with_name("_one_ext.c").read_text(), "moth_one_ext",
+                                            ["-O2", f"-I{inc}"], link_flags=("-fPIC", "-shared"),
+                                            what="the single-query extension")
+                loader = importlib.machinery.ExtensionFileLoader("moth_one_ext", str(path))
+                spec = importlib.util.spec_from_file_location("moth_one_ext", str(path), loader=loader)
+                m = importlib.util.module_from_spec(spec)
+                loader.exec_module(m)
+                _EXT.append(m.call)
+            except (OSError, RuntimeError, ImportError, KeyError):
+                _EXT.append(None)
+        return _EXT[0]
+
+
 def blocked_lib(real: str, nv: int) -> ctypes.CDLL:
     """The compiled kernel for ``real`` ("double"/"float") with ``nv`` 64-byte vectors per block."""
     key = (real, int(nv))
@@ -46,7 +72,7 @@ def blocked_lib(real: str, nv: int) -> ctypes.CDLL:
             vp = ctypes.c_void_p
             lib.one_make.restype = vp
             dp = np.ctypeslib.ndpointer(np.float64, flags="C_CONTIGUOUS")
-            lib.one_make.argtypes = [ctypes.c_int, ip, ip, ip, rp, rp, dp, dp, ctypes.c_int]
+            lib.one_make.argtypes = [ctypes.c_int, ip, ip, ip, ip, rp, rp, dp, dp, ctypes.c_int]
             lib.one_free.restype = None
             lib.one_free.argtypes = [vp]
             lib.one_forward.restype = ctypes.c_int
@@ -130,54 +156,64 @@ class BlockedKernel:
         self.modes = chosen
 
     # ------------------------------------------------------------ single query
-    def _pack_tiles(self) -> None:
-        """The single query's layout: output tiles of one vector (see ``one_forward``)."""
+    def _pack_sell(self) -> None:
+        """The single query's layout (SELL-C-sigma, C = one vector; see ``one_forward``)."""
         vl = 64 // self.dtype.itemsize
-        tmeta, tptr, ek, ew, bt = [], [], [], [], []
-        toff = eoff = 0
+        smeta, glen, goff, sidx, sval, bias = [], [], [], [], [], []
         nl = len(self._weights)
+        inpos = np.arange(self.d_in)  # position of each input of the current layer in h
+        off_g = off_s = 0
         for i, (w, b) in enumerate(zip(self._weights, self._biases, strict=True)):
             n_in, n_out = w.shape
-            nt = -(-n_out // vl)
-            wp = np.zeros((n_in, nt * vl))
-            wp[:, :n_out] = w
-            bp = np.zeros(nt * vl)
-            bp[:n_out] = b
-            ptr = [0]
-            for t in range(nt):
-                blk = wp[:, t * vl:(t + 1) * vl]
-                ks = np.flatnonzero(np.any(blk != 0, axis=1))
-                ek.append(ks.astype(np.int32))
-                ew.append(blk[ks])
-                ptr.append(ptr[-1] + len(ks))
+            nnz = np.count_nonzero(w, axis=0)
+            order = np.arange(n_out) if i == nl - 1 else np.argsort(-nnz, kind="stable")
+            ng = -(-n_out // vl)
+            bp = np.zeros(ng * vl)
+            bp[:n_out] = b[order]
+            for g in range(ng):
+                rows = order[g * vl:(g + 1) * vl]
+                cols = [np.flatnonzero(w[:, r]) for r in rows]
+                n = max([len(c) for c in cols] + [0])
+                ix = np.zeros((n, vl), np.int32)
+                vv = np.zeros((n, vl))
+                for c, (r, ks) in enumerate(zip(rows, cols, strict=True)):
+                    ix[:len(ks), c] = inpos[ks]
+                    vv[:len(ks), c] = w[ks, r]
+                glen.append(n)
+                goff.append(off_s)
+                sidx.append(ix)
+                sval.append(vv)
+                off_s += n
             a = 0 if i == nl - 1 else _ACT[self._activation]
-            tmeta += [n_in, n_out, nt, toff, eoff, a]
-            tptr.append(np.asarray(ptr, np.int32))
-            bt.append(bp)
-            toff += nt + 1
-            eoff += ptr[-1]
-        self._tmeta = np.asarray(tmeta, np.int32)
-        self._tptr = np.ascontiguousarray(np.concatenate(tptr), np.int32)
-        self._ek = np.ascontiguousarray(np.concatenate(ek + [np.zeros(1, np.int32)]), np.int32)
-        # 64-byte aligned vectors: over-allocate and slice
-        def aligned(a):
+            smeta += [n_in, n_out, ng, off_g, a]
+            bias.append(bp)
+            off_g += ng
+            inpos = np.empty(n_out, np.int64)
+            inpos[order] = np.arange(n_out)
+        self._smeta = np.asarray(smeta, np.int32)
+        self._glen = np.asarray(glen, np.int32)
+        self._goff = np.asarray(goff, np.int32)
+        self._sidx = np.ascontiguousarray(np.concatenate(sidx + [np.zeros((1, vl), np.int32)]), np.int32)
+
+        def aligned(a):  # 64-byte aligned copy (the kernel loads whole vectors)
             a = np.asarray(a, self.dtype).ravel()
             raw = np.zeros(a.size + vl, self.dtype)
             off = (-raw.ctypes.data % 64) // self.dtype.itemsize
             out = raw[off:off + a.size]
             out[:] = a
             return out
-        self._ew = aligned(np.concatenate(ew + [np.zeros((1, vl))]))
-        self._bt = aligned(np.concatenate(bt))
+
+        self._sval = aligned(np.concatenate(sval + [np.zeros((1, vl))]))
+        self._sbias = aligned(np.concatenate(bias))
         self._xs64 = np.ascontiguousarray(self._xs_in, np.float64)
         self._ys64 = np.ascontiguousarray(self._ys_in, np.float64)
 
     def _one_handle(self):
         h = getattr(self, "_one", None)
         if h is None:
-            self._pack_tiles()
-            h = self._lib.one_make(len(self._tmeta) // 6, self._tmeta, self._tptr, self._ek, self._ew, self._bt,
-                                   self._xs64, self._ys64, self._maxw)
+            self._pack_sell()
+            h = self._lib.one_make(len(self._smeta) // 5, self._smeta, self._glen, self._goff, self._sidx,
+                                   self._sval, self._sbias, self._xs64, self._ys64, self._maxw)
             if not h:
                 raise MemoryError("the single-query kernel could not allocate its buffers")
             self._one = h
@@ -185,13 +221,23 @@ class BlockedKernel:
             self._y1 = np.zeros(self.d_out)
             self._x1p, self._y1p = self._x1.ctypes.data, self._y1.ctypes.data
             self._fwd1 = self._lib.one_forward
+            self._ext = _one_ext()
+            self._fnp = ctypes.cast(self._lib.one_forward, ctypes.c_void_p).value
         return h
 
     def one(self, x) -> np.ndarray:
         """One query x (d_in,) float64 -> (d_out,) float64 with one C call (x is validated in C)."""
         h = self._one_handle()
-        if np.ndim(x) != 1 or len(x) != self.d_in:
-            raise ValueError(f"a single query has {self.d_in} values, got shape {np.shape(x)}")
+        if self._ext is not None:
+            y = np.empty(self.d_out)
+            try:
+                self._ext(self._fnp, h, x, y, self.d_in, self.d_out)
+                return y
+            except (TypeError, BufferError):  # not a float64 buffer of d_in values: convert below
+                pass
+        x = np.asarray(x, np.float64)
+        if x.shape != (self.d_in,):
+            raise ValueError(f"a single query has {self.d_in} values, got shape {x.shape}")
         self._x1[:] = x
         rc = self._fwd1(h, self._x1p, self._y1p)
         if rc:

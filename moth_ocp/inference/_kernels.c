@@ -306,28 +306,29 @@ double blk_time_layer(int l, int mode, int reps, int nl, const int *meta, const 
 }
 
 /* ---------------------------------------------------------------- single query: one C call
-   Output neurons in tiles of VL lanes (one vector register); a tile lists the input features with a
-   nonzero weight into it (ek) and their weights as dense VL-vectors (ew): one broadcast-FMA each,
-   four partial accumulators.  The handle holds pointers to the caller's arrays and the buffers.
-   tmeta, 6 ints per layer: n_in, n_out, tiles, tile-pointer offset, entry offset, activation;
-   bias tiles follow each other (tiles x VL). */
+   SELL-C-sigma: the output neurons of a layer, sorted by their number of nonzeros (the packing
+   renumbers each hidden layer, the next layer's column indices follow), in groups of C = VL
+   neurons held in one vector; a group's nonzeros are padded to its longest row and stored
+   column-wise (VL indices, VL weights per step): one gather of the inputs and one FMA per step.
+   smeta, 5 ints per layer: n_in, n_out, groups, group offset (into glen/goff), activation.
+   goff: a group's first step (steps x VL entries in sidx/sval); bias: groups x VL per layer. */
 typedef struct {
   int nl, wpad;
-  const int *tmeta, *tptr, *ek;
-  const V *ew, *bt;
+  const int *smeta, *glen, *goff, *sidx;
+  const V *sval, *bias;
   const double *xs, *ys;
   V *buf;
 } One;
 
-void *one_make(int nl, const int *tmeta, const int *tptr, const int *ek, const real *ew, const real *bt,
-               const double *xs, const double *ys, int maxw) {
+void *one_make(int nl, const int *smeta, const int *glen, const int *goff, const int *sidx, const real *sval,
+               const real *bias, const double *xs, const double *ys, int maxw) {
   One *o = malloc(sizeof(One));
   if (!o) return NULL;
   int wpad = (maxw + VL - 1) / VL;
-  o->buf = aligned_alloc(64, sizeof(V) * 2 * (size_t)wpad);
-  if (!o->buf) { free(o); return NULL; }
-  memset(o->buf, 0, sizeof(V) * 2 * (size_t)wpad);
-  *o = (One){nl, wpad, tmeta, tptr, ek, (const V *)ew, (const V *)bt, xs, ys, o->buf};
+  V *buf = aligned_alloc(64, sizeof(V) * 2 * (size_t)wpad);
+  if (!buf) { free(o); return NULL; }
+  memset(buf, 0, sizeof(V) * 2 * (size_t)wpad);
+  *o = (One){nl, wpad, smeta, glen, goff, sidx, (const V *)sval, (const V *)bias, xs, ys, buf};
   return o;
 }
 
@@ -336,38 +337,49 @@ void one_free(void *p) {
   if (o) { free(o->buf); free(o); }
 }
 
+static inline V gather(const real *h, const int *ix) {
+#if defined(__AVX512F__) && REAL_IS_DOUBLE
+  return (V)_mm512_i32gather_pd(_mm256_loadu_si256((const __m256i *)ix), h, 8);
+#elif defined(__AVX512F__)
+  return (V)_mm512_i32gather_ps(_mm512_loadu_si512((const void *)ix), h, 4);
+#else
+  V r;
+  for (int c = 0; c < VL; ++c) r[c] = h[ix[c]];
+  return r;
+#endif
+}
+
 /* x (d_in) physical -> y (d_out); returns 0, or 1 + index of the first non-finite input */
 int one_forward(void *p, const double *x, double *y) {
   const One *o = p;
-  int d_in = o->tmeta[0], d_out = o->tmeta[6 * (o->nl - 1) + 1];
+  int d_in = o->smeta[0], d_out = o->smeta[5 * (o->nl - 1) + 1];
   V *hv = o->buf, *gv = o->buf + o->wpad;
   real *h = (real *)hv;
-  const V *bt = o->bt;
+  const V *bias = o->bias;
   for (int k = 0; k < d_in; ++k) {
     if (!(x[k] - x[k] == 0.0)) return 1 + k;
     h[k] = (real)(x[k] * o->xs[k] + o->xs[d_in + k]);
   }
   for (int l = 0; l < o->nl; ++l) {
-    const int *mt = o->tmeta + 6 * l;
-    const int nt = mt[2], act = mt[5];
-    const int *tp = o->tptr + mt[3], *ek = o->ek + mt[4];
-    const V *ew = o->ew + mt[4];
+    const int *mt = o->smeta + 5 * l;
+    const int ng = mt[2], act = mt[4];
+    const int *gl = o->glen + mt[3], *go = o->goff + mt[3];
     h = (real *)hv;
-    for (int t = 0; t < nt; ++t) {
-      V a0 = bt[t], a1 = splat(0), a2 = splat(0), a3 = splat(0);
-      int e = tp[t];
-      const int end = tp[t + 1];
-      for (; e + 4 <= end; e += 4) {
-        a0 += splat(h[ek[e]]) * ew[e];
-        a1 += splat(h[ek[e + 1]]) * ew[e + 1];
-        a2 += splat(h[ek[e + 2]]) * ew[e + 2];
-        a3 += splat(h[ek[e + 3]]) * ew[e + 3];
+    for (int g = 0; g < ng; ++g) {
+      V a0 = bias[g], a1 = splat(0);
+      const int *ix = o->sidx + (long)go[g] * VL;
+      const V *vv = o->sval + go[g];
+      const int n = gl[g];
+      int j = 0;
+      for (; j + 2 <= n; j += 2) {
+        a0 += vv[j] * gather(h, ix + (long)j * VL);
+        a1 += vv[j + 1] * gather(h, ix + (long)(j + 1) * VL);
       }
-      for (; e < end; ++e) a0 += splat(h[ek[e]]) * ew[e];
-      a0 = (a0 + a1) + (a2 + a3);
-      gv[t] = act == 1 ? vtanh(a0) : act == 2 ? vact(a0, 2) : a0;
+      if (j < n) a0 += vv[j] * gather(h, ix + (long)j * VL);
+      a0 += a1;
+      gv[g] = act == 1 ? vtanh(a0) : act == 2 ? vact(a0, 2) : a0;
     }
-    bt += nt;
+    bias += ng;
     V *tv = hv; hv = gv; gv = tv;
   }
   h = (real *)hv;
@@ -378,7 +390,7 @@ int one_forward(void *p, const double *x, double *y) {
 /* n single queries in a row (the single-query latency measured inside C) */
 int one_serial(void *p, long n, const double *x, double *y) {
   const One *o = p;
-  int d_in = o->tmeta[0], d_out = o->tmeta[6 * (o->nl - 1) + 1];
+  int d_in = o->smeta[0], d_out = o->smeta[5 * (o->nl - 1) + 1];
   for (long r = 0; r < n; ++r) {
     int rc = one_forward(p, x + r * d_in, y + r * d_out);
     if (rc) return rc;

@@ -288,7 +288,7 @@ class SparseConfig:
     kernel: "blocked" (``_kernels.c``: batch as the inner dimension, blocks of ``vectors`` 64-byte
     vectors of queries, per layer sparse or dense as ``layer_modes`` says: "auto" times both at
     load time, or "sparse"/"dense") or "csr" (the earlier kernel, ``lanes`` queries per block).
-    single_query: "c" (one C call for the whole network, float64), "sx" (CasADi codegen,
+    single_query: "c" (one C call for the whole network, in ``dtype``), "sx" (CasADi codegen,
     compiled -O2) or "csr" (the CSR kernel with one lane)."""
 
     dtype: str = "float64"
@@ -514,14 +514,14 @@ void net_serial(long n, const double *x, double *y) {{
         return self.predict_serial(x[None], path="csr")[0].astype(np.float64)
 
     def _one_kernel(self) -> BlockedKernel:
-        """The float64 single-query kernel (``one_forward``: one C call per query)."""
+        """The single-query kernel (``one_forward``: one C call per query, SELL layout) in the
+        configured dtype (float64 in and out either way)."""
         if self._one is None:
-            if self._blk is not None and self._dt == np.float64:
+            if self._blk is not None:
                 self._one = self._blk
             else:
-                self._one = BlockedKernel(self.weights, self.biases, self.activation,
-                                          _affine(self.x_scaler, self.d_in, False),
-                                          _affine(self.y_scaler, self.d_out, True), np.float64, 1, "sparse")
+                self._one = BlockedKernel(self.weights, self.biases, self.activation, self._xs, self._ys,
+                                          self._dt, 1, "sparse")
         return self._one
 
     def predict_fast_one(self):

@@ -76,13 +76,17 @@ def test_single_query_and_serial_match():
     for dtype in ("float64", "float32"):
         net = SparseNetwork(ws, bs, x_scaler=xs, y_scaler=ys, config=SparseConfig(dtype=dtype))
         Xp = xs.inverse_transform(X_ALL[:7])
-        ref = ys.inverse_transform(dense_forward(ws, bs, X_ALL[:7]))
-        np.testing.assert_allclose(net.predict_one(Xp[0]), ref[0], rtol=0, atol=1e-10 * np.abs(ref).max())
-        np.testing.assert_allclose(net.predict_serial(Xp, path="c"), ref, rtol=0, atol=1e-10 * np.abs(ref).max())
-        one = net.predict_fast_one()
-        np.testing.assert_allclose(one(Xp[3]), ref[3], rtol=0, atol=1e-10 * np.abs(ref).max())
-        tol = 1e-12 if dtype == "float64" else 1e-5
-        np.testing.assert_allclose(ys.transform(net.predict(Xp)), dense_forward(ws, bs, X_ALL[:7]), atol=tol)
+        ref_s = dense_forward(ws, bs, X_ALL[:7])
+        tol = 1e-12 if dtype == "float64" else 1e-5  # scaled outputs
+
+        def close(y, r):
+            assert np.abs(ys.transform(np.atleast_2d(y)) - np.atleast_2d(r)).max() <= tol
+
+        close(net.predict_one(Xp[0]), ref_s[0])
+        close(net.predict_one(list(Xp[1])), ref_s[1])  # not an array: converted
+        close(net.predict_serial(Xp, path="c"), ref_s)
+        close(net.predict_fast_one()(Xp[3]), ref_s[3])
+        close(net.predict(Xp), ref_s)
 
 
 def test_all_dead_layer_and_single_survivor():
