@@ -13,7 +13,7 @@ import numpy as np
 
 from .._util import build_shared_library
 
-__all__ = ["BlockedKernel", "blocked_lib"]
+__all__ = ["BlockedKernel", "blocked_lib", "sell_layout"]
 
 _SRC = Path(__file__).with_name("_kernels.c")
 _FLAGS = ["-O3", "-march=native", "-fno-math-errno", "-ffp-contract=fast", "-pthread"]
@@ -81,6 +81,44 @@ def blocked_lib(real: str, nv: int) -> ctypes.CDLL:
             lib.one_serial.argtypes = [vp, ctypes.c_long, vp, vp]
             _LIBS[key] = lib
         return _LIBS[key]
+
+
+def sell_layout(weights, biases, vl: int) -> list[dict]:
+    """SELL-C-sigma of a network, C = vl: per layer the output neurons sorted by their number of
+    nonzeros (hidden layers only; the next layer's column indices follow the new order), in groups
+    of vl; a group's steps (its longest row) hold vl column indices and vl weights each (padding:
+    index 0, weight 0).  Returns per layer n_in, n_out, order, glen (steps per group), idx
+    (steps, vl) int32, val (steps, vl), bias (groups * vl,)."""
+    out = []
+    nl = len(weights)
+    inpos = np.arange(np.shape(weights[0])[0])  # position of each input of the current layer in h
+    for i, (w, b) in enumerate(zip(weights, biases, strict=True)):
+        w = np.asarray(w, np.float64)
+        n_in, n_out = w.shape
+        nnz = np.count_nonzero(w, axis=0)
+        order = np.arange(n_out) if i == nl - 1 else np.argsort(-nnz, kind="stable")
+        ng = -(-n_out // vl)
+        bp = np.zeros(ng * vl)
+        bp[:n_out] = np.asarray(b, np.float64)[order]
+        glen, idx, val = [], [], []
+        for g in range(ng):
+            rows = order[g * vl:(g + 1) * vl]
+            cols = [np.flatnonzero(w[:, r]) for r in rows]
+            n = max([len(c) for c in cols] + [0])
+            ix = np.zeros((n, vl), np.int32)
+            vv = np.zeros((n, vl))
+            for c, (r, ks) in enumerate(zip(rows, cols, strict=True)):
+                ix[:len(ks), c] = inpos[ks]
+                vv[:len(ks), c] = w[ks, r]
+            glen.append(n)
+            idx.append(ix)
+            val.append(vv)
+        out.append({"n_in": n_in, "n_out": n_out, "order": order, "glen": glen,
+                    "idx": np.concatenate(idx) if idx else np.zeros((0, vl), np.int32),
+                    "val": np.concatenate(val) if val else np.zeros((0, vl)), "bias": bp})
+        inpos = np.empty(n_out, np.int64)
+        inpos[order] = np.arange(n_out)
+    return out
 
 
 class BlockedKernel:
@@ -159,41 +197,22 @@ class BlockedKernel:
     def _pack_sell(self) -> None:
         """The single query's layout (SELL-C-sigma, C = one vector; see ``one_forward``)."""
         vl = 64 // self.dtype.itemsize
-        smeta, glen, goff, sidx, sval, bias = [], [], [], [], [], []
-        nl = len(self._weights)
-        inpos = np.arange(self.d_in)  # position of each input of the current layer in h
-        off_g = off_s = 0
-        for i, (w, b) in enumerate(zip(self._weights, self._biases, strict=True)):
-            n_in, n_out = w.shape
-            nnz = np.count_nonzero(w, axis=0)
-            order = np.arange(n_out) if i == nl - 1 else np.argsort(-nnz, kind="stable")
-            ng = -(-n_out // vl)
-            bp = np.zeros(ng * vl)
-            bp[:n_out] = b[order]
-            for g in range(ng):
-                rows = order[g * vl:(g + 1) * vl]
-                cols = [np.flatnonzero(w[:, r]) for r in rows]
-                n = max([len(c) for c in cols] + [0])
-                ix = np.zeros((n, vl), np.int32)
-                vv = np.zeros((n, vl))
-                for c, (r, ks) in enumerate(zip(rows, cols, strict=True)):
-                    ix[:len(ks), c] = inpos[ks]
-                    vv[:len(ks), c] = w[ks, r]
+        layers = sell_layout(self._weights, self._biases, vl)
+        smeta, off_g, off_s = [], 0, 0
+        glen, goff = [], []
+        for i, L in enumerate(layers):
+            a = 0 if i == len(layers) - 1 else _ACT[self._activation]
+            smeta += [L["n_in"], L["n_out"], len(L["glen"]), off_g, a]
+            for n in L["glen"]:
                 glen.append(n)
                 goff.append(off_s)
-                sidx.append(ix)
-                sval.append(vv)
                 off_s += n
-            a = 0 if i == nl - 1 else _ACT[self._activation]
-            smeta += [n_in, n_out, ng, off_g, a]
-            bias.append(bp)
-            off_g += ng
-            inpos = np.empty(n_out, np.int64)
-            inpos[order] = np.arange(n_out)
+            off_g += len(L["glen"])
         self._smeta = np.asarray(smeta, np.int32)
         self._glen = np.asarray(glen, np.int32)
         self._goff = np.asarray(goff, np.int32)
-        self._sidx = np.ascontiguousarray(np.concatenate(sidx + [np.zeros((1, vl), np.int32)]), np.int32)
+        self._sidx = np.ascontiguousarray(np.concatenate([L["idx"] for L in layers]
+                                                         + [np.zeros((1, vl), np.int32)]), np.int32)
 
         def aligned(a):  # 64-byte aligned copy (the kernel loads whole vectors)
             a = np.asarray(a, self.dtype).ravel()
@@ -203,8 +222,8 @@ class BlockedKernel:
             out[:] = a
             return out
 
-        self._sval = aligned(np.concatenate(sval + [np.zeros((1, vl))]))
-        self._sbias = aligned(np.concatenate(bias))
+        self._sval = aligned(np.concatenate([L["val"] for L in layers] + [np.zeros((1, vl))]))
+        self._sbias = aligned(np.concatenate([L["bias"] for L in layers]))
         self._xs64 = np.ascontiguousarray(self._xs_in, np.float64)
         self._ys64 = np.ascontiguousarray(self._ys_in, np.float64)
 

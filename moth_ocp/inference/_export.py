@@ -5,12 +5,12 @@ dependency-free C99 export (``moth-ocp export-c``).
 inputs to physical outputs (the min-max scalers baked in), returning 0, or 1 + the index of the
 first non-finite input (the outputs are then NaN).  Two implementations in one file:
 
-* with GCC/Clang (``__GNUC__``, unless ``MOTH_PORTABLE`` is defined): output neurons in tiles of
-  ``tile`` lanes held in vector registers; for each input feature with a nonzero weight into a
-  tile, one broadcast-FMA (the weights of a tile are stored densely, the tiles only where a weight
-  is nonzero); a vectorised tanh (exp-based in double, |error| < 1e-15; a rational in float).
-* otherwise (any C99 compiler, e.g. a microcontroller): straight CSR loops over the nonzeros and
-  libm's tanh/atan.
+* with GCC/Clang and AVX-512 (unless ``MOTH_PORTABLE`` is defined): SELL-C-sigma, the output
+  neurons sorted by their number of nonzeros in groups of one vector, one gather of the inputs and
+  one FMA per step, and a vectorised tanh (exp-based in double, |error| < 1e-15; a rational in
+  float); with AVX2: CSR loops and the vectorised tanh.
+* otherwise (any C99 compiler, e.g. a microcontroller): CSR loops over the nonzeros (four partial
+  sums) and libm's tanh/atan.
 
 Both compute in ``real`` (double by default).
 """
@@ -168,12 +168,41 @@ def network_c_source(weights, biases, activation: str, xs, ys, *, name: str = "p
           "static mv m_tanh(mv x) { int j; for (j = 0; j < MOTH_TILE; ++j) x[j] = "
           f"atan{sfx}(x[j]); return x; }}",
           "/* the activation of n values, one vector at a time (g is padded to whole vectors) */",
-          "static void m_act(m_real *g, int n) {",
+          "__attribute__((unused)) static void m_act(m_real *g, int n) {",
           "  int q;", "  for (q = 0; q < n; q += MOTH_TILE) *(mv *)(g + q) = m_tanh(*(mv *)(g + q));", "}",
           "#else",
           "static void m_act(m_real *g, int n) {", "  int q;",
           f"  for (q = 0; q < n; ++q) g[q] = {'tanh' if activation == 'tanh' else 'atan'}{sfx}(g[q]);", "}",
           "#endif", ""]
+    from ._blocked import sell_layout
+
+    gat = ("(mv)_mm512_i32gather_pd(_mm256_loadu_si256((const __m256i *)(p)), h, 8)" if real == "double"
+           else "(mv)_mm512_i32gather_ps(_mm512_loadu_si512((const void *)(p)), h, 4)")
+    L += ["#if MOTH_VEC && MOTH_VB == 64 /* SELL-C-sigma: one vector of neurons per group, gathered inputs */",
+          f"#define M_GATHER(p) {gat}"]
+    for li, S in enumerate(sell_layout(ws, bs, tile)):
+        ng, steps = len(S["glen"]), int(sum(S["glen"]))
+        L.append(f"static const int m_sl{li}[{ng}] = {{\n  {_ints(S['glen'])}}};")
+        L.append(f"static const int m_si{li}[{max(1, steps) * tile}] = {{\n  "
+                 f"{_ints(S['idx']) if steps else _ints(np.zeros(tile))}}};")
+        vals = S["val"] if steps else np.zeros((1, tile))
+        L.append(f"static const mv m_sv{li}[{len(vals)}] = {{\n  "
+                 + ",\n  ".join("{" + ", ".join(_num(v, real) for v in r) + "}" for r in vals) + "};")
+        L.append(f"static const mv m_sb{li}[{ng}] = {{\n  "
+                 + ",\n  ".join("{" + ", ".join(_num(v, real) for v in r) + "}"
+                                 for r in S["bias"].reshape(ng, tile)) + "};")
+        act = "m_tanh(a0 + a1)" if li < nl - 1 else "a0 + a1"
+        L += [f"static void m_layer{li}(const m_real *h, m_real *g) {{",
+              f"  const int *ix = m_si{li};", f"  const mv *vv = m_sv{li};", "  int gi, j;",
+              f"  for (gi = 0; gi < {ng}; ++gi) {{",
+              f"    mv a0 = m_sb{li}[gi], a1 = {{0}};", f"    const int n = m_sl{li}[gi];",
+              "    for (j = 0; j + 2 <= n; j += 2) {",
+              f"      a0 += vv[j] * M_GATHER(ix + j * {tile});",
+              f"      a1 += vv[j + 1] * M_GATHER(ix + (j + 1) * {tile});", "    }",
+              f"    if (j < n) a0 += vv[j] * M_GATHER(ix + j * {tile});",
+              f"    ix += n * {tile};", "    vv += n;",
+              f"    ((mv *)g)[gi] = {act};", "  }", "}"]
+    L += ["#else /* CSR over the nonzeros */"]
     for li, (w, b) in enumerate(zip(ws, bs, strict=True)):
         wt = w.T
         r, c = np.nonzero(wt)
@@ -195,6 +224,7 @@ def network_c_source(weights, biases, activation: str, xs, ys, *, name: str = "p
         if li < nl - 1:
             L.append(f"  m_act(g, {wt.shape[0]});")
         L.append("}")
+    L += ["#endif"]
     L += ["", f"int {name}(const double in[{d_in}], double out[{d_out}]) {{",
           "#if MOTH_VEC",
           f"  mv buf0[{maxp // tile}], buf1[{maxp // tile}];",

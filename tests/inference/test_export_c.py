@@ -92,7 +92,8 @@ def _run(exe, X, tmp):
     return z[:, :7], z[:, 7]
 
 
-@pytest.mark.parametrize("flags", [["-O2", "-march=native"], ["-O2", "-DMOTH_PORTABLE"], ["-O0"]])
+@pytest.mark.parametrize("flags", [["-O2", "-march=native"], ["-O2", "-mavx2", "-mfma"], ["-O2", "-DMOTH_PORTABLE"],
+                                   ["-O0"]])
 def test_export_compiles_and_matches_jax(netfile, tmp_path, flags):
     path, p, m = netfile
     out = tmp_path / "c"
