@@ -227,7 +227,7 @@ def network_c_source(weights, biases, activation: str, xs, ys, *, name: str = "p
     L += ["#endif"]
     L += ["", f"int {name}(const double in[{d_in}], double out[{d_out}]) {{",
           "#if MOTH_VEC",
-          f"  mv buf0[{maxp // tile}], buf1[{maxp // tile}];",
+          f"  mv buf0[{maxp} / MOTH_TILE], buf1[{maxp} / MOTH_TILE];",
           "  m_real *h = (m_real *)buf0, *g = (m_real *)buf1;",
           "#else",
           f"  m_real buf0[{maxp}], buf1[{maxp}];",
