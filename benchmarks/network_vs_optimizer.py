@@ -9,7 +9,14 @@
 2. The paper's architecture 10-400-400-400-16-7 at 93 % layer-wise magnitude sparsity (random
    initialisation, pruned by nets.magnitude_masks; timing does not depend on the weight values,
    but the exact compaction depends on where the zeros are): JAX dense and masked, torch, the
-   sparse C kernels and the dense C kernel, single query and batches up to --max-batch.
+   sparse C kernels (moth_ocp.inference: the blocked batched kernel, batch as the inner dimension,
+   and the one-call SELL single query "c"; the older CSR and CasADi SX single-query paths) and the
+   dense blocked kernel, single query and batches up to --max-batch.
+The speed-up over the optimizer divides the optimizer's mean solve time of one inverse problem
+(trained.optimizer.solve_time.mean_abs; without a results folder, the one kept from the previous
+run in --out, ~1.05 ms) by the pruned network's best single-query time (summary
+sparse_single_query_s: the fastest of the "c", "csr" and "sx" paths, timed inside C; the Python
+call is in single_query.sparse_fast_python_call).
 Prints a summary and writes benchmarks/results/network_vs_optimizer.json.
 """
 
@@ -51,6 +58,13 @@ def paper_architecture(max_batch: int, t_opt: float | None, min_time: float, spa
     return _latency(pruned, dense, Data, cfg, t_opt, print)
 
 
+def _previous(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--results", default=str(ROOT / "demo_output"), help="a `moth-ocp demo` output folder")
@@ -76,9 +90,19 @@ def main(argv=None) -> int:
                             montecarlo=str(res_dir / "montecarlo"), min_time=args.min_time)
         out["trained"] = compare(ds, run, cfg, command=out["command"], log=print)
         t_opt = out["trained"].get("optimizer", {}).get("solve_time", {}).get("mean_abs")
+        out["optimizer_compared_to"] = ("trained.optimizer.solve_time.mean_abs: the optimizer's mean solve time "
+                                        "of one inverse problem, measured in this run")
     else:
         print(f"{res_dir}: no dataset.h5 / montecarlo/batch_00000.h5 (run `moth-ocp demo` first); "
               "only the paper-architecture timing is run", file=sys.stderr)
+        prev = _previous(Path(args.out))
+        if prev is not None and "trained" in prev:  # keep the last trained comparison and its optimizer time
+            out["trained"] = prev["trained"]
+            out["trained_from"] = prev.get("command", "an earlier run")
+            t_opt = prev["trained"].get("optimizer", {}).get("solve_time", {}).get("mean_abs")
+            out["optimizer_compared_to"] = (f"trained.optimizer.solve_time.mean_abs = {t_opt} s: the optimizer's mean "
+                                            f"solve time of one inverse problem in the earlier run "
+                                            f"`{out['trained_from']}` (kept in this file)")
     print(f"paper architecture 10-400-400-400-16-7 at sparsity {args.sparsity}")
     out["paper_architecture"] = paper_architecture(args.max_batch, t_opt, args.min_time, args.sparsity)
     out["seconds"] = time.perf_counter() - t0

@@ -14,7 +14,9 @@ Figures (best of repeated timings; the machine may be shared, see machine.load_a
   sparse_effective_flops_per_s  2 x nonzeros after compaction x queries/s (blocked kernel, float32
                                 and float64, all cores) at the same batch
   sparse_queries_per_s, single_query_python_s (SparseNetwork.predict_fast_one and predict_one),
-  single_query_c_s (the `moth-ocp export-c` source, timed in C by a harness compiled here),
+  single_query_python_s (the faster of the float32 and float64 single-query kernels; both are
+  recorded), single_query_c_s (the `moth-ocp export-c` source, double arithmetic, timed in C by a
+  harness compiled here; the float-arithmetic variant is recorded too),
   agreement_max_abs_scaled (against the JAX forward pass), compaction (nonzeros, hidden widths,
   per-layer density and the kernel chosen per layer), speedup over the optimizer per query.
 Writes JSON (default benchmarks/results/sparse_inference.json).
@@ -130,7 +132,7 @@ def dense_rates(mlp, params, X, min_time: float, log) -> dict:
     return out
 
 
-def exported_c(ws, bs, activation, X, reps: int = 400, n: int = 200):
+def exported_c(ws, bs, activation, X, reps: int = 400, n: int = 200, real: str = "double"):
     """single_query_c_s of the exported C source (identity scalers), timed in C; and its outputs."""
     from moth_ocp._util import build_shared_library
     from moth_ocp.inference import compact_layers, network_c_source
@@ -138,7 +140,7 @@ def exported_c(ws, bs, activation, X, reps: int = 400, n: int = 200):
 
     cw, cb, _ = compact_layers(ws, bs, activation)
     xs, ys = affine_maps(None, None, cw[0].shape[0], cw[-1].shape[1])
-    src = network_c_source(cw, cb, activation, xs, ys) + _HARNESS
+    src = network_c_source(cw, cb, activation, xs, ys, real=real) + _HARNESS
     t0 = time.perf_counter()
     lib = ctypes.CDLL(str(build_shared_library(src, "moth_export_bench", ["-O3", "-march=native", "-std=gnu99"],
                                                link_flags=("-fPIC", "-shared"))))
@@ -185,20 +187,29 @@ def measure(sparsity: float, batch: int, min_time: float, threads: int | None, l
         log(f"  sparse {sparsity} {dt}: {r['queries_per_s']:.3g} queries/s, "
             f"{r['effective_flops_per_s'] / 1e9:.1f} effective GFLOP/s (batch {batch})")
     res["batched"] = batched
-    # single query from Python (one C call per query)
-    one = sp.predict_fast_one()
+    # single query from Python (one C call per query), in either dtype (float64 in and out)
+    single: dict = {}
     x1 = X[0].copy()
-    r1 = best_time(lambda: one(x1), min_time=min_time, min_repeats=1000)
-    r2 = best_time(lambda: sp.predict_one(x1), min_time=min_time, min_repeats=1000)
-    r3 = best_time(lambda: sp.predict_serial(X[:200], path="c"), min_time=min_time)
-    agree["single_query_c_path"] = float(np.abs(sp.predict_serial(X[:200], path="c") - ref[:200]).max())
-    t_c, Yc, comp = exported_c(ws, bs, mlp.activation, X[:200])
-    agree["exported_c"] = float(np.abs(Yc - ref[:200]).max())
-    res["single_query"] = {"python_predict_fast_one": r1, "python_predict_one": r2,
-                           "kernel_serial_in_c_per_query_s": r3["best_s"] / 200,
-                           "exported_c_in_c_per_query_s": t_c, "exported_c_compile_s": comp}
-    log(f"  single query {sparsity}: python {r1['best_s'] * 1e6:.2f} us (median {r1['median_s'] * 1e6:.2f}), "
-        f"kernel in C {r3['best_s'] / 200 * 1e6:.2f} us, exported C in C {t_c * 1e6:.2f} us")
+    for dt, net in nets.items():
+        one = net.predict_fast_one()
+        r1 = best_time(lambda one=one: one(x1), min_time=min_time, min_repeats=1000)
+        r2 = best_time(lambda net=net: net.predict_one(x1), min_time=min_time, min_repeats=1000)
+        r3 = best_time(lambda net=net: net.predict_serial(X[:200], path="c"), min_time=min_time)
+        agree[f"single_query_{dt}"] = float(np.abs(net.predict_serial(X[:200], path="c") - ref[:200]).max())
+        single[dt] = {"python_predict_fast_one": r1, "python_predict_one": r2,
+                      "kernel_serial_in_c_per_query_s": r3["best_s"] / 200}
+        log(f"  single query {sparsity} {dt}: python {r1['best_s'] * 1e6:.2f} us (median {r1['median_s'] * 1e6:.2f}),"
+            f" kernel in C {r3['best_s'] / 200 * 1e6:.2f} us")
+    for real in ("double", "float"):
+        t_c, Yc, comp = exported_c(ws, bs, mlp.activation, X[:200], real=real)
+        agree[f"exported_c_{real}"] = float(np.abs(Yc - ref[:200]).max())
+        single[f"exported_c_{real}_arithmetic"] = {"in_c_per_query_s": t_c, "compile_s": comp}
+        log(f"  exported C ({real} arithmetic), timed in C: {t_c * 1e6:.2f} us")
+    res["single_query"] = single
+    best_py = min(nets, key=lambda dt: single[dt]["python_predict_fast_one"]["best_s"])
+    r1 = single[best_py]["python_predict_fast_one"]
+    t_c = single["exported_c_double_arithmetic"]["in_c_per_query_s"]
+    res["single_query_python_dtype"] = best_py
     res["agreement_max_abs_scaled"] = agree
     best_dt = max(batched, key=lambda k: batched[k]["queries_per_s"])
     res["sparse_queries_per_s"] = batched[best_dt]["queries_per_s"]
@@ -281,7 +292,7 @@ def main(argv=None) -> int:
             out["sparse_effective_flops_per_s"] >= 0.5 * out["dense_flops_per_s"],
         "single_query_python_s <= 2e-6": out["single_query_python_s"] <= 2e-6,
         "single_query_c_s <= 1e-6": out["single_query_c_s"] <= 1e-6,
-        "agreement float32 and float64 <= 1e-5": max(agree["float32"], agree["float64"]) <= 1e-5,
+        "agreement float32 and float64 <= 1e-5": max(agree.values()) <= 1e-5,
     }
     if t_opt:
         out["speedup_vs_optimizer_single_query_python"] = t_opt / out["single_query_python_s"]

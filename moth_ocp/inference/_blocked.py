@@ -63,13 +63,13 @@ def blocked_lib(real: str, nv: int) -> ctypes.CDLL:
             rp = np.ctypeslib.ndpointer(dt, flags="C_CONTIGUOUS")
             ip = np.ctypeslib.ndpointer(np.int32, flags="C_CONTIGUOUS")
             lib.blk_forward.restype = ctypes.c_int
-            lib.blk_forward.argtypes = [ctypes.c_long, rp, rp, ctypes.c_int, ip, ip, ip, rp, rp, rp, rp, rp,
+            vp = ctypes.c_void_p
+            lib.blk_forward.argtypes = [ctypes.c_long, vp, vp, ctypes.c_int, vp, vp, vp, vp, vp, vp, vp, vp,
                                         ctypes.c_int, ctypes.c_int]
             lib.blk_time_layer.restype = ctypes.c_double
             lib.blk_time_layer.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_int, ip, ip, ip,
                                            rp, rp, rp, ctypes.c_int]
             lib.blk_lanes.restype = ctypes.c_int
-            vp = ctypes.c_void_p
             lib.one_make.restype = vp
             dp = np.ctypeslib.ndpointer(np.float64, flags="C_CONTIGUOUS")
             lib.one_make.argtypes = [ctypes.c_int, ip, ip, ip, ip, rp, rp, dp, dp, ctypes.c_int]
@@ -177,6 +177,7 @@ class BlockedKernel:
         self.d_in, self.d_out = int(weights[0].shape[0]), int(weights[-1].shape[1])
         self._maxw = int(max([self.d_in] + [np.shape(w)[1] for w in weights]))
         self.layer_times: list[dict] = []
+        self._ptrs = None
         chosen = []
         for i, (w, m) in enumerate(zip(weights, modes, strict=True)):
             density = np.count_nonzero(w) / max(1, np.size(w))
@@ -287,11 +288,17 @@ class BlockedKernel:
     def __call__(self, X: np.ndarray, threads: int = 1) -> np.ndarray:
         """X (n, d_in) C-contiguous in the kernel dtype -> (n, d_out)."""
         n = len(X)
+        if n <= 4:  # a few queries: the single-query kernel (no block of padding lanes)
+            return self.serial(X).astype(self.dtype, copy=False)
+        X = np.ascontiguousarray(X, self.dtype)
         Y = np.empty((n, self.d_out), self.dtype)
         if n:
-            rc = self._lib.blk_forward(n, X, Y, len(self._meta) // 8, self._meta, self._rowptr, self._col,
-                                       self._val, self._bias, self._dense, self._xs, self._ys, self._maxw,
-                                       max(1, int(threads)))
+            if self._ptrs is None:  # the arrays never change: their addresses are bound once
+                self._ptrs = tuple(a.ctypes.data for a in (self._meta, self._rowptr, self._col, self._val,
+                                                           self._bias, self._dense, self._xs, self._ys))
+            m, rp, ci, v, b, d, xs, ys = self._ptrs
+            rc = self._lib.blk_forward(n, X.ctypes.data, Y.ctypes.data, len(self._meta) // 8, m, rp, ci, v, b, d,
+                                       xs, ys, self._maxw, max(1, int(threads)))
             if rc != 0:
                 raise MemoryError("the batched sparse kernel could not allocate its work buffers")
         return Y

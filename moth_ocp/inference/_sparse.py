@@ -3,7 +3,15 @@
 A pruned network (per-layer weights ``W_i`` (n_in, n_out) with zeros where pruned, biases ``b_i``)
 is first simplified exactly (:func:`compact_layers`): a hidden neuron without incoming weights
 outputs the constant act(b) and is folded into the next layer's bias; a hidden neuron without
-outgoing weights is removed.  Then three compiled paths are offered:
+outgoing weights is removed.  Then the compiled paths (the default ones first):
+
+* ``blocked`` (batches; ``_blocked.py`` + ``_kernels.c``): batch as the inner, contiguous
+  dimension, blocks of queries in vector registers, one broadcast-FMA per nonzero and vector, the
+  tanh applied to the registers, per layer the sparse or the dense kernel (timed at load), blocks
+  split over pthreads.
+* ``c`` (single query): one C call for the whole network (SELL-C-sigma layout: neurons sorted by
+  their nonzeros, one vector of neurons per group, gathered inputs), called through a tiny CPython
+  extension (ctypes where Python's headers are missing).
 
 * ``sx``: the network as a CasADi SX expression (:func:`network_function`): pruned weights are
   structural zeros of the weight matrices, so they never enter the graph.  CasADi's own code
