@@ -237,16 +237,14 @@ class BlockedKernel:
             if not h:
                 raise MemoryError("the single-query kernel could not allocate its buffers")
             self._one = h
-            self._x1 = np.zeros(self.d_in)
-            self._y1 = np.zeros(self.d_out)
-            self._x1p, self._y1p = self._x1.ctypes.data, self._y1.ctypes.data
             self._fwd1 = self._lib.one_forward
             self._ext = _one_ext()
             self._fnp = ctypes.cast(self._lib.one_forward, ctypes.c_void_p).value
         return h
 
     def one(self, x) -> np.ndarray:
-        """One query x (d_in,) float64 -> (d_out,) float64 with one C call (x is validated in C)."""
+        """One query x (d_in,) float64 -> (d_out,) float64 with one C call (x is validated in C).
+        Thread-safe: concurrent calls on one kernel do not share buffers."""
         h = self._one_handle()
         if self._ext is not None:
             y = np.empty(self.d_out)
@@ -255,14 +253,16 @@ class BlockedKernel:
                 return y
             except (TypeError, BufferError):  # not a float64 buffer of d_in values: convert below
                 pass
-        x = np.asarray(x, np.float64)
+        x = np.ascontiguousarray(x, np.float64)
         if x.shape != (self.d_in,):
             raise ValueError(f"a single query has {self.d_in} values, got shape {x.shape}")
-        self._x1[:] = x
-        rc = self._fwd1(h, self._x1p, self._y1p)
+        y = np.empty(self.d_out)
+        rc = self._fwd1(h, x.ctypes.data, y.ctypes.data)
+        if rc < 0:
+            raise MemoryError("the single-query kernel could not allocate its buffers")
         if rc:
-            raise ValueError(f"input {rc - 1} is not finite ({self._x1[rc - 1]!r})")
-        return self._y1.copy()
+            raise ValueError(f"input {rc - 1} is not finite ({x[rc - 1]!r})")
+        return y
 
     def serial(self, X) -> np.ndarray:
         """Rows X (n, d_in) float64 evaluated one query at a time inside C."""
@@ -270,6 +270,8 @@ class BlockedKernel:
         X = np.ascontiguousarray(X, np.float64)
         Y = np.empty((len(X), self.d_out))
         rc = self._lib.one_serial(h, len(X), X.ctypes.data, Y.ctypes.data)
+        if rc < 0:
+            raise MemoryError("the single-query kernel could not allocate its buffers")
         if rc:
             raise ValueError(f"input {rc - 1} of a row is not finite")
         return Y

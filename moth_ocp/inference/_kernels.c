@@ -350,10 +350,24 @@ static inline V gather(const real *h, const int *ix) {
 }
 
 /* x (d_in) physical -> y (d_out); returns 0, or 1 + index of the first non-finite input */
+static int one_run(const One *o, const double *x, double *y, V *hv, V *gv);
+
+/* thread-safe: the activations live on the stack (the heap for very wide layers) */
 int one_forward(void *p, const double *x, double *y) {
   const One *o = p;
+  if (o->wpad <= 1024) {
+    V buf[2 * 1024 > 2 * o->wpad ? 2 * o->wpad : 2 * 1024];
+    return one_run(o, x, y, buf, buf + o->wpad);
+  }
+  V *buf = aligned_alloc(64, sizeof(V) * 2 * (size_t)o->wpad);
+  if (!buf) return -1;
+  int rc = one_run(o, x, y, buf, buf + o->wpad);
+  free(buf);
+  return rc;
+}
+
+static int one_run(const One *o, const double *x, double *y, V *hv, V *gv) {
   int d_in = o->smeta[0], d_out = o->smeta[5 * (o->nl - 1) + 1];
-  V *hv = o->buf, *gv = o->buf + o->wpad;
   real *h = (real *)hv;
   const V *bias = o->bias;
   for (int k = 0; k < d_in; ++k) {

@@ -32,9 +32,10 @@ static PyObject *call(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
   if (get(args[2], &bx, 0, d_in, "a single query") < 0) return NULL;
   if (get(args[3], &by, 1, d_out, "the output") < 0) { PyBuffer_Release(&bx); return NULL; }
   int rc = fn(h, (const double *)bx.buf, (double *)by.buf);
-  double bad = rc ? ((const double *)bx.buf)[rc - 1] : 0.0;
+  double bad = rc > 0 ? ((const double *)bx.buf)[rc - 1] : 0.0;
   PyBuffer_Release(&bx);
   PyBuffer_Release(&by);
+  if (rc < 0) return PyErr_NoMemory();
   if (rc) {
     PyObject *v = PyFloat_FromDouble(bad);
     PyErr_Format(PyExc_ValueError, "input %d is not finite (%R)", rc - 1, v);

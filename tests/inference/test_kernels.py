@@ -2,6 +2,8 @@
 JAX forward pass: random and trained networks, all-dead layers, one surviving neuron, batch sizes
 1, 7 and 10001, float32 and float64, sparse and dense layer kernels."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -32,8 +34,9 @@ def _random(sparsity=0.8, seed=0, sizes=MLP.sizes, scale=0.5):
     return ws, bs
 
 
+@functools.lru_cache(maxsize=1)
 def _trained():
-    """A small network trained a few steps with nets, then magnitude pruned."""
+    """A small network trained a few steps with nets, then magnitude pruned (computed once)."""
     rng = np.random.default_rng(1)
     X = rng.uniform(-0.5, 0.5, (512, 10)).astype(np.float32)
     Y = (0.4 * np.tanh(X @ rng.normal(size=(10, 7)))).astype(np.float32)
@@ -43,7 +46,7 @@ def _trained():
     m = magnitude_masks(st.params, None, 0.85)
     ws = [np.asarray(w[0] * mm[0], np.float64) for w, mm in zip(st.params.weights, m.weights, strict=True)]
     bs = [np.asarray(b[0] * mm[0], np.float64) for b, mm in zip(st.params.biases, m.biases, strict=True)]
-    return ws, bs
+    return tuple(ws), tuple(bs)
 
 
 X_ALL = np.random.default_rng(5).uniform(-0.5, 0.5, (10001, 10))
@@ -53,7 +56,7 @@ X_ALL = np.random.default_rng(5).uniform(-0.5, 0.5, (10001, 10))
 @pytest.mark.parametrize("modes", ["auto", "sparse", "dense"])
 @pytest.mark.parametrize("which", ["random", "trained"])
 def test_batched_matches_jax(dtype, modes, which):
-    ws, bs = _random() if which == "random" else _trained()
+    ws, bs = _random() if which == "random" else [list(a) for a in _trained()]
     net = SparseNetwork(ws, bs, config=SparseConfig(dtype=dtype, layer_modes=modes, vectors=2,
                                                     min_rows_per_thread=1000))
     assert net.layer_modes and all(m in ("sparse", "dense") for m in net.layer_modes)
@@ -87,6 +90,17 @@ def test_single_query_and_serial_match():
         close(net.predict_serial(Xp, path="c"), ref_s)
         close(net.predict_fast_one()(Xp[3]), ref_s[3])
         close(net.predict(Xp), ref_s)
+
+
+def test_single_query_threads():
+    from concurrent.futures import ThreadPoolExecutor
+
+    ws, bs = _random(sparsity=0.9)
+    net = SparseNetwork(ws, bs)
+    ref = dense_forward(ws, bs, X_ALL[:400])
+    with ThreadPoolExecutor(4) as ex:
+        Y = np.array(list(ex.map(net.predict_one, X_ALL[:400])))
+    assert np.abs(Y - ref).max() <= 1e-12
 
 
 def test_all_dead_layer_and_single_survivor():
