@@ -11,16 +11,18 @@ import pytest
 
 from moth_ocp.data import MinMaxScaler
 from moth_ocp.inference import SparseConfig, SparseNetwork, dense_forward
-from nets import (MLPConfig, TrainConfig, apply, init_stacked, init_state, magnitude_masks, network_keys,
-                  train_phase)
+from nets import MLPConfig, MLPParams, apply, mse
 
 MLP = MLPConfig(sizes=(10, 40, 40, 16, 7))
 
 
+_APPLY = jax.jit(apply, static_argnums=2)
+
+
 def _jax(ws, bs, X, activation="tanh"):
-    p = type(init_stacked(network_keys(0, [0]), MLP))(tuple(jnp.asarray(w, jnp.float32) for w in ws),
-                                                        tuple(jnp.asarray(b, jnp.float32) for b in bs))
-    return np.asarray(apply(p, jnp.asarray(X, jnp.float32), activation), np.float64)
+    """The JAX forward pass of nets (float32), one jitted program."""
+    p = MLPParams(tuple(jnp.asarray(w, jnp.float32) for w in ws), tuple(jnp.asarray(b, jnp.float32) for b in bs))
+    return np.asarray(_APPLY(p, jnp.asarray(X, jnp.float32), activation), np.float64)
 
 
 def _random(sparsity=0.8, seed=0, sizes=MLP.sizes, scale=0.5):
@@ -36,16 +38,26 @@ def _random(sparsity=0.8, seed=0, sizes=MLP.sizes, scale=0.5):
 
 @functools.lru_cache(maxsize=1)
 def _trained():
-    """A small network trained a few steps with nets, then magnitude pruned (computed once)."""
+    """A small network trained a few gradient steps on the nets loss (nets.apply, nets.mse), then
+    magnitude pruned layer-wise (computed once)."""
     rng = np.random.default_rng(1)
-    X = rng.uniform(-0.5, 0.5, (512, 10)).astype(np.float32)
-    Y = (0.4 * np.tanh(X @ rng.normal(size=(10, 7)))).astype(np.float32)
-    tc = TrainConfig(batch_size=32, window=10, min_batches=20, check_every=10, block=8, max_epochs=1)
-    p = init_stacked(network_keys(0, [0]), MLP)
-    st, _ = train_phase(init_state(p, jax.tree_util.tree_map(jnp.ones_like, p), tc), X, Y, MLP, tc, max_epochs=1)
-    m = magnitude_masks(st.params, None, 0.85)
-    ws = [np.asarray(w[0] * mm[0], np.float64) for w, mm in zip(st.params.weights, m.weights, strict=True)]
-    bs = [np.asarray(b[0] * mm[0], np.float64) for b, mm in zip(st.params.biases, m.biases, strict=True)]
+    X = jnp.asarray(rng.uniform(-0.5, 0.5, (512, 10)), jnp.float32)
+    Y = jnp.asarray(0.4 * np.tanh(np.asarray(X) @ rng.normal(size=(10, 7))), jnp.float32)
+    # the "normal" initialisation of nets (N(0, 1) * 0.2, zero biases), drawn with numpy (no JAX compiles)
+    p = MLPParams(tuple(jnp.asarray(rng.normal(size=s) * MLP.init_scale, jnp.float32) for s in MLP.weight_shapes()),
+                  tuple(jnp.zeros(s[1], jnp.float32) for s in MLP.weight_shapes()))
+    step = jax.jit(lambda p: jax.tree_util.tree_map(
+        lambda a, g: a - 0.5 * g, p, jax.grad(lambda q: mse(apply(q, X, "tanh"), Y))(p)))
+    loss0 = float(mse(apply(p, X, "tanh"), Y))
+    for _ in range(30):
+        p = step(p)
+    assert float(mse(apply(p, X, "tanh"), Y)) < loss0  # it learnt something
+    ws, bs = [], []
+    for w, b in zip(p.weights, p.biases, strict=True):  # layer-wise magnitude pruning to 85 %
+        w = np.asarray(w, np.float64)
+        w.ravel()[np.argsort(np.abs(w).ravel(), kind="stable")[:int(0.85 * w.size)]] = 0.0
+        ws.append(w)
+        bs.append(np.asarray(b, np.float64))
     return tuple(ws), tuple(bs)
 
 
@@ -114,7 +126,7 @@ def test_all_dead_layer_and_single_survivor():
     for w in (dead, one):
         for dtype in ("float64", "float32"):
             net = SparseNetwork(w, bs, config=SparseConfig(dtype=dtype))
-            ref = _jax(w, bs, X_ALL[:1000])
+            ref = _jax(w, bs, X_ALL)[:1000]
             for n in (1, 7, 1000):
                 assert np.abs(net.predict(X_ALL[:n]) - ref[:n]).max() <= 1e-5
             assert np.abs(net.predict_serial(X_ALL[:7], path="c") - ref[:7]).max() <= 1e-5
