@@ -90,7 +90,8 @@ def main(argv=None) -> int:
                             montecarlo=str(res_dir / "montecarlo"), min_time=args.min_time)
         out["trained"] = compare(ds, run, cfg, command=out["command"], log=print)
         t_opt = out["trained"].get("optimizer", {}).get("solve_time", {}).get("mean_abs")
-        out["optimizer_compared_to"] = ("trained.optimizer.solve_time.mean_abs: the optimizer's mean solve time "
+        out["optimizer_compared_to"] = ("trained.optimizer.solve_time.mean_abs: the optimizer's mean solve "
+                                        "time "
                                         "of one inverse problem, measured in this run")
     else:
         print(f"{res_dir}: no dataset.h5 / montecarlo/batch_00000.h5 (run `moth-ocp demo` first); "
@@ -100,7 +101,8 @@ def main(argv=None) -> int:
             out["trained"] = prev["trained"]
             out["trained_from"] = prev.get("command", "an earlier run")
             t_opt = prev["trained"].get("optimizer", {}).get("solve_time", {}).get("mean_abs")
-            out["optimizer_compared_to"] = (f"trained.optimizer.solve_time.mean_abs = {t_opt} s: the optimizer's mean "
+            out["optimizer_compared_to"] = (f"trained.optimizer.solve_time.mean_abs = {t_opt} s: the "
+                                            "optimizer's mean "
                                             f"solve time of one inverse problem in the earlier run "
                                             f"`{out['trained_from']}` (kept in this file)")
     print(f"paper architecture 10-400-400-400-16-7 at sparsity {args.sparsity}")

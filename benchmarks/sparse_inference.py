@@ -87,9 +87,16 @@ def jax_forward(mlp, params, masks):
 
     from nets import apply
 
-    p = type(params)(tuple(jnp.asarray(w[0]) for w in params.weights), tuple(jnp.asarray(b[0]) for b in params.biases))
-    m = None if masks is None else type(masks)(tuple(jnp.asarray(w[0]) for w in masks.weights),
-                                                tuple(jnp.asarray(b[0]) for b in masks.biases))
+    p = type(params)(
+        tuple(jnp.asarray(w[0]) for w in params.weights), tuple(jnp.asarray(b[0]) for b in params.biases)
+    )
+    m = (
+        None
+        if masks is None
+        else type(masks)(
+            tuple(jnp.asarray(w[0]) for w in masks.weights), tuple(jnp.asarray(b[0]) for b in masks.biases)
+        )
+    )
     f = jax.jit(lambda x: apply(p, x, mlp.activation, m))
     return lambda X: f(jnp.asarray(X, jnp.float32)).block_until_ready()
 
@@ -142,8 +149,16 @@ def exported_c(ws, bs, activation, X, reps: int = 400, n: int = 200, real: str =
     xs, ys = affine_maps(None, None, cw[0].shape[0], cw[-1].shape[1])
     src = network_c_source(cw, cb, activation, xs, ys, real=real) + _HARNESS
     t0 = time.perf_counter()
-    lib = ctypes.CDLL(str(build_shared_library(src, "moth_export_bench", ["-O3", "-march=native", "-std=gnu99"],
-                                               link_flags=("-fPIC", "-shared"))))
+    lib = ctypes.CDLL(
+        str(
+            build_shared_library(
+                src,
+                "moth_export_bench",
+                ["-O3", "-march=native", "-std=gnu99"],
+                link_flags=("-fPIC", "-shared"),
+            )
+        )
+    )
     compile_s = time.perf_counter() - t0
     dp = np.ctypeslib.ndpointer(np.float64, flags="C_CONTIGUOUS")
     lib.bench_predict.restype = ctypes.c_double
@@ -155,8 +170,15 @@ def exported_c(ws, bs, activation, X, reps: int = 400, n: int = 200, real: str =
     return float(best), Y, compile_s
 
 
-def measure(sparsity: float, batch: int, min_time: float, threads: int | None, log, dense: dict | None = None,
-            mlp_params=None) -> dict:
+def measure(
+    sparsity: float,
+    batch: int,
+    min_time: float,
+    threads: int | None,
+    log,
+    dense: dict | None = None,
+    mlp_params=None,
+) -> dict:
     from moth_ocp.inference import SparseConfig, SparseNetwork, layers_from_params
 
     mlp, params, masks = mlp_params or pruned_paper_network(sparsity)
@@ -171,10 +193,14 @@ def measure(sparsity: float, batch: int, min_time: float, threads: int | None, l
         nets[dt] = SparseNetwork(ws, bs, mlp.activation, config=SparseConfig(dtype=dt, threads=threads))
         res[f"load_s_{dt}"] = time.perf_counter() - t0
     sp = nets["float64"]
-    res["compaction"] = {"n_dense": sp.n_dense, "nnz_pruned": sp.nnz_pruned, "nnz_after": sp.nnz,
-                         "hidden_widths": sp.info["hidden_widths"],
-                         "reduction_vs_dense": sp.n_dense / max(1, sp.nnz),
-                         "layers": {dt: n._blk.layer_times for dt, n in nets.items()}}
+    res["compaction"] = {
+        "n_dense": sp.n_dense,
+        "nnz_pruned": sp.nnz_pruned,
+        "nnz_after": sp.nnz,
+        "hidden_widths": sp.info["hidden_widths"],
+        "reduction_vs_dense": sp.n_dense / max(1, sp.nnz),
+        "layers": {dt: n._blk.layer_times for dt, n in nets.items()},
+    }
     agree = {}
     batched = {}
     for dt, net in nets.items():
@@ -184,8 +210,10 @@ def measure(sparsity: float, batch: int, min_time: float, threads: int | None, l
         r["queries_per_s"] = batch / r["best_s"]
         r["effective_flops_per_s"] = 2 * sp.nnz * r["queries_per_s"]
         batched[dt] = r
-        log(f"  sparse {sparsity} {dt}: {r['queries_per_s']:.3g} queries/s, "
-            f"{r['effective_flops_per_s'] / 1e9:.1f} effective GFLOP/s (batch {batch})")
+        log(
+            f"  sparse {sparsity} {dt}: {r['queries_per_s']:.3g} queries/s, "
+            f"{r['effective_flops_per_s'] / 1e9:.1f} effective GFLOP/s (batch {batch})"
+        )
     res["batched"] = batched
     # single query from Python (one C call per query), in either dtype (float64 in and out)
     single: dict = {}
@@ -196,10 +224,16 @@ def measure(sparsity: float, batch: int, min_time: float, threads: int | None, l
         r2 = best_time(lambda net=net: net.predict_one(x1), min_time=min_time, min_repeats=1000)
         r3 = best_time(lambda net=net: net.predict_serial(X[:200], path="c"), min_time=min_time)
         agree[f"single_query_{dt}"] = float(np.abs(net.predict_serial(X[:200], path="c") - ref[:200]).max())
-        single[dt] = {"python_predict_fast_one": r1, "python_predict_one": r2,
-                      "kernel_serial_in_c_per_query_s": r3["best_s"] / 200}
-        log(f"  single query {sparsity} {dt}: python {r1['best_s'] * 1e6:.2f} us (median {r1['median_s'] * 1e6:.2f}),"
-            f" kernel in C {r3['best_s'] / 200 * 1e6:.2f} us")
+        single[dt] = {
+            "python_predict_fast_one": r1,
+            "python_predict_one": r2,
+            "kernel_serial_in_c_per_query_s": r3["best_s"] / 200,
+        }
+        log(
+            f"  single query {sparsity} {dt}: python {r1['best_s'] * 1e6:.2f} us "
+            f"(median {r1['median_s'] * 1e6:.2f}),"
+            f" kernel in C {r3['best_s'] / 200 * 1e6:.2f} us"
+        )
     for real in ("double", "float"):
         t_c, Yc, comp = exported_c(ws, bs, mlp.activation, X[:200], real=real)
         agree[f"exported_c_{real}"] = float(np.abs(Yc - ref[:200]).max())
@@ -219,8 +253,9 @@ def measure(sparsity: float, batch: int, min_time: float, threads: int | None, l
     res["single_query_c_s"] = t_c
     if dense is not None:
         res["dense_flops_per_s"] = dense["best_flops_per_s"]
-        res["sparse_over_dense_flops"] = {dt: batched[dt]["effective_flops_per_s"] / dense["best_flops_per_s"]
-                                          for dt in batched}
+        res["sparse_over_dense_flops"] = {
+            dt: batched[dt]["effective_flops_per_s"] / dense["best_flops_per_s"] for dt in batched
+        }
         res["sparse_over_dense_queries"] = res["sparse_queries_per_s"] / dense["best_queries_per_s"]
     return res
 
@@ -255,9 +290,15 @@ def main(argv=None) -> int:
     if not 0.0 <= args.sparsity < 1.0:
         ap.error("--sparsity must be in [0, 1)")
     log = print
-    out: dict = {"command": "python -m benchmarks.sparse_inference " + " ".join(sys.argv[1:] if argv is None else argv),
-                 "machine": {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine(),
-                             "load_average_at_start": os.getloadavg()}}
+    out: dict = {
+        "command": "python -m benchmarks.sparse_inference "
+        + " ".join(sys.argv[1:] if argv is None else argv),
+        "machine": {
+            "cpus": os.cpu_count(),
+            "processor": platform.processor() or platform.machine(),
+            "load_average_at_start": os.getloadavg(),
+        },
+    }
     t0 = time.perf_counter()
     mp = pruned_paper_network(args.sparsity)
     X = np.random.default_rng(0).uniform(-0.5, 0.5, (args.batch, 10))
@@ -276,20 +317,31 @@ def main(argv=None) -> int:
     best2 = max(v["flops_per_s"] for v in d2.values() if "flops_per_s" in v)
     out["dense_flops_per_s"] = max(dense["best_flops_per_s"], best2)
     main_res["dense_flops_per_s"] = out["dense_flops_per_s"]
-    main_res["sparse_over_dense_flops"] = {dt: main_res["batched"][dt]["effective_flops_per_s"]
-                                           / out["dense_flops_per_s"] for dt in main_res["batched"]}
+    main_res["sparse_over_dense_flops"] = {
+        dt: main_res["batched"][dt]["effective_flops_per_s"] / out["dense_flops_per_s"]
+        for dt in main_res["batched"]
+    }
     out["main"] = main_res
     opt = optimizer_latency()
     t_opt = opt.get("network_vs_optimizer_mean_s")
-    out["optimizer"] = {**opt, "compared_to": "network_vs_optimizer_mean_s (the optimizer's mean solve time of "
-                        "one inverse problem in benchmarks/results/network_vs_optimizer.json)"}
-    for k in ("sparse_effective_flops_per_s", "sparse_queries_per_s", "single_query_python_s", "single_query_c_s",
-              "agreement_max_abs_scaled", "compaction"):
+    out["optimizer"] = {
+        **opt,
+        "compared_to": "network_vs_optimizer_mean_s (the optimizer's mean solve time of "
+        "one inverse problem in benchmarks/results/network_vs_optimizer.json)",
+    }
+    for k in (
+        "sparse_effective_flops_per_s",
+        "sparse_queries_per_s",
+        "single_query_python_s",
+        "single_query_c_s",
+        "agreement_max_abs_scaled",
+        "compaction",
+    ):
         out[k] = main_res[k]
     agree = main_res["agreement_max_abs_scaled"]
     targets = {
-        "sparse_effective_flops_per_s >= 0.5 x dense_flops_per_s":
-            out["sparse_effective_flops_per_s"] >= 0.5 * out["dense_flops_per_s"],
+        "sparse_effective_flops_per_s >= 0.5 x dense_flops_per_s": out["sparse_effective_flops_per_s"]
+        >= 0.5 * out["dense_flops_per_s"],
         "single_query_python_s <= 2e-6": out["single_query_python_s"] <= 2e-6,
         "single_query_c_s <= 1e-6": out["single_query_c_s"] <= 1e-6,
         "agreement float32 and float64 <= 1e-5": max(agree.values()) <= 1e-5,
@@ -298,22 +350,35 @@ def main(argv=None) -> int:
         out["speedup_vs_optimizer_single_query_python"] = t_opt / out["single_query_python_s"]
         out["speedup_vs_optimizer_single_query_c"] = t_opt / out["single_query_c_s"]
         out["speedup_vs_optimizer_batched"] = t_opt * out["sparse_queries_per_s"]
-        targets["speedup over the optimizer per query (Python) >= 1000"] = \
+        targets["speedup over the optimizer per query (Python) >= 1000"] = (
             out["speedup_vs_optimizer_single_query_python"] >= 1000
+        )
     out["targets_met"] = targets
     if not args.quick:
         out["sweep"] = []
         for s in SWEEP:
             log(f"sweep: sparsity {s}")
-            out["sweep"].append(main_res if s == args.sparsity else
-                                measure(s, args.batch, args.min_time, args.threads, log, dense))
+            out["sweep"].append(
+                main_res
+                if s == args.sparsity
+                else measure(s, args.batch, args.min_time, args.threads, log, dense)
+            )
     out["machine"]["load_average_at_end"] = os.getloadavg()
     out["seconds"] = time.perf_counter() - t0
     p = Path(args.out)
     p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text(json.dumps(out, indent=1, default=float))
-    summary = {k: out[k] for k in ("dense_flops_per_s", "sparse_effective_flops_per_s", "sparse_queries_per_s",
-                                   "single_query_python_s", "single_query_c_s", "agreement_max_abs_scaled")}
+    summary = {
+        k: out[k]
+        for k in (
+            "dense_flops_per_s",
+            "sparse_effective_flops_per_s",
+            "sparse_queries_per_s",
+            "single_query_python_s",
+            "single_query_c_s",
+            "agreement_max_abs_scaled",
+        )
+    }
     print(json.dumps(summary, indent=1, default=float))
     print(json.dumps(targets, indent=1))
     print(f"-> {p}")

@@ -7,19 +7,26 @@ import argparse
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("networks", help="networks file (.h5/.npz) written by `moth-ocp train` or nets.save_networks")
+    p.add_argument(
+        "networks", help="networks file (.h5/.npz) written by `moth-ocp train` or nets.save_networks"
+    )
     p.add_argument("--out", required=True, help="output folder for NAME.c and NAME.h")
     p.add_argument("--index", type=int, default=0, help="which of the stacked networks (default 0)")
     p.add_argument("--name", default="predict", help="C function name (default predict)")
-    p.add_argument("--scalers", default=None,
-                   help="scalers JSON (moth_ocp.data.save_scalers) when the networks file holds none")
+    p.add_argument(
+        "--scalers",
+        default=None,
+        help="scalers JSON (moth_ocp.data.save_scalers) when the networks file holds none",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     from ..inference import export_network_c
 
     r = export_network_c(args.networks, args.out, index=args.index, name=args.name, scalers_file=args.scalers)
-    print(f"{r['c']} and {r['h']}: int {r['function']}(const double in[{r['sizes'][0]}], "
-          f"double out[{r['sizes'][-1]}]); {r['nnz_after']} weights after compaction "
-          f"({r['nnz_pruned']} nonzero of {r['n_dense']})")
+    print(
+        f"{r['c']} and {r['h']}: int {r['function']}(const double in[{r['sizes'][0]}], "
+        f"double out[{r['sizes'][-1]}]); {r['nnz_after']} weights after compaction "
+        f"({r['nnz_pruned']} nonzero of {r['n_dense']})"
+    )
     return 0

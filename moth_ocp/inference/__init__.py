@@ -15,5 +15,5 @@ from ._sparse import (
     network_function,
 )
 
-__all__ = ["BlockedKernel", "export_network_c", "network_c_source", "LaneKernel", "SparseConfig", "SparseNetwork", "compact_layers", "dense_forward",
-           "layers_from_params", "network_function"]
+__all__ = ["BlockedKernel", "export_network_c", "network_c_source", "LaneKernel", "SparseConfig",
+           "SparseNetwork", "compact_layers", "dense_forward", "layers_from_params", "network_function"]

@@ -35,9 +35,13 @@ def _one_ext():
                 import sysconfig
 
                 inc = sysconfig.get_paths()["include"]
-                path = build_shared_library(_SRC.with_name("_one_ext.c").read_text(), "moth_one_ext",
-                                            ["-O2", f"-I{inc}"], link_flags=("-fPIC", "-shared"),
-                                            what="the single-query extension")
+                path = build_shared_library(
+                    _SRC.with_name("_one_ext.c").read_text(),
+                    "moth_one_ext",
+                    ["-O2", f"-I{inc}"],
+                    link_flags=("-fPIC", "-shared"),
+                    what="the single-query extension",
+                )
                 loader = importlib.machinery.ExtensionFileLoader("moth_one_ext", str(path))
                 spec = importlib.util.spec_from_file_location("moth_one_ext", str(path), loader=loader)
                 m = importlib.util.module_from_spec(spec)
@@ -53,22 +57,56 @@ def blocked_lib(real: str, nv: int) -> ctypes.CDLL:
     key = (real, int(nv))
     with _LOCK:
         if key not in _LIBS:
-            flags = [*_FLAGS, f"-DREAL={real}", f"-DREAL_IS_DOUBLE={int(real == 'double')}", f"-DNV={int(nv)}"]
-            path = build_shared_library(_SRC.read_text(), f"moth_blocked_{real}_{nv}", flags,
-                                        link_flags=("-fPIC", "-shared"), what="the batched sparse kernel",
-                                        no_compiler="sparse inference needs a C compiler (gcc or cc on "
-                                        "PATH, or $CC)")
+            flags = [
+                *_FLAGS,
+                f"-DREAL={real}",
+                f"-DREAL_IS_DOUBLE={int(real == 'double')}",
+                f"-DNV={int(nv)}",
+            ]
+            path = build_shared_library(
+                _SRC.read_text(),
+                f"moth_blocked_{real}_{nv}",
+                flags,
+                link_flags=("-fPIC", "-shared"),
+                what="the batched sparse kernel",
+                no_compiler="sparse inference needs a C compiler (gcc or cc on PATH, or $CC)",
+            )
             lib = ctypes.CDLL(str(path))
             dt = np.float64 if real == "double" else np.float32
             rp = np.ctypeslib.ndpointer(dt, flags="C_CONTIGUOUS")
             ip = np.ctypeslib.ndpointer(np.int32, flags="C_CONTIGUOUS")
             lib.blk_forward.restype = ctypes.c_int
             vp = ctypes.c_void_p
-            lib.blk_forward.argtypes = [ctypes.c_long, vp, vp, ctypes.c_int, vp, vp, vp, vp, vp, vp, vp, vp,
-                                        ctypes.c_int, ctypes.c_int]
+            lib.blk_forward.argtypes = [
+                ctypes.c_long,
+                vp,
+                vp,
+                ctypes.c_int,
+                vp,
+                vp,
+                vp,
+                vp,
+                vp,
+                vp,
+                vp,
+                vp,
+                ctypes.c_int,
+                ctypes.c_int,
+            ]
             lib.blk_time_layer.restype = ctypes.c_double
-            lib.blk_time_layer.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_int, ip, ip, ip,
-                                           rp, rp, rp, ctypes.c_int]
+            lib.blk_time_layer.argtypes = [
+                ctypes.c_int,
+                ctypes.c_int,
+                ctypes.c_int,
+                ctypes.c_int,
+                ip,
+                ip,
+                ip,
+                rp,
+                rp,
+                rp,
+                ctypes.c_int,
+            ]
             lib.blk_lanes.restype = ctypes.c_int
             lib.one_make.restype = vp
             dp = np.ctypeslib.ndpointer(np.float64, flags="C_CONTIGUOUS")
@@ -102,20 +140,28 @@ def sell_layout(weights, biases, vl: int) -> list[dict]:
         bp[:n_out] = np.asarray(b, np.float64)[order]
         glen, idx, val = [], [], []
         for g in range(ng):
-            rows = order[g * vl:(g + 1) * vl]
+            rows = order[g * vl : (g + 1) * vl]
             cols = [np.flatnonzero(w[:, r]) for r in rows]
             n = max([len(c) for c in cols] + [0])
             ix = np.zeros((n, vl), np.int32)
             vv = np.zeros((n, vl))
             for c, (r, ks) in enumerate(zip(rows, cols, strict=True)):
-                ix[:len(ks), c] = inpos[ks]
-                vv[:len(ks), c] = w[ks, r]
+                ix[: len(ks), c] = inpos[ks]
+                vv[: len(ks), c] = w[ks, r]
             glen.append(n)
             idx.append(ix)
             val.append(vv)
-        out.append({"n_in": n_in, "n_out": n_out, "order": order, "glen": glen,
-                    "idx": np.concatenate(idx) if idx else np.zeros((0, vl), np.int32),
-                    "val": np.concatenate(val) if val else np.zeros((0, vl)), "bias": bp})
+        out.append(
+            {
+                "n_in": n_in,
+                "n_out": n_out,
+                "order": order,
+                "glen": glen,
+                "idx": np.concatenate(idx) if idx else np.zeros((0, vl), np.int32),
+                "val": np.concatenate(val) if val else np.zeros((0, vl)),
+                "bias": bp,
+            }
+        )
         inpos = np.empty(n_out, np.int64)
         inpos[order] = np.arange(n_out)
     return out
@@ -131,8 +177,18 @@ class BlockedKernel:
     and keep the faster; a layer denser than ``dense_above`` is dense without timing).
     """
 
-    def __init__(self, weights, biases, activation: str, xs, ys, dtype=np.float64, nv: int = 4,
-                 modes="auto", dense_above: float = 0.6):
+    def __init__(
+        self,
+        weights,
+        biases,
+        activation: str,
+        xs,
+        ys,
+        dtype=np.float64,
+        nv: int = 4,
+        modes="auto",
+        dense_above: float = 0.6,
+    ):
         if activation not in _ACT:
             raise ValueError(f"activation must be one of {sorted(_ACT)}, got {activation!r}")
         self.dtype = np.dtype(dtype)
@@ -184,12 +240,16 @@ class BlockedKernel:
             t = {}
             if m == "auto" and density <= dense_above:
                 reps = max(3, int(2e5 / max(1, self.lanes * max(np.count_nonzero(w), 1))))
-                t = {mode: min(self._time_layer(i, k, reps) for _ in range(3))
-                     for k, mode in ((0, "sparse"), (1, "dense"))}
+                t = {
+                    mode: min(self._time_layer(i, k, reps) for _ in range(3))
+                    for k, mode in ((0, "sparse"), (1, "dense"))
+                }
                 m = "dense" if t["dense"] < t["sparse"] else "sparse"
             elif m == "auto":
                 m = "dense"
-            self.layer_times.append({"density": float(density), "mode": m, **{f"{k}_s": v for k, v in t.items()}})
+            self.layer_times.append(
+                {"density": float(density), "mode": m, **{f"{k}_s": v for k, v in t.items()}}
+            )
             chosen.append(m)
             self._meta[8 * i + 6] = 1 if m == "dense" else 0
         self.modes = chosen
@@ -212,14 +272,15 @@ class BlockedKernel:
         self._smeta = np.asarray(smeta, np.int32)
         self._glen = np.asarray(glen, np.int32)
         self._goff = np.asarray(goff, np.int32)
-        self._sidx = np.ascontiguousarray(np.concatenate([L["idx"] for L in layers]
-                                                         + [np.zeros((1, vl), np.int32)]), np.int32)
+        self._sidx = np.ascontiguousarray(
+            np.concatenate([L["idx"] for L in layers] + [np.zeros((1, vl), np.int32)]), np.int32
+        )
 
         def aligned(a):  # 64-byte aligned copy (the kernel loads whole vectors)
             a = np.asarray(a, self.dtype).ravel()
             raw = np.zeros(a.size + vl, self.dtype)
             off = (-raw.ctypes.data % 64) // self.dtype.itemsize
-            out = raw[off:off + a.size]
+            out = raw[off : off + a.size]
             out[:] = a
             return out
 
@@ -232,8 +293,18 @@ class BlockedKernel:
         h = getattr(self, "_one", None)
         if h is None:
             self._pack_sell()
-            h = self._lib.one_make(len(self._smeta) // 5, self._smeta, self._glen, self._goff, self._sidx,
-                                   self._sval, self._sbias, self._xs64, self._ys64, self._maxw)
+            h = self._lib.one_make(
+                len(self._smeta) // 5,
+                self._smeta,
+                self._glen,
+                self._goff,
+                self._sidx,
+                self._sval,
+                self._sbias,
+                self._xs64,
+                self._ys64,
+                self._maxw,
+            )
             if not h:
                 raise MemoryError("the single-query kernel could not allocate its buffers")
             self._one = h
@@ -284,8 +355,21 @@ class BlockedKernel:
 
     def _time_layer(self, layer: int, mode: int, reps: int) -> float:
         m = self._meta.copy()
-        return float(self._lib.blk_time_layer(layer, mode, reps, len(m) // 8, m, self._rowptr, self._col,
-                                              self._val, self._bias, self._dense, self._maxw))
+        return float(
+            self._lib.blk_time_layer(
+                layer,
+                mode,
+                reps,
+                len(m) // 8,
+                m,
+                self._rowptr,
+                self._col,
+                self._val,
+                self._bias,
+                self._dense,
+                self._maxw,
+            )
+        )
 
     def __call__(self, X: np.ndarray, threads: int = 1) -> np.ndarray:
         """X (n, d_in) C-contiguous in the kernel dtype -> (n, d_out)."""
@@ -296,11 +380,36 @@ class BlockedKernel:
         Y = np.empty((n, self.d_out), self.dtype)
         if n:
             if self._ptrs is None:  # the arrays never change: their addresses are bound once
-                self._ptrs = tuple(a.ctypes.data for a in (self._meta, self._rowptr, self._col, self._val,
-                                                           self._bias, self._dense, self._xs, self._ys))
+                self._ptrs = tuple(
+                    a.ctypes.data
+                    for a in (
+                        self._meta,
+                        self._rowptr,
+                        self._col,
+                        self._val,
+                        self._bias,
+                        self._dense,
+                        self._xs,
+                        self._ys,
+                    )
+                )
             m, rp, ci, v, b, d, xs, ys = self._ptrs
-            rc = self._lib.blk_forward(n, X.ctypes.data, Y.ctypes.data, len(self._meta) // 8, m, rp, ci, v, b, d,
-                                       xs, ys, self._maxw, max(1, int(threads)))
+            rc = self._lib.blk_forward(
+                n,
+                X.ctypes.data,
+                Y.ctypes.data,
+                len(self._meta) // 8,
+                m,
+                rp,
+                ci,
+                v,
+                b,
+                d,
+                xs,
+                ys,
+                self._maxw,
+                max(1, int(threads)),
+            )
             if rc != 0:
                 raise MemoryError("the batched sparse kernel could not allocate its work buffers")
         return Y

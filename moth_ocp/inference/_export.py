@@ -24,13 +24,18 @@ __all__ = ["network_c_source", "network_c_header", "affine_maps", "export_networ
 
 def affine_maps(x_scaler, y_scaler, d_in: int, d_out: int) -> tuple[np.ndarray, np.ndarray]:
     """(2 d_in,) scale/shift taking physical inputs to scaled, (2 d_out,) scaled outputs to physical."""
+
     def aff(s, d, inverse):
         if s is None:
             return np.concatenate([np.ones(d), np.zeros(d)])
         lo, hi = np.asarray(s.lo, np.float64), np.asarray(s.hi, np.float64)
         span = np.where(hi > lo, hi - lo, 1.0)
-        return np.concatenate([span, 0.5 * span + lo]) if inverse else np.concatenate(
-            [1.0 / span, -lo / span - 0.5])
+        return (
+            np.concatenate([span, 0.5 * span + lo])
+            if inverse
+            else np.concatenate([1.0 / span, -lo / span - 0.5])
+        )
+
     return aff(x_scaler, d_in, False), aff(y_scaler, d_out, True)
 
 
@@ -45,7 +50,7 @@ def _arr(vals, real: str, per_line: int = 6) -> str:
     vals = [_num(v, real) for v in np.ravel(vals)]
     if not vals:
         vals = ["0"]
-    return ",\n  ".join(", ".join(vals[i:i + per_line]) for i in range(0, len(vals), per_line))
+    return ",\n  ".join(", ".join(vals[i : i + per_line]) for i in range(0, len(vals), per_line))
 
 
 _VEC_TANH = {
@@ -122,15 +127,27 @@ static mv m_tanh(mv x) {
 
 
 def network_c_header(name: str, d_in: int, d_out: int, guard: str, comment: str) -> str:
-    return (f"{comment}\n#ifndef {guard}\n#define {guard}\n\n#ifdef __cplusplus\nextern \"C\" {{\n#endif\n\n"
-            f"/* physical inputs in[{d_in}] -> physical outputs out[{d_out}]; returns 0, or 1 + the index of\n"
-            f"   the first non-finite input (out is then all NaN) */\n"
-            f"int {name}(const double in[{d_in}], double out[{d_out}]);\n\n"
-            f"#ifdef __cplusplus\n}}\n#endif\n\n#endif /* {guard} */\n")
+    return (
+        f'{comment}\n#ifndef {guard}\n#define {guard}\n\n#ifdef __cplusplus\nextern "C" {{\n#endif\n\n'
+        f"/* physical inputs in[{d_in}] -> physical outputs out[{d_out}]; returns 0, or 1 + the index of\n"
+        f"   the first non-finite input (out is then all NaN) */\n"
+        f"int {name}(const double in[{d_in}], double out[{d_out}]);\n\n"
+        f"#ifdef __cplusplus\n}}\n#endif\n\n#endif /* {guard} */\n"
+    )
 
 
-def network_c_source(weights, biases, activation: str, xs, ys, *, name: str = "predict",
-                     real: str = "double", header: str | None = None, comment: str = "") -> str:
+def network_c_source(
+    weights,
+    biases,
+    activation: str,
+    xs,
+    ys,
+    *,
+    name: str = "predict",
+    real: str = "double",
+    header: str | None = None,
+    comment: str = "",
+) -> str:
     """C source for one (compacted) network; see the module docstring.
 
     weights (n_in, n_out) / biases per layer (zeros = pruned); xs/ys from :func:`affine_maps`;
@@ -151,57 +168,102 @@ def network_c_source(weights, biases, activation: str, xs, ys, *, name: str = "p
     L = [comment, "#include <math.h>"]
     if header:
         L.append(f'#include "{header}"')
-    L += ["", f"typedef {real} m_real;",
-          "#if defined(__GNUC__) && !defined(MOTH_PORTABLE) && defined(__AVX512F__)",
-          "#define MOTH_VEC 1", "#define MOTH_VB 64", "#include <immintrin.h>",
-          "#elif defined(__GNUC__) && !defined(MOTH_PORTABLE) && defined(__AVX2__)",
-          "#define MOTH_VEC 1", "#define MOTH_VB 32",
-          "#else", "#define MOTH_VEC 0", "#define MOTH_VB 64", "#endif",
-          f"#define MOTH_TILE (MOTH_VB / {8 if real == 'double' else 4})", "",
-          f"static const double m_xs[{2 * d_in}] = {{\n  {_arr(xs, 'double')}}};",
-          f"static const double m_ys[{2 * d_out}] = {{\n  {_arr(ys, 'double')}}};", ""]
-    L += ["#if MOTH_VEC",
-          "__extension__ typedef m_real mv __attribute__((vector_size(MOTH_VB), aligned(MOTH_VB)));",
-          f"__extension__ typedef {isz} mi __attribute__((vector_size(MOTH_VB)));",
-          (_VEC_TANH[real].replace("defined(__AVX512VL__) && MOTH_TILE == 4", "0")
-           .replace("defined(__AVX512VL__) && MOTH_TILE == 8", "0")) if activation == "tanh" else
-          "static mv m_tanh(mv x) { int j; for (j = 0; j < MOTH_TILE; ++j) x[j] = "
-          f"atan{sfx}(x[j]); return x; }}",
-          "/* the activation of n values, one vector at a time (g is padded to whole vectors) */",
-          "__attribute__((unused)) static void m_act(m_real *g, int n) {",
-          "  int q;", "  for (q = 0; q < n; q += MOTH_TILE) *(mv *)(g + q) = m_tanh(*(mv *)(g + q));", "}",
-          "#else",
-          "static void m_act(m_real *g, int n) {", "  int q;",
-          f"  for (q = 0; q < n; ++q) g[q] = {'tanh' if activation == 'tanh' else 'atan'}{sfx}(g[q]);", "}",
-          "#endif", ""]
+    L += [
+        "",
+        f"typedef {real} m_real;",
+        "#if defined(__GNUC__) && !defined(MOTH_PORTABLE) && defined(__AVX512F__)",
+        "#define MOTH_VEC 1",
+        "#define MOTH_VB 64",
+        "#include <immintrin.h>",
+        "#elif defined(__GNUC__) && !defined(MOTH_PORTABLE) && defined(__AVX2__)",
+        "#define MOTH_VEC 1",
+        "#define MOTH_VB 32",
+        "#else",
+        "#define MOTH_VEC 0",
+        "#define MOTH_VB 64",
+        "#endif",
+        f"#define MOTH_TILE (MOTH_VB / {8 if real == 'double' else 4})",
+        "",
+        f"static const double m_xs[{2 * d_in}] = {{\n  {_arr(xs, 'double')}}};",
+        f"static const double m_ys[{2 * d_out}] = {{\n  {_arr(ys, 'double')}}};",
+        "",
+    ]
+    L += [
+        "#if MOTH_VEC",
+        "__extension__ typedef m_real mv __attribute__((vector_size(MOTH_VB), aligned(MOTH_VB)));",
+        f"__extension__ typedef {isz} mi __attribute__((vector_size(MOTH_VB)));",
+        (
+            _VEC_TANH[real]
+            .replace("defined(__AVX512VL__) && MOTH_TILE == 4", "0")
+            .replace("defined(__AVX512VL__) && MOTH_TILE == 8", "0")
+        )
+        if activation == "tanh"
+        else "static mv m_tanh(mv x) { int j; for (j = 0; j < MOTH_TILE; ++j) x[j] = "
+        f"atan{sfx}(x[j]); return x; }}",
+        "/* the activation of n values, one vector at a time (g is padded to whole vectors) */",
+        "__attribute__((unused)) static void m_act(m_real *g, int n) {",
+        "  int q;",
+        "  for (q = 0; q < n; q += MOTH_TILE) *(mv *)(g + q) = m_tanh(*(mv *)(g + q));",
+        "}",
+        "#else",
+        "static void m_act(m_real *g, int n) {",
+        "  int q;",
+        f"  for (q = 0; q < n; ++q) g[q] = {'tanh' if activation == 'tanh' else 'atan'}{sfx}(g[q]);",
+        "}",
+        "#endif",
+        "",
+    ]
     from ._blocked import sell_layout
 
-    gat = ("(mv)_mm512_i32gather_pd(_mm256_loadu_si256((const __m256i *)(p)), h, 8)" if real == "double"
-           else "(mv)_mm512_i32gather_ps(_mm512_loadu_si512((const void *)(p)), h, 4)")
-    L += ["#if MOTH_VEC && MOTH_VB == 64 /* SELL-C-sigma: one vector of neurons per group, gathered inputs */",
-          f"#define M_GATHER(p) {gat}"]
+    gat = (
+        "(mv)_mm512_i32gather_pd(_mm256_loadu_si256((const __m256i *)(p)), h, 8)"
+        if real == "double"
+        else "(mv)_mm512_i32gather_ps(_mm512_loadu_si512((const void *)(p)), h, 4)"
+    )
+    L += [
+        "#if MOTH_VEC && MOTH_VB == 64 /* SELL-C-sigma: one vector of neurons per group, gathered inputs */",
+        f"#define M_GATHER(p) {gat}",
+    ]
     for li, S in enumerate(sell_layout(ws, bs, tile)):
         ng, steps = len(S["glen"]), int(sum(S["glen"]))
         L.append(f"static const int m_sl{li}[{ng}] = {{\n  {_ints(S['glen'])}}};")
-        L.append(f"static const int m_si{li}[{max(1, steps) * tile}] = {{\n  "
-                 f"{_ints(S['idx']) if steps else _ints(np.zeros(tile))}}};")
+        L.append(
+            f"static const int m_si{li}[{max(1, steps) * tile}] = {{\n  "
+            f"{_ints(S['idx']) if steps else _ints(np.zeros(tile))}}};"
+        )
         vals = S["val"] if steps else np.zeros((1, tile))
-        L.append(f"static const mv m_sv{li}[{len(vals)}] = {{\n  "
-                 + ",\n  ".join("{" + ", ".join(_num(v, real) for v in r) + "}" for r in vals) + "};")
-        L.append(f"static const mv m_sb{li}[{ng}] = {{\n  "
-                 + ",\n  ".join("{" + ", ".join(_num(v, real) for v in r) + "}"
-                                 for r in S["bias"].reshape(ng, tile)) + "};")
+        L.append(
+            f"static const mv m_sv{li}[{len(vals)}] = {{\n  "
+            + ",\n  ".join("{" + ", ".join(_num(v, real) for v in r) + "}" for r in vals)
+            + "};"
+        )
+        L.append(
+            f"static const mv m_sb{li}[{ng}] = {{\n  "
+            + ",\n  ".join(
+                "{" + ", ".join(_num(v, real) for v in r) + "}" for r in S["bias"].reshape(ng, tile)
+            )
+            + "};"
+        )
         act = "m_tanh(a0 + a1)" if li < nl - 1 else "a0 + a1"
-        L += [f"static void m_layer{li}(const m_real *h, m_real *g) {{",
-              f"  const int *ix = m_si{li};", f"  const mv *vv = m_sv{li};", "  int gi, j;",
-              f"  for (gi = 0; gi < {ng}; ++gi) {{",
-              f"    mv a0 = m_sb{li}[gi], a1 = {{0}};", f"    const int n = m_sl{li}[gi];",
-              "    for (j = 0; j + 2 <= n; j += 2) {",
-              f"      a0 += vv[j] * M_GATHER(ix + j * {tile});",
-              f"      a1 += vv[j + 1] * M_GATHER(ix + (j + 1) * {tile});", "    }",
-              f"    if (j < n) a0 += vv[j] * M_GATHER(ix + j * {tile});",
-              f"    ix += n * {tile};", "    vv += n;",
-              f"    ((mv *)g)[gi] = {act};", "  }", "}"]
+        L += [
+            f"static void m_layer{li}(const m_real *h, m_real *g) {{",
+            f"  const int *ix = m_si{li};",
+            f"  const mv *vv = m_sv{li};",
+            "  int gi, j;",
+            f"  for (gi = 0; gi < {ng}; ++gi) {{",
+            f"    mv a0 = m_sb{li}[gi], a1 = {{0}};",
+            f"    const int n = m_sl{li}[gi];",
+            "    for (j = 0; j + 2 <= n; j += 2) {",
+            f"      a0 += vv[j] * M_GATHER(ix + j * {tile});",
+            f"      a1 += vv[j + 1] * M_GATHER(ix + (j + 1) * {tile});",
+            "    }",
+            f"    if (j < n) a0 += vv[j] * M_GATHER(ix + j * {tile});",
+            f"    ix += n * {tile};",
+            "    vv += n;",
+            f"    ((mv *)g)[gi] = {act};",
+            "  }",
+            "}",
+        ]
     L += ["#else /* CSR over the nonzeros */"]
     for li, (w, b) in enumerate(zip(ws, bs, strict=True)):
         wt = w.T
@@ -211,44 +273,57 @@ def network_c_source(weights, biases, activation: str, xs, ys, *, name: str = "p
         L.append(f"static const int m_ci{li}[{max(1, len(c))}] = {{\n  {_ints(c) if len(c) else '0'}}};")
         L.append(f"static const m_real m_v{li}[{max(1, len(c))}] = {{\n  {_arr(wt[r, c], real)}}};")
         L.append(f"static const m_real m_b{li}[{len(b)}] = {{\n  {_arr(b, real)}}};")
-        L += [f"static void m_layer{li}(const m_real *h, m_real *g) {{", "  int i, p, e;",
-              f"  for (i = 0; i < {wt.shape[0]}; ++i) {{",
-              f"    m_real a0 = m_b{li}[i], a1 = 0, a2 = 0, a3 = 0;",
-              f"    p = m_rp{li}[i]; e = m_rp{li}[i + 1];",
-              "    for (; p + 4 <= e; p += 4) {",
-              f"      a0 += m_v{li}[p] * h[m_ci{li}[p]]; a1 += m_v{li}[p + 1] * h[m_ci{li}[p + 1]];",
-              f"      a2 += m_v{li}[p + 2] * h[m_ci{li}[p + 2]]; a3 += m_v{li}[p + 3] * h[m_ci{li}[p + 3]];",
-              "    }",
-              f"    for (; p < e; ++p) a0 += m_v{li}[p] * h[m_ci{li}[p]];",
-              "    g[i] = (a0 + a1) + (a2 + a3);", "  }"]
+        L += [
+            f"static void m_layer{li}(const m_real *h, m_real *g) {{",
+            "  int i, p, e;",
+            f"  for (i = 0; i < {wt.shape[0]}; ++i) {{",
+            f"    m_real a0 = m_b{li}[i], a1 = 0, a2 = 0, a3 = 0;",
+            f"    p = m_rp{li}[i]; e = m_rp{li}[i + 1];",
+            "    for (; p + 4 <= e; p += 4) {",
+            f"      a0 += m_v{li}[p] * h[m_ci{li}[p]]; a1 += m_v{li}[p + 1] * h[m_ci{li}[p + 1]];",
+            f"      a2 += m_v{li}[p + 2] * h[m_ci{li}[p + 2]]; a3 += m_v{li}[p + 3] * h[m_ci{li}[p + 3]];",
+            "    }",
+            f"    for (; p < e; ++p) a0 += m_v{li}[p] * h[m_ci{li}[p]];",
+            "    g[i] = (a0 + a1) + (a2 + a3);",
+            "  }",
+        ]
         if li < nl - 1:
             L.append(f"  m_act(g, {wt.shape[0]});")
         L.append("}")
     L += ["#endif"]
-    L += ["", f"int {name}(const double in[{d_in}], double out[{d_out}]) {{",
-          "#if MOTH_VEC",
-          f"  mv buf0[{maxp} / MOTH_TILE], buf1[{maxp} / MOTH_TILE];",
-          "  m_real *h = (m_real *)buf0, *g = (m_real *)buf1;",
-          "#else",
-          f"  m_real buf0[{maxp}], buf1[{maxp}];",
-          "  m_real *h = buf0, *g = buf1;",
-          "#endif",
-          "  int k, j;",
-          f"  for (k = 0; k < {d_in}; ++k) {{",
-          "    if (!(in[k] - in[k] == 0.0)) { /* NaN or infinite */",
-          f"      for (j = 0; j < {d_out}; ++j) out[j] = (double)NAN;",
-          "      return 1 + k;", "    }", "  }",
-          f"  for (k = 0; k < {d_in}; ++k) h[k] = (m_real)(in[k] * m_xs[k] + m_xs[{d_in} + k]);"]
+    L += [
+        "",
+        f"int {name}(const double in[{d_in}], double out[{d_out}]) {{",
+        "#if MOTH_VEC",
+        f"  mv buf0[{maxp} / MOTH_TILE], buf1[{maxp} / MOTH_TILE];",
+        "  m_real *h = (m_real *)buf0, *g = (m_real *)buf1;",
+        "#else",
+        f"  m_real buf0[{maxp}], buf1[{maxp}];",
+        "  m_real *h = buf0, *g = buf1;",
+        "#endif",
+        "  int k, j;",
+        f"  for (k = 0; k < {d_in}; ++k) {{",
+        "    if (!(in[k] - in[k] == 0.0)) { /* NaN or infinite */",
+        f"      for (j = 0; j < {d_out}; ++j) out[j] = (double)NAN;",
+        "      return 1 + k;",
+        "    }",
+        "  }",
+        f"  for (k = 0; k < {d_in}; ++k) h[k] = (m_real)(in[k] * m_xs[k] + m_xs[{d_in} + k]);",
+    ]
     for li in range(nl):
         L.append(f"  m_layer{li}(h, g); {{ m_real *t = h; h = g; g = t; }}")
-    L += [f"  for (k = 0; k < {d_out}; ++k) out[k] = (double)h[k] * m_ys[k] + m_ys[{d_out} + k];",
-          "  return 0;", "}", ""]
+    L += [
+        f"  for (k = 0; k < {d_out}; ++k) out[k] = (double)h[k] * m_ys[k] + m_ys[{d_out} + k];",
+        "  return 0;",
+        "}",
+        "",
+    ]
     return "\n".join(L)
 
 
 def _ints(v, per_line: int = 16) -> str:
     v = [str(int(a)) for a in np.ravel(v)]
-    return ",\n  ".join(", ".join(v[i:i + per_line]) for i in range(0, len(v), per_line))
+    return ",\n  ".join(", ".join(v[i : i + per_line]) for i in range(0, len(v), per_line))
 
 
 def _scalers_from(meta: dict, scalers_file, path):
@@ -258,15 +333,26 @@ def _scalers_from(meta: dict, scalers_file, path):
         return load_scalers(scalers_file)
     try:
         d = meta["data"]
-        return (MinMaxScaler(np.asarray(d["x_scaler"]["lo"]), np.asarray(d["x_scaler"]["hi"])),
-                MinMaxScaler(np.asarray(d["y_scaler"]["lo"]), np.asarray(d["y_scaler"]["hi"])))
+        return (
+            MinMaxScaler(np.asarray(d["x_scaler"]["lo"]), np.asarray(d["x_scaler"]["hi"])),
+            MinMaxScaler(np.asarray(d["y_scaler"]["lo"]), np.asarray(d["y_scaler"]["hi"])),
+        )
     except (KeyError, TypeError) as e:
-        raise ValueError(f"{path}: the networks file holds no scalers (metadata 'data' -> 'x_scaler'/'y_scaler' "
-                         f"missing: {e}); give the results folder's scalers JSON with --scalers") from None
+        raise ValueError(
+            f"{path}: the networks file holds no scalers (metadata 'data' -> 'x_scaler'/'y_scaler' "
+            f"missing: {e}); give the results folder's scalers JSON with --scalers"
+        ) from None
 
 
-def export_network_c(networks_file, out_dir, *, index: int = 0, name: str = "predict",
-                     scalers_file=None, stem: str | None = None) -> dict:
+def export_network_c(
+    networks_file,
+    out_dir,
+    *,
+    index: int = 0,
+    name: str = "predict",
+    scalers_file=None,
+    stem: str | None = None,
+) -> dict:
     """Write ``STEM.c`` and ``STEM.h`` (default stem: ``name``) for network ``index`` of a networks
     file (``nets.save_networks``; trained by ``moth-ocp train``/``prune``): dependency-free C99,
     weights baked in (the nonzeros after exact compaction), physical inputs and outputs.
@@ -293,16 +379,20 @@ def export_network_c(networks_file, out_dir, *, index: int = 0, name: str = "pre
     mlp = mlp_from_meta(meta)
     sizes = [int(np.shape(params.weights[0])[-2])] + [int(np.shape(w)[-1]) for w in params.weights]
     if sizes[0] != len(INPUT_NAMES) or sizes[-1] != len(OUTPUT_NAMES):
-        raise ValueError(f"{path}: architecture {'-'.join(map(str, sizes))} has {sizes[0]} inputs and {sizes[-1]} "
-                         f"outputs; export-c needs the controller's {len(INPUT_NAMES)} inputs "
-                         f"({', '.join(INPUT_NAMES)}) and {len(OUTPUT_NAMES)} outputs ({', '.join(OUTPUT_NAMES)})")
+        raise ValueError(
+            f"{path}: architecture {'-'.join(map(str, sizes))} has {sizes[0]} inputs and {sizes[-1]} "
+            f"outputs; export-c needs the controller's {len(INPUT_NAMES)} inputs "
+            f"({', '.join(INPUT_NAMES)}) and {len(OUTPUT_NAMES)} outputs ({', '.join(OUTPUT_NAMES)})"
+        )
     P = int(np.shape(params.weights[0])[0]) if np.ndim(params.weights[0]) == 3 else 1
     if not 0 <= index < P:
         raise ValueError(f"{path}: --index {index} is out of range: the file holds {P} network(s)")
     xs_s, ys_s = _scalers_from(meta, scalers_file, path)
     if xs_s.lo.size != sizes[0] or ys_s.lo.size != sizes[-1]:
-        raise ValueError(f"{path}: scalers have {xs_s.lo.size} inputs / {ys_s.lo.size} outputs, the network "
-                         f"{sizes[0]} / {sizes[-1]}")
+        raise ValueError(
+            f"{path}: scalers have {xs_s.lo.size} inputs / {ys_s.lo.size} outputs, the network "
+            f"{sizes[0]} / {sizes[-1]}"
+        )
     ws, bs = layers_from_params(params, masks, index if np.ndim(params.weights[0]) == 3 else None)
     for i, (w, b) in enumerate(zip(ws, bs, strict=True)):
         if not (np.all(np.isfinite(w)) and np.all(np.isfinite(b))):
@@ -311,20 +401,25 @@ def export_network_c(networks_file, out_dir, *, index: int = 0, name: str = "pre
     xs, ys = affine_maps(xs_s, ys_s, sizes[0], sizes[-1])
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
     n_dense = info["n_dense"]
-    lines = [f"{stem}: a pruned hawkmoth controller network exported by `moth-ocp export-c` (moth_ocp).",
-             f"Source: {path.name}, network index {index} of {P}, sha256 {digest}.",
-             f"Architecture {'-'.join(map(str, sizes))}, activation {mlp.activation} (output linear); "
-             f"sparsity {1 - info['nnz_before'] / n_dense:.4f} ({info['nnz_before']} of {n_dense} weights "
-             f"nonzero); after exact compaction {info['nnz_after']} weights, hidden widths "
-             f"{'-'.join(map(str, info['hidden_widths']))}.",
-             f"int {name}(const double in[{sizes[0]}], double out[{sizes[-1]}]): physical units in and out, "
-             "min-max scalers baked in.",
-             "Inputs:  " + ", ".join(f"in[{i}] {n} [{u}]" for i, (n, u) in enumerate(zip(INPUT_NAMES, INPUT_UNITS))),
-             "Outputs: " + ", ".join(f"out[{i}] {n} [{u}]" for i, (n, u) in
-                                     enumerate(zip(OUTPUT_NAMES, OUTPUT_UNITS))),
-             "Returns 0, or 1 + the index of the first non-finite input (out is then all NaN).",
-             "Plain C99 with libm (-lm).  With GCC/Clang the activation is vectorised (define MOTH_PORTABLE",
-             "to get the scalar loops with libm's tanh)."]
+    lines = [
+        f"{stem}: a pruned hawkmoth controller network exported by `moth-ocp export-c` (moth_ocp).",
+        f"Source: {path.name}, network index {index} of {P}, sha256 {digest}.",
+        f"Architecture {'-'.join(map(str, sizes))}, activation {mlp.activation} (output linear); "
+        f"sparsity {1 - info['nnz_before'] / n_dense:.4f} ({info['nnz_before']} of {n_dense} weights "
+        f"nonzero); after exact compaction {info['nnz_after']} weights, hidden widths "
+        f"{'-'.join(map(str, info['hidden_widths']))}.",
+        f"int {name}(const double in[{sizes[0]}], double out[{sizes[-1]}]): physical units in and out, "
+        "min-max scalers baked in.",
+        "Inputs:  "
+        + ", ".join(f"in[{i}] {n} [{u}]"
+                    for i, (n, u) in enumerate(zip(INPUT_NAMES, INPUT_UNITS, strict=True))),
+        "Outputs: "
+        + ", ".join(f"out[{i}] {n} [{u}]"
+                    for i, (n, u) in enumerate(zip(OUTPUT_NAMES, OUTPUT_UNITS, strict=True))),
+        "Returns 0, or 1 + the index of the first non-finite input (out is then all NaN).",
+        "Plain C99 with libm (-lm).  With GCC/Clang the activation is vectorised (define MOTH_PORTABLE",
+        "to get the scalar loops with libm's tanh).",
+    ]
     comment = "/*\n" + "\n".join(" * " + ln for ln in lines) + "\n */"
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -333,6 +428,16 @@ def export_network_c(networks_file, out_dir, *, index: int = 0, name: str = "pre
     c_path, h_path = out / f"{stem}.c", out / f"{stem}.h"
     h_path.write_text(network_c_header(name, sizes[0], sizes[-1], guard, comment))
     c_path.write_text(src)
-    return {"c": str(c_path), "h": str(h_path), "function": name, "sizes": sizes, "index": index,
-            "nnz_pruned": info["nnz_before"], "nnz_after": info["nnz_after"], "n_dense": n_dense,
-            "hidden_widths": info["hidden_widths"], "sha256": digest, "activation": mlp.activation}
+    return {
+        "c": str(c_path),
+        "h": str(h_path),
+        "function": name,
+        "sizes": sizes,
+        "index": index,
+        "nnz_pruned": info["nnz_before"],
+        "nnz_after": info["nnz_after"],
+        "n_dense": n_dense,
+        "hidden_widths": info["hidden_widths"],
+        "sha256": digest,
+        "activation": mlp.activation,
+    }

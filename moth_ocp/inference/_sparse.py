@@ -317,7 +317,8 @@ class SparseConfig:
         if self.threads is not None and (not isinstance(self.threads, int) or self.threads < 1):
             raise ValueError(f"SparseConfig.threads must be None or an integer >= 1, got {self.threads!r}")
         if self.single_query not in ("c", "sx", "csr"):
-            raise ValueError(f"SparseConfig.single_query must be 'c', 'sx' or 'csr', got {self.single_query!r}")
+            raise ValueError("SparseConfig.single_query must be 'c', 'sx' or 'csr', "
+                             f"got {self.single_query!r}")
         if self.kernel not in ("blocked", "csr"):
             raise ValueError(f"SparseConfig.kernel must be 'blocked' or 'csr', got {self.kernel!r}")
         if not isinstance(self.vectors, int) or not 1 <= self.vectors <= 8:

@@ -40,12 +40,21 @@ int main(int argc, char **argv) {
 
 
 def _meta(mlp, scalers=True):
-    m = {"mlp": {"sizes": list(mlp.sizes), "activation": mlp.activation, "init": mlp.init,
-                 "init_scale": mlp.init_scale, "bias_init": mlp.bias_init}}
+    m = {
+        "mlp": {
+            "sizes": list(mlp.sizes),
+            "activation": mlp.activation,
+            "init": mlp.init,
+            "init_scale": mlp.init_scale,
+            "bias_init": mlp.bias_init,
+        }
+    }
     if scalers:
         rng = np.random.default_rng(0)
-        m["data"] = {"x_scaler": {"lo": rng.uniform(-3, -1, 10).tolist(), "hi": rng.uniform(1, 3, 10).tolist()},
-                     "y_scaler": {"lo": rng.uniform(-9, -1, 7).tolist(), "hi": rng.uniform(1, 9, 7).tolist()}}
+        m["data"] = {
+            "x_scaler": {"lo": rng.uniform(-3, -1, 10).tolist(), "hi": rng.uniform(1, 3, 10).tolist()},
+            "y_scaler": {"lo": rng.uniform(-9, -1, 7).tolist(), "hi": rng.uniform(1, 9, 7).tolist()},
+        }
     return m
 
 
@@ -77,9 +86,24 @@ def _numpy_nets(mlp, P, sparsity, seed=0):
 def _compile(src_dir, flags):
     (src_dir / "main.c").write_text(HARNESS)
     exe = src_dir / ("run" + str(abs(hash(tuple(flags)))))
-    r = subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", *flags,
-                        str(src_dir / "predict.c"), str(src_dir / "main.c"), "-o", str(exe), "-lm"],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            "gcc",
+            "-std=c99",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-pedantic",
+            *flags,
+            str(src_dir / "predict.c"),
+            str(src_dir / "main.c"),
+            "-o",
+            str(exe),
+            "-lm",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     return exe
 
@@ -92,14 +116,22 @@ def _run(exe, X, tmp):
     return z[:, :7], z[:, 7]
 
 
-@pytest.mark.parametrize("flags", [["-O2", "-march=native"], ["-O2", "-mavx2", "-mfma"], ["-O2", "-DMOTH_PORTABLE"],
-                                   ["-O0"]])
+@pytest.mark.parametrize(
+    "flags", [["-O2", "-march=native"], ["-O2", "-mavx2", "-mfma"], ["-O2", "-DMOTH_PORTABLE"], ["-O0"]]
+)
 def test_export_compiles_and_matches_jax(netfile, tmp_path, flags):
     path, p, m = netfile
     out = tmp_path / "c"
     assert cli_main(["export-c", str(path), "--out", str(out), "--index", "1"]) == 0
     text = (out / "predict.c").read_text()
-    for s in ("10-48-48-16-7", "sha256", "xdot_i [cm/s]", "thetadot_f [rad/s]", "sparsity 0.", "weights nonzero"):
+    for s in (
+        "10-48-48-16-7",
+        "sha256",
+        "xdot_i [cm/s]",
+        "thetadot_f [rad/s]",
+        "sparsity 0.",
+        "weights nonzero",
+    ):
         assert s in text
     exe = _compile(out, flags)
     meta = _meta(MLP)["data"]
@@ -126,13 +158,18 @@ def test_export_bad_input(tmp_path, netfile, capsys):
         export_network_c(bad, tmp_path / "o")
     assert cli_main(["export-c", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert "architecture 10-16-5" in capsys.readouterr().err
-    noscal = save_networks(tmp_path / "noscal.npz", _numpy_nets(MLP, 1, 0.5)[0], None, _meta(MLP, scalers=False))
+    noscal = save_networks(
+        tmp_path / "noscal.npz", _numpy_nets(MLP, 1, 0.5)[0], None, _meta(MLP, scalers=False)
+    )
     with pytest.raises(ValueError, match="no scalers.*--scalers"):
         export_network_c(noscal, tmp_path / "o")
     d = _meta(MLP)["data"]
     sf = tmp_path / "scalers.json"
-    save_scalers(sf, MinMaxScaler(np.array(d["x_scaler"]["lo"]), np.array(d["x_scaler"]["hi"])),
-                 MinMaxScaler(np.array(d["y_scaler"]["lo"]), np.array(d["y_scaler"]["hi"])))
+    save_scalers(
+        sf,
+        MinMaxScaler(np.array(d["x_scaler"]["lo"]), np.array(d["x_scaler"]["hi"])),
+        MinMaxScaler(np.array(d["y_scaler"]["lo"]), np.array(d["y_scaler"]["hi"])),
+    )
     r = export_network_c(noscal, tmp_path / "o2", scalers_file=sf)
     assert r["sizes"] == list(MLP.sizes)
     with pytest.raises(ValueError, match="--index 5 is out of range"):

@@ -21,7 +21,9 @@ _APPLY = jax.jit(apply, static_argnums=2)
 
 def _jax(ws, bs, X, activation="tanh"):
     """The JAX forward pass of nets (float32), one jitted program."""
-    p = MLPParams(tuple(jnp.asarray(w, jnp.float32) for w in ws), tuple(jnp.asarray(b, jnp.float32) for b in bs))
+    p = MLPParams(
+        tuple(jnp.asarray(w, jnp.float32) for w in ws), tuple(jnp.asarray(b, jnp.float32) for b in bs)
+    )
     return np.asarray(_APPLY(p, jnp.asarray(X, jnp.float32), activation), np.float64)
 
 
@@ -30,7 +32,7 @@ def _random(sparsity=0.8, seed=0, sizes=MLP.sizes, scale=0.5):
     ws, bs = [], []
     for a, b in zip(sizes[:-1], sizes[1:], strict=True):
         w = (rng.normal(size=(a, b)) * scale).astype(np.float32).astype(np.float64)
-        w.ravel()[np.argsort(np.abs(w).ravel())[:int(sparsity * w.size)]] = 0.0
+        w.ravel()[np.argsort(np.abs(w).ravel())[: int(sparsity * w.size)]] = 0.0
         ws.append(w)
         bs.append((rng.normal(size=b) * 0.1).astype(np.float32).astype(np.float64))
     return ws, bs
@@ -44,10 +46,15 @@ def _trained():
     X = jnp.asarray(rng.uniform(-0.5, 0.5, (512, 10)), jnp.float32)
     Y = jnp.asarray(0.4 * np.tanh(np.asarray(X) @ rng.normal(size=(10, 7))), jnp.float32)
     # the "normal" initialisation of nets (N(0, 1) * 0.2, zero biases), drawn with numpy (no JAX compiles)
-    p = MLPParams(tuple(jnp.asarray(rng.normal(size=s) * MLP.init_scale, jnp.float32) for s in MLP.weight_shapes()),
-                  tuple(jnp.zeros(s[1], jnp.float32) for s in MLP.weight_shapes()))
-    step = jax.jit(lambda p: jax.tree_util.tree_map(
-        lambda a, g: a - 0.5 * g, p, jax.grad(lambda q: mse(apply(q, X, "tanh"), Y))(p)))
+    p = MLPParams(
+        tuple(jnp.asarray(rng.normal(size=s) * MLP.init_scale, jnp.float32) for s in MLP.weight_shapes()),
+        tuple(jnp.zeros(s[1], jnp.float32) for s in MLP.weight_shapes()),
+    )
+    step = jax.jit(
+        lambda p: jax.tree_util.tree_map(
+            lambda a, g: a - 0.5 * g, p, jax.grad(lambda q: mse(apply(q, X, "tanh"), Y))(p)
+        )
+    )
     loss0 = float(mse(apply(p, X, "tanh"), Y))
     for _ in range(30):
         p = step(p)
@@ -55,7 +62,7 @@ def _trained():
     ws, bs = [], []
     for w, b in zip(p.weights, p.biases, strict=True):  # layer-wise magnitude pruning to 85 %
         w = np.asarray(w, np.float64)
-        w.ravel()[np.argsort(np.abs(w).ravel(), kind="stable")[:int(0.85 * w.size)]] = 0.0
+        w.ravel()[np.argsort(np.abs(w).ravel(), kind="stable")[: int(0.85 * w.size)]] = 0.0
         ws.append(w)
         bs.append(np.asarray(b, np.float64))
     return tuple(ws), tuple(bs)
@@ -69,8 +76,9 @@ X_ALL = np.random.default_rng(5).uniform(-0.5, 0.5, (10001, 10))
 @pytest.mark.parametrize("which", ["random", "trained"])
 def test_batched_matches_jax(dtype, modes, which):
     ws, bs = _random() if which == "random" else [list(a) for a in _trained()]
-    net = SparseNetwork(ws, bs, config=SparseConfig(dtype=dtype, layer_modes=modes, vectors=2,
-                                                    min_rows_per_thread=1000))
+    net = SparseNetwork(
+        ws, bs, config=SparseConfig(dtype=dtype, layer_modes=modes, vectors=2, min_rows_per_thread=1000)
+    )
     assert net.layer_modes and all(m in ("sparse", "dense") for m in net.layer_modes)
     ref = _jax(ws, bs, X_ALL)
     exact = dense_forward(ws, bs, X_ALL)
@@ -94,7 +102,7 @@ def test_single_query_and_serial_match():
         ref_s = dense_forward(ws, bs, X_ALL[:7])
         tol = 1e-12 if dtype == "float64" else 1e-5  # scaled outputs
 
-        def close(y, r):
+        def close(y, r, tol=tol):
             assert np.abs(ys.transform(np.atleast_2d(y)) - np.atleast_2d(r)).max() <= tol
 
         close(net.predict_one(Xp[0]), ref_s[0])
