@@ -352,10 +352,13 @@ def export_network_c(
     name: str = "predict",
     scalers_file=None,
     stem: str | None = None,
+    arithmetic: str = "double",
 ) -> dict:
     """Write ``STEM.c`` and ``STEM.h`` (default stem: ``name``) for network ``index`` of a networks
     file (``nets.save_networks``; trained by ``moth-ocp train``/``prune``): dependency-free C99,
     weights baked in (the nonzeros after exact compaction), physical inputs and outputs.
+    arithmetic: "double" (default) or "float" (inside the network; about twice as fast with
+    AVX-512, ~4e-7 from the float64 result in scaled outputs).
 
     Scalers come from the file's metadata (``data.x_scaler``/``y_scaler``) or ``scalers_file``
     (``moth_ocp.data.save_scalers`` JSON).  Raises ValueError naming what is wrong: another
@@ -372,6 +375,8 @@ def export_network_c(
     from ._sparse import compact_layers, layers_from_params
 
     path = Path(networks_file)
+    if arithmetic not in ("double", "float"):
+        raise ValueError(f"arithmetic must be 'double' or 'float', got {arithmetic!r}")
     if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", name):
         raise ValueError(f"--name must be a C identifier, got {name!r}")
     stem = stem or name
@@ -417,6 +422,7 @@ def export_network_c(
         + ", ".join(f"out[{i}] {n} [{u}]"
                     for i, (n, u) in enumerate(zip(OUTPUT_NAMES, OUTPUT_UNITS, strict=True))),
         "Returns 0, or 1 + the index of the first non-finite input (out is then all NaN).",
+        f"Arithmetic inside the network: {arithmetic}.",
         "Plain C99 with libm (-lm).  With GCC/Clang the activation is vectorised (define MOTH_PORTABLE",
         "to get the scalar loops with libm's tanh).",
     ]
@@ -424,7 +430,8 @@ def export_network_c(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     guard = re.sub(r"[^A-Z0-9]", "_", stem.upper()) + "_H"
-    src = network_c_source(cw, cb, mlp.activation, xs, ys, name=name, header=f"{stem}.h", comment=comment)
+    src = network_c_source(cw, cb, mlp.activation, xs, ys, name=name, header=f"{stem}.h", comment=comment,
+                           real=arithmetic)
     c_path, h_path = out / f"{stem}.c", out / f"{stem}.h"
     h_path.write_text(network_c_header(name, sizes[0], sizes[-1], guard, comment))
     c_path.write_text(src)

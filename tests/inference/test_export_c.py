@@ -151,6 +151,23 @@ def test_export_compiles_and_matches_jax(netfile, tmp_path, flags):
     assert rc.tolist() == [0, 7, 0] and np.isnan(Y[1]).all() and np.isfinite(Y[[0, 2]]).all()
 
 
+def test_export_float_arithmetic(netfile, tmp_path):
+    path, p, m = netfile
+    out = tmp_path / "f"
+    assert cli_main(["export-c", str(path), "--out", str(out), "--arithmetic", "float"]) == 0
+    assert "Arithmetic inside the network: float." in (out / "predict.c").read_text()
+    exe = _compile(out, ["-O2", "-march=native"])
+    d = _meta(MLP)["data"]
+    xs = MinMaxScaler(np.array(d["x_scaler"]["lo"]), np.array(d["x_scaler"]["hi"]))
+    ys = MinMaxScaler(np.array(d["y_scaler"]["lo"]), np.array(d["y_scaler"]["hi"]))
+    Xs = np.random.default_rng(4).uniform(-0.5, 0.5, (200, 10))
+    Y, rc = _run(exe, xs.inverse_transform(Xs), tmp_path)
+    p0 = type(p)(tuple(w[0] for w in p.weights), tuple(b[0] for b in p.biases))
+    m0 = type(m)(tuple(w[0] for w in m.weights), tuple(b[0] for b in m.biases))
+    ref = np.asarray(apply(p0, jnp.asarray(Xs, jnp.float32), MLP.activation, m0), np.float64)
+    assert (rc == 0).all() and np.abs(ys.transform(Y) - ref).max() <= 1e-5
+
+
 def test_export_bad_input(tmp_path, netfile, capsys):
     other = MLPConfig(sizes=(10, 16, 5))
     bad = save_networks(tmp_path / "other.h5", _numpy_nets(other, 1, 0.5)[0], None, _meta(other))
