@@ -1,7 +1,11 @@
 """Network inference: the sparse kernels for pruned networks (``_sparse.py``: exact compaction,
-CasADi SX and CSR paths, the lane-parallel kernel), the float64 reference forward pass
-(:func:`dense_forward`) and the scalers stored with networks (``_predictor.py``)."""
+CasADi SX and CSR paths, the lane-parallel kernel), ``_blocked.py`` + ``_kernels.c`` (the batched
+kernel with batch as the inner dimension, and the one-call single query), ``_export.py`` (C99
+export of one network), the float64 reference forward pass (:func:`dense_forward`) and the scalers
+stored with networks (``_predictor.py``)."""
 
+from ._blocked import BlockedKernel
+from ._export import export_network_c, network_c_source
 from ._predictor import scalers_from_meta
 from ._sparse import (
     LaneKernel,
@@ -13,5 +17,6 @@ from ._sparse import (
     network_function,
 )
 
-__all__ = ["LaneKernel", "SparseConfig", "SparseNetwork", "compact_layers", "dense_forward",
-           "layers_from_params", "network_function", "scalers_from_meta"]
+__all__ = ["BlockedKernel", "export_network_c", "network_c_source", "LaneKernel", "SparseConfig",
+           "SparseNetwork", "compact_layers", "dense_forward", "layers_from_params", "network_function",
+           "scalers_from_meta"]
