@@ -8,6 +8,7 @@ Layers (a subpackage may import from itself and from the layers listed for it)::
                                     integrate  <-  data
     nets (stands alone: imports nothing from moth_ocp)
     inference, study              above data and nets
+    policy                        above control, data, inference and nets
     distributed, service, cli     on top;  moth_ocp/__init__.py and moth_ocp/mpc.py re-export
 
 Further rules:
@@ -37,9 +38,10 @@ ALLOWED: dict[str, set[str]] = {
     "inference": BASE | {"model", "integrate", "data", "nets"},
     "study": BASE | {"model", "integrate", "ocp", "control", "data", "inference", "nets"},
     "distributed": BASE | {"model", "integrate", "data", "nets"},
+    "policy": BASE | {"model", "integrate", "ocp", "control", "data", "inference", "nets"},
     "service": BASE | {"model", "integrate", "ocp", "control", "data", "inference", "nets"},
     "cli": BASE | {"model", "integrate", "ocp", "control", "data", "inference", "study", "distributed",
-                   "service", "nets"},
+                   "service", "nets", "policy"},
     "facade": BASE | {"model", "integrate", "ocp", "control", "data", "inference", "study", "distributed",
                       "service"},
     "nets": set(),

@@ -14,6 +14,7 @@ from ._mpc import (
     SamplingSettings,
     SimulatorSettings,
     Task,
+    flower_phases,
     flower_task,
     hover_task,
     rest_state,
@@ -22,4 +23,4 @@ from ._mpc import (
 
 __all__ = ["FLOWER_FREQUENCIES", "ClosedLoopResult", "Controller", "MPCController", "MPCSettings",
            "PlantSimulator", "PredictionModel", "SamplingController", "SamplingSettings", "SimulatorSettings",
-           "Task", "flower_task", "hover_task", "rest_state", "run_closed_loop"]
+           "Task", "flower_phases", "flower_task", "hover_task", "rest_state", "run_closed_loop"]

@@ -28,7 +28,7 @@ from ..model import NU, NX, MothParams
 from ..ocp import NLP_STATE_SCALE, RADAU_A, force_vector_rhs
 from ._controller import Controller
 
-__all__ = ["Task", "hover_task", "flower_task", "FLOWER_FREQUENCIES", "PredictionModel",
+__all__ = ["Task", "hover_task", "flower_task", "flower_phases", "FLOWER_FREQUENCIES", "PredictionModel",
            "MPCSettings", "MPCController", "SamplingSettings", "SamplingController",
            "SimulatorSettings", "PlantSimulator", "ClosedLoopResult", "run_closed_loop",
            "rest_state"]
@@ -95,21 +95,41 @@ def hover_task(point=(0.0, 0.0), theta: float = math.pi / 4, duration: float = 0
     return Task("hover", start, ref, float(duration))
 
 
+def flower_phases(seed: int | None, n: int = len(FLOWER_FREQUENCIES)) -> np.ndarray:
+    """Phases (rad) of the flower's sines: zeros for ``seed=None``, else uniform in [0, 2 pi)
+    drawn by ``numpy.random.default_rng(seed)``."""
+    if seed is None:
+        return np.zeros(n)
+    if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
+        raise ValueError(f"flower phase seed must be a non-negative integer, got {seed!r}")
+    return np.random.default_rng(int(seed)).uniform(0.0, 2 * np.pi, n)
+
+
 def flower_task(duration: float = 10.0, theta: float = math.pi / 4,
-                frequencies=FLOWER_FREQUENCIES) -> Task:
-    """Flower tracking (spec mpc_task.md): y_g = sum_f (1/f) sin(2 pi f t) cm, x_g = 0, theta_g = theta."""
+                frequencies=FLOWER_FREQUENCIES, phases=None, phase_seed: int | None = None) -> Task:
+    """Flower tracking (spec mpc_task.md): y_g = sum_f (1/f) sin(2 pi f t + phase_f) cm, x_g = 0,
+    theta_g = theta.
+
+    phases: (len(frequencies),) rad, or ``phase_seed`` to draw them (:func:`flower_phases`);
+    default zero phases.  The moth starts at rest at the flower's position at t = 0.
+    """
     fr = np.asarray(frequencies, dtype=np.float64)
+    if phases is not None and phase_seed is not None:
+        raise ValueError("flower_task: give phases or phase_seed, not both")
+    ph = (flower_phases(phase_seed, len(fr)) if phases is None
+          else np.asarray(_check_vector("flower_task", "phases", phases, len(fr), nonneg=False)))
 
     def ref(t):
         t = np.asarray(t, dtype=np.float64)[:, None]
-        y = np.sum(np.sin(2 * np.pi * fr * t) / fr, axis=1)
-        ydot = np.sum(2 * np.pi * np.cos(2 * np.pi * fr * t), axis=1)
+        arg = 2 * np.pi * fr * t + ph
+        y = np.sum(np.sin(arg) / fr, axis=1)
+        ydot = np.sum(2 * np.pi * np.cos(arg), axis=1)
         out = np.tile(rest_state(theta), (len(y), 1))
         out[:, 2] = y
         out[:, 3] = ydot
         return out
 
-    start = rest_state(theta)
+    start = rest_state(theta, y=float(np.sum(np.sin(ph) / fr)))
     return Task("flower", start, ref, float(duration))
 
 

@@ -1,0 +1,63 @@
+"""`moth-ocp policy build`: the policy network end to end - MPC rollouts on flower tasks (phase
+seeds 0..99), training and magnitude pruning through nets, DAgger rounds (the learner's rollouts
+relabelled by the MPC) - with progress and resume (rerun the same command after an interruption).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="policy_command", metavar="ACTION")
+    b = sub.add_parser("build", help="data, training, pruning and DAgger rounds into --out DIR",
+                       description="Build a pruned policy network that imitates the Ipopt MPC; every "
+                       "finished step (dataset rollouts, trained rounds) is kept, so a rerun resumes.")
+    b.add_argument("--out", required=True, help="output folder (data/, policy_round*.npz, flower_policy.npz)")
+    b.add_argument("--rollouts", type=int, default=100, help="MPC rollouts (one flower phase seed each)")
+    b.add_argument("--duration", type=float, default=1.5, help="s per rollout")
+    b.add_argument("--dagger-rounds", type=int, default=1)
+    b.add_argument("--dagger-rollouts", type=int, default=100)
+    b.add_argument("--dagger-duration", type=float, default=1.5)
+    b.add_argument("--beta", type=float, default=0.0,
+                   help="DAgger: probability per stroke of applying the MPC's control instead of the learner's")
+    b.add_argument("--hidden", default="64,64", help="hidden widths, comma-separated")
+    b.add_argument("--sparsity", type=float, default=0.9, help="final sparsity (fraction of weights pruned)")
+    b.add_argument("--networks", type=int, default=4, help="networks trained at once; the best on validation kept")
+    b.add_argument("--level-epochs", type=int, default=15, help="retraining epochs per pruning level")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--workers", type=int, default=2, help="processes for the rollouts")
+    b.add_argument("--copy-to", default=None, help="also copy the final policy to this path")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.policy_command != "build":
+        print("moth-ocp policy: choose an action (build); see moth-ocp policy --help", file=sys.stderr)
+        return 2
+    import shutil
+
+    from ..policy import BuildConfig, PolicyTrainConfig, build_policy
+
+    hidden = tuple(int(h) for h in args.hidden.split(",") if h.strip())
+    if not 0.0 < args.sparsity < 1.0:
+        raise ValueError(f"--sparsity must be in (0, 1), got {args.sparsity}")
+    base = (0.3, 0.5, 0.65, 0.75, 0.82, 0.87)
+    schedule = tuple(s for s in base if s < args.sparsity) + (args.sparsity,)
+    cfg = BuildConfig(rollouts=args.rollouts, duration=args.duration, dagger_rounds=args.dagger_rounds,
+                      dagger_rollouts=args.dagger_rollouts, dagger_duration=args.dagger_duration, beta=args.beta,
+                      seed=args.seed, workers=args.workers,
+                      train=PolicyTrainConfig(hidden=hidden, n_networks=args.networks, seed=args.seed,
+                                              schedule=schedule, level_epochs=args.level_epochs))
+    command = "moth-ocp " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["policy"] \
+        else "moth-ocp policy build " + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items()
+                                                 if k in ("out", "rollouts", "duration", "dagger_rounds",
+                                                          "dagger_rollouts", "dagger_duration", "beta", "hidden",
+                                                          "sparsity", "networks", "level_epochs", "seed"))
+    final = build_policy(args.out, cfg, command=command)
+    if args.copy_to:
+        shutil.copyfile(final, args.copy_to)
+        print(f"copied to {args.copy_to}")
+    print(final)
+    return 0

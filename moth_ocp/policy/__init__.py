@@ -1,0 +1,28 @@
+"""A policy network that flies the moth: imitation (and DAgger) data labelled by the Ipopt MPC,
+training and magnitude pruning through :mod:`nets`, and the pruned policy as a closed-loop
+controller through the sparse inference path.
+
+* ``_features.py``: the policy's inputs (translation-invariant) and labels.
+* ``_data.py``: :class:`PolicyDataSpec`, :func:`policy_rollout` (one chunk), :func:`generate_policy_data`.
+* ``_train.py``: :func:`train_policy` (nets: dense training, prune-and-retrain), :func:`build_policy`.
+* ``_controller.py``: the policy file (:func:`save_policy`, :func:`load_policy`), :class:`PolicyController`.
+* ``_fly.py``: :func:`fly` (one flight with the summary and divergence check).
+"""
+
+from ._controller import POLICY_FORMAT, Policy, PolicyController, initial_w_prev, load_policy, save_policy
+from ._data import (
+           NOISE_UNIT,
+           PolicyDataSpec,
+           generate_policy_data,
+           plant_params,
+           policy_rollout,
+           read_policy_data,
+)
+from ._features import controls_from_labels, labels_from_controls, policy_input_names, policy_inputs
+from ._fly import DIVERGENCE_LIMITS, flight_summary, fly
+from ._train import BuildConfig, PolicyTrainConfig, build_policy, train_policy
+
+__all__ = ["BuildConfig", "DIVERGENCE_LIMITS", "NOISE_UNIT", "PolicyTrainConfig", "build_policy", "train_policy", "POLICY_FORMAT", "Policy", "PolicyController", "PolicyDataSpec",
+           "controls_from_labels", "flight_summary", "fly", "generate_policy_data", "initial_w_prev",
+           "labels_from_controls", "load_policy", "plant_params", "policy_input_names", "policy_inputs",
+           "policy_rollout", "read_policy_data", "save_policy"]

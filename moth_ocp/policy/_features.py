@@ -1,0 +1,68 @@
+"""The policy's view of the closed loop: inputs from the state, the reference over the MPC's
+horizon and the previous control, in a translation-invariant frame; labels are the MPC's
+first-stroke controls, scaled.
+
+Inputs (``9 + 5 H``): xdot, ydot, theta, thetadot, phi, phidot (the state without its position),
+the previous control scaled as the MPC scales it (Fx / F_max, Fy / F_max, tau / tau_max), and per
+stroke k = 1..H ahead: x_g - x, y_g - y (goal position relative to the current position), xdot_g,
+ydot_g, theta_g - theta.  Labels (3): Fx / F_max, Fy / F_max, tau / tau_max of the first stroke.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["policy_input_names", "policy_input_units", "policy_inputs", "LABEL_NAMES", "LABEL_UNITS",
+           "F_MAX", "TAU_MAX", "controls_from_labels", "labels_from_controls"]
+
+F_MAX = 44300.0  # g cm/s^2, MPCSettings.F[1]
+TAU_MAX = 1e5  # g cm^2/s^2, max |MPCSettings.tau|
+LABEL_NAMES = ("Fx_over_Fmax", "Fy_over_Fmax", "tau_over_taumax")
+LABEL_UNITS = ("1 (per 44300 g*cm/s^2)", "1 (per 44300 g*cm/s^2)", "1 (per 1e5 g*cm^2/s^2)")
+_STATE_IDX = [1, 3, 4, 5, 6, 7]
+_STATE_NAMES = ("xdot", "ydot", "theta", "thetadot", "phi", "phidot")
+_STATE_UNITS = ("cm/s", "cm/s", "rad", "rad/s", "rad", "rad/s")
+
+
+def policy_input_names(horizon: int) -> tuple[str, ...]:
+    names = list(_STATE_NAMES) + ["Fx_prev_over_Fmax", "Fy_prev_over_Fmax", "tau_prev_over_taumax"]
+    for k in range(1, horizon + 1):
+        names += [f"dx_g{k}", f"dy_g{k}", f"xdot_g{k}", f"ydot_g{k}", f"dtheta_g{k}"]
+    return tuple(names)
+
+
+def policy_input_units(horizon: int) -> tuple[str, ...]:
+    return tuple(list(_STATE_UNITS) + ["1"] * 3 + ["cm", "cm", "cm/s", "cm/s", "rad"] * horizon)
+
+
+def policy_inputs(x, goal, w_prev) -> np.ndarray:
+    """x (8,) state, goal (H, 8) goal states at the next H stroke ends, w_prev (3,) scaled previous
+    control -> inputs (9 + 5 H,)."""
+    x = np.asarray(x, np.float64)
+    g = np.asarray(goal, np.float64).reshape(-1, 8)
+    rel = np.empty((len(g), 5))
+    rel[:, 0] = g[:, 0] - x[0]
+    rel[:, 1] = g[:, 2] - x[2]
+    rel[:, 2] = g[:, 1]
+    rel[:, 3] = g[:, 3]
+    rel[:, 4] = g[:, 4] - x[4]
+    return np.concatenate([x[_STATE_IDX], np.asarray(w_prev, np.float64).ravel(), rel.ravel()])
+
+
+def controls_from_labels(w) -> np.ndarray:
+    """Scaled (Fx/F_max, Fy/F_max, tau/tau_max) (3,) -> (F, alpha in [0, 2 pi), tau), with the
+    MPC's bounds enforced (|F| <= F_max, |tau| <= tau_max)."""
+    w = np.asarray(w, np.float64)
+    r = math.hypot(w[0], w[1])
+    s = 1.0 / r if r > 1.0 else 1.0
+    fx, fy = w[0] * s * F_MAX, w[1] * s * F_MAX
+    tau = min(max(w[2], -1.0), 1.0) * TAU_MAX
+    return np.array([math.hypot(fx, fy), math.atan2(fy, fx) % (2 * math.pi), tau])
+
+
+def labels_from_controls(u) -> np.ndarray:
+    """(F, alpha, tau) -> scaled (Fx/F_max, Fy/F_max, tau/tau_max)."""
+    u = np.asarray(u, np.float64)
+    return np.array([u[0] * math.cos(u[1]) / F_MAX, u[0] * math.sin(u[1]) / F_MAX, u[2] / TAU_MAX])

@@ -1,0 +1,182 @@
+"""Training and pruning the policy network with :mod:`nets` (dense training with the early stop,
+then sequential magnitude pruning with retraining), and the end-to-end build:
+MPC data -> train + prune -> DAgger rounds (learner rollouts relabelled by the MPC) -> policy file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from ..data import MinMaxScaler
+from ._controller import Policy, load_policy, save_policy
+from ._data import PolicyDataSpec, _Progress, _sha256, generate_policy_data, read_policy_data
+from ._features import policy_input_names
+
+__all__ = ["PolicyTrainConfig", "train_policy", "BuildConfig", "build_policy"]
+
+
+@dataclass(frozen=True)
+class PolicyTrainConfig:
+    """hidden: hidden widths; activation; n_networks: networks trained at once (different seeds; the
+    one with the lowest validation loss at the final sparsity is kept); seed; schedule: pruning
+    levels (absolute sparsity, the last is the result's); level_epochs: retraining epochs per
+    level; learning_rate, batch_size, max_epochs (dense phase); val_fraction: rollouts held out for
+    validation (the choice of network)."""
+
+    hidden: tuple[int, ...] = (64, 64)
+    activation: str = "tanh"
+    n_networks: int = 4
+    seed: int = 0
+    schedule: tuple[float, ...] = (0.3, 0.5, 0.65, 0.75, 0.82, 0.87, 0.9)
+    level_epochs: int = 15
+    learning_rate: float = 2e-3
+    batch_size: int = 64
+    max_epochs: int = 150
+    val_fraction: float = 0.1
+
+    def __post_init__(self) -> None:
+        if not self.hidden or any(int(h) < 1 for h in self.hidden):
+            raise ValueError(f"PolicyTrainConfig.hidden must be positive widths, got {self.hidden!r}")
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        object.__setattr__(self, "schedule", tuple(float(s) for s in self.schedule))
+        if not 0.0 < self.val_fraction < 0.5:
+            raise ValueError(f"PolicyTrainConfig.val_fraction must be in (0, 0.5), got {self.val_fraction!r}")
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["hidden"], d["schedule"] = list(self.hidden), list(self.schedule)
+        return d
+
+
+def _load_rows(data_paths) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    Xs, Ys, groups = [], [], []
+    horizon = None
+    for j, p in enumerate(data_paths):
+        d = read_policy_data(p)
+        h = int(d["attrs"]["horizon"])
+        if horizon is not None and h != horizon:
+            raise ValueError(f"{p}: horizon {h} differs from the other datasets' {horizon}")
+        horizon = h
+        ok = d["mpc_ok"].astype(bool) & np.all(np.isfinite(d["inputs"]), axis=1)
+        Xs.append(d["inputs"][ok])
+        Ys.append(d["labels"][ok])
+        groups.append(d["rollout"][ok].astype(np.int64) + 100000 * j)
+    return np.concatenate(Xs), np.concatenate(Ys), np.concatenate(groups), int(horizon)
+
+
+def train_policy(data_paths, out_path, cfg: PolicyTrainConfig | None = None, *, command: str = "",
+                 log=print, extra_meta: dict | None = None) -> Policy:
+    """Train ``cfg.n_networks`` policies on the datasets, prune them to ``cfg.schedule[-1]``, keep
+    the best on the validation rollouts and write it to ``out_path``.  Deterministic for a seed."""
+    import jax
+
+    import nets
+
+    cfg = PolicyTrainConfig() if cfg is None else cfg
+    X, Y, groups, H = _load_rows(data_paths)
+    rng = np.random.default_rng(cfg.seed)
+    ug = np.unique(groups)
+    val_g = rng.choice(ug, max(1, int(round(cfg.val_fraction * len(ug)))), replace=False)
+    is_val = np.isin(groups, val_g)
+    xs, ys = MinMaxScaler.fit(X[~is_val]), MinMaxScaler.fit(Y[~is_val])
+    Xs, Ys = xs.transform(X).astype(np.float32), ys.transform(Y).astype(np.float32)
+    splits = nets.Splits(Xs[~is_val], Ys[~is_val], Xs[is_val], Ys[is_val],
+                         np.zeros((0, Xs.shape[1]), np.float32), np.zeros((0, 3), np.float32))
+    mlp = nets.MLPConfig(sizes=(Xs.shape[1], *cfg.hidden, 3), activation=cfg.activation, init="glorot")
+    n_train = len(splits.X_train)
+    nb = max(1, n_train // cfg.batch_size)
+    win = max(20, min(200, nb))
+    tc = nets.TrainConfig(learning_rate=cfg.learning_rate, batch_size=cfg.batch_size, max_epochs=cfg.max_epochs,
+                          window=win, min_batches=max(2 * win, 10 * nb), check_every=max(10, win // 2),
+                          min_ratio=1.002, data_seed=cfg.seed)
+    pc = nets.PruneConfig(schedule=cfg.schedule, level_epochs=cfg.level_epochs)
+    params = nets.init_stacked(nets.network_keys(cfg.seed, range(cfg.n_networks)), mlp)
+    log(f"training {cfg.n_networks} x {mlp.sizes} on {n_train} rows ({len(splits.X_val)} validation), "
+        f"pruning to {cfg.schedule[-1]:.0%}")
+    t0 = time.perf_counter()
+    res = nets.run_sequence(params, splits, mlp, tc, pc, eval_train=False)
+    for lvl, s in enumerate(res.sparsity):
+        log(f"  sparsity {s:.2f}: validation loss {np.array2string(res.val_loss[:, lvl], precision=5)}")
+    best = int(np.nanargmin(res.val_loss[:, -1]))
+    p = jax.device_get(res.params)
+    m = jax.device_get(res.masks)
+    ws = [np.asarray(w[best], np.float64) * (np.asarray(mk[best]) > 0) for w, mk in zip(p.weights, m.weights,
+                                                                                      strict=True)]
+    bs = [np.asarray(b[best], np.float64) for b in p.biases]
+    meta = {"horizon": H, "input_names": list(policy_input_names(H)),
+            "label_names": ["Fx_over_Fmax", "Fy_over_Fmax", "tau_over_taumax"], "command": command,
+            "train_config": cfg.to_dict(), "chosen_network": best,
+            "val_loss_per_level": res.val_loss[best].tolist(), "levels": res.sparsity.tolist(),
+            "data": [os.path.basename(os.fspath(q)) for q in data_paths], "n_train_rows": int(n_train),
+            "train_seconds": time.perf_counter() - t0, "validation": "10% of the rollouts (by rollout)"}
+    meta.update(extra_meta or {})
+    pol = Policy(ws, bs, cfg.activation, xs, ys, meta)
+    save_policy(out_path, pol)
+    log(f"  kept network {best}: sparsity {pol.sparsity:.3f} ({pol.n_nonzero}/{pol.n_weights} weights), "
+        f"{time.perf_counter() - t0:.0f} s -> {out_path}")
+    return load_policy(out_path)
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    """The whole build: rollouts / duration of the MPC data and of each DAgger round, dagger_rounds,
+    beta (DAgger mixing), seed, workers (processes), train (PolicyTrainConfig)."""
+
+    rollouts: int = 100
+    duration: float = 1.5
+    dagger_rounds: int = 1
+    dagger_rollouts: int = 100
+    dagger_duration: float = 1.5
+    beta: float = 0.0
+    seed: int = 0
+    workers: int = 2
+    train: PolicyTrainConfig = PolicyTrainConfig()
+
+
+def build_policy(out_dir, cfg: BuildConfig | None = None, *, command: str = "", log=None) -> str:
+    """Data, training, pruning and DAgger rounds into ``out_dir``; every finished step is kept and a
+    rerun resumes (datasets per rollout).  Returns the final policy path ``out_dir/flower_policy.npz``."""
+    cfg = BuildConfig() if cfg is None else cfg
+    log = log or (lambda s: print(s, file=sys.stderr, flush=True))
+    out_dir = os.fspath(out_dir)
+    os.makedirs(os.path.join(out_dir, "data"), exist_ok=True)
+    settings = {"rollouts": cfg.rollouts, "duration": cfg.duration, "dagger_rounds": cfg.dagger_rounds,
+                "dagger_rollouts": cfg.dagger_rollouts, "dagger_duration": cfg.dagger_duration, "beta": cfg.beta,
+                "seed": cfg.seed, "train": cfg.train.to_dict()}
+    extra = {"build_settings": settings, "data_phase_seeds": [0, 99]}
+    data = [os.path.join(out_dir, "data", "mpc.h5")]
+    log(f"[1/{2 + 2 * cfg.dagger_rounds}] MPC rollouts -> {data[0]}")
+    generate_policy_data(PolicyDataSpec(kind="mpc", n_rollouts=cfg.rollouts, duration=cfg.duration, seed=cfg.seed),
+                         data[0], workers=cfg.workers, command=command)
+    step = 2
+    pol_path = os.path.join(out_dir, "policy_round0.npz")
+    log(f"[{step}/{2 + 2 * cfg.dagger_rounds}] train + prune -> {pol_path}")
+    if not os.path.exists(pol_path):
+        train_policy(data, pol_path, cfg.train, command=command, log=log, extra_meta=extra)
+    for r in range(1, cfg.dagger_rounds + 1):
+        step += 1
+        dpath = os.path.join(out_dir, "data", f"dagger{r}.h5")
+        log(f"[{step}/{2 + 2 * cfg.dagger_rounds}] DAgger round {r}: learner {pol_path} -> {dpath}")
+        spec = PolicyDataSpec(kind="dagger", n_rollouts=cfg.dagger_rollouts, duration=cfg.dagger_duration,
+                              seed=cfg.seed + r, beta=cfg.beta, policy_sha256=_sha256(pol_path))
+        generate_policy_data(spec, dpath, policy_path=pol_path, workers=cfg.workers, command=command)
+        data.append(dpath)
+        step += 1
+        pol_path = os.path.join(out_dir, f"policy_round{r}.npz")
+        log(f"[{step}/{2 + 2 * cfg.dagger_rounds}] train + prune on {len(data)} datasets -> {pol_path}")
+        if not os.path.exists(pol_path):
+            train_policy(data, pol_path, cfg.train, command=command, log=log, extra_meta=extra)
+    final = os.path.join(out_dir, "flower_policy.npz")
+    pol = load_policy(pol_path)
+    save_policy(final, pol)
+    log(f"done: {final} (sparsity {pol.sparsity:.3f}, {pol.n_nonzero} nonzero weights)")
+    return final
+
+
+_ = (json, _Progress)

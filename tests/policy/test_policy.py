@@ -1,0 +1,157 @@
+"""The policy pipeline: imitation data (determinism, resume), training + pruning, the policy
+controller in closed loop, the new `moth-ocp mpc` flags and bad inputs."""
+
+import json
+import math
+import os
+
+import h5py
+import numpy as np
+import pytest
+
+from moth_ocp import control, policy
+from moth_ocp.cli import main
+from moth_ocp.data import MinMaxScaler
+
+TINY = policy.PolicyDataSpec(kind="mpc", n_rollouts=3, duration=0.06, horizon=2)
+
+
+def _arrays(path):
+    with h5py.File(path, "r") as f:
+        return {k: f[k][()] for k in f.keys()}, dict(f.attrs)
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory):
+    d = tmp_path_factory.mktemp("pdata")
+    path = str(d / "a.h5")
+    policy.generate_policy_data(TINY, path, workers=1, command="test", progress=False)
+    return path
+
+
+def _tiny_policy(horizon=2, seed=0):
+    rng = np.random.default_rng(seed)
+    sizes = (9 + 5 * horizon, 16, 3)
+    ws = [rng.normal(0, 0.3, (a, b)) for a, b in zip(sizes[:-1], sizes[1:])]
+    for w in ws:  # prune 90 %
+        w[np.abs(w) < np.quantile(np.abs(w), 0.9)] = 0.0
+    bs = [np.zeros(b) for b in sizes[1:]]
+    xs = MinMaxScaler(np.full(sizes[0], -10.0), np.full(sizes[0], 10.0))
+    ys = MinMaxScaler(np.array([-0.1, 0.0, -0.1]), np.array([0.1, 0.3, 0.1]))
+    return policy.Policy(ws, bs, "tanh", xs, ys, {"horizon": horizon, "command": "test"})
+
+
+@pytest.fixture(scope="module")
+def tiny_policy_file(tmp_path_factory):
+    p = str(tmp_path_factory.mktemp("pol") / "tiny_policy.npz")
+    policy.save_policy(p, _tiny_policy())
+    return p
+
+
+def test_policy_data_units_provenance_and_determinism(tiny_data, tmp_path):
+    a, attrs = _arrays(tiny_data)
+    assert attrs["format"] == "moth_ocp.policy_data" and attrs["command"] == "test"
+    assert json.loads(attrs["spec"])["n_rollouts"] == 3
+    assert a["inputs"].shape == (9, 19) and a["labels"].shape == (9, 3)
+    with h5py.File(tiny_data, "r") as f:
+        assert json.loads(f["inputs"].attrs["units"])[0] == "cm/s"
+        assert len(json.loads(f["inputs"].attrs["columns"])) == 19
+    # translation invariance: the inputs hold no absolute position
+    assert np.allclose(a["inputs"][:, 9], -a["state"][:, 0])
+    # the same seed in two worker processes gives identical data
+    b_path = str(tmp_path / "b.h5")
+    policy.generate_policy_data(TINY, b_path, workers=2, command="test", progress=False)
+    b, _ = _arrays(b_path)
+    for k in a:
+        assert np.array_equal(a[k], b[k]), k
+    other = policy.PolicyDataSpec(kind="mpc", n_rollouts=1, duration=0.06, horizon=2, seed=1)
+    c, _ = _arrays(policy.generate_policy_data(other, str(tmp_path / "c.h5"), progress=False))
+    assert not np.array_equal(c["inputs"], a["inputs"][:3])
+
+
+def test_policy_data_resumes_after_interruption(tiny_data, tmp_path):
+    import shutil
+
+    path = str(tmp_path / "r.h5")
+    shutil.copytree(tiny_data + ".parts", path + ".parts")
+    # as a killed run leaves it: no final file, one rollout missing, a half-written part
+    os.remove(path + ".parts/rollout-00001.npz")
+    with open(path + ".parts/rollout-00002.npz", "wb") as fh:
+        fh.write(b"PK\x03\x04 truncated")
+    policy.generate_policy_data(TINY, path, workers=1, command="test", progress=False)
+    a, _ = _arrays(tiny_data)
+    r, _ = _arrays(path)
+    for k in a:
+        assert np.array_equal(a[k], r[k]), k
+    # a journal of other settings is refused, not mixed
+    spec2 = policy.PolicyDataSpec(kind="mpc", n_rollouts=3, duration=0.06, horizon=2, seed=5)
+    os.remove(path)
+    with pytest.raises(ValueError, match="other settings"):
+        policy.generate_policy_data(spec2, path, progress=False)
+
+
+def test_train_prune_and_fly(tiny_data, tmp_path):
+    cfg = policy.PolicyTrainConfig(hidden=(8,), n_networks=2, schedule=(0.5, 0.9), level_epochs=1,
+                                   max_epochs=2, batch_size=4, val_fraction=0.34)
+    out = str(tmp_path / "p.npz")
+    pol = policy.train_policy([tiny_data], out, cfg, command="test", log=lambda s: None)
+    assert pol.sparsity >= 0.9 - 1e-9 and pol.horizon == 2 and pol.meta["command"] == "test"
+    ctl = policy.PolicyController(out)
+    x = control.flower_task(phase_seed=3).x0
+    z = policy.policy_inputs(x, np.tile(x, (2, 1)), policy.initial_w_prev(x, ctl.model.params))
+    assert np.allclose(ctl.net.predict_one(z), pol.predict_dense(z[None])[0], atol=1e-9)
+    task = control.flower_task(duration=0.1, phase_seed=7)
+    res, s = policy.fly(task, ctl)
+    assert s["strokes"] == 5 and res.u.shape[1] == 3
+    assert s["stroke_time_median_s"] < 1e-3  # a sparse network, not an optimiser
+    assert isinstance(s["diverged"], bool)
+
+
+def test_flower_phase_seed():
+    zero = control.flower_task(duration=1.0)
+    assert np.allclose(zero.x0, control.rest_state()) and zero.goal([0.0])[0, 2] == 0.0
+    t = control.flower_task(duration=1.0, phase_seed=1000)
+    ph = control.flower_phases(1000)
+    assert ph.shape == (11,) and np.all((ph >= 0) & (ph < 2 * math.pi))
+    g0 = t.goal([0.0])[0]
+    assert t.x0[2] == pytest.approx(g0[2]) and t.x0[2] != 0.0
+    assert t.x0[1] == t.x0[3] == t.x0[5] == t.x0[7] == 0.0  # at rest
+    assert not np.array_equal(control.flower_phases(1), control.flower_phases(2))
+
+
+KEYS = ("rms_y_cm", "rms_x_cm", "rms_theta_rad", "rms_y_cm_after_1s", "rms_x_cm_after_1s",
+        "rms_theta_rad_after_1s", "stroke_time_median_s", "diverged")
+
+
+@pytest.mark.parametrize("ctl", ["network", "mpc", "sampling"])
+def test_cli_mpc_summary_json(ctl, tiny_policy_file, tmp_path):
+    js = str(tmp_path / "s.json")
+    argv = ["mpc", "--task", "flower", "--controller", ctl, "--strokes", "2", "--phase-seed", "1000",
+            "--summary-json", js, "-o", str(tmp_path / "run.h5"), "--mass-factor", "1.2", "--noise", "1"]
+    if ctl == "network":
+        argv += ["--network", tiny_policy_file]
+    if ctl == "sampling":
+        argv += ["--samples", "50"]
+    assert main(argv) == 0
+    s = json.load(open(js))
+    assert all(k in s for k in KEYS) and isinstance(s["diverged"], bool)
+    assert s["phase_seed"] == 1000 and s["mass_factor"] == 1.2
+    assert math.isnan(s["rms_y_cm_after_1s"]) or s["rms_y_cm_after_1s"] >= 0  # 2 strokes: none after 1 s
+
+
+def test_cli_bad_network(tmp_path, tiny_policy_file, capsys):
+    base = ["mpc", "--task", "flower", "--strokes", "1", "-o", str(tmp_path / "x.h5")]
+    assert main(base + ["--controller", "network", "--network", str(tmp_path / "nope.npz")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    foreign = str(tmp_path / "foreign.npz")
+    np.savez(foreign, W0=np.zeros((3, 3)))
+    assert main(base + ["--controller", "network", "--network", foreign]) == 2
+    assert "not a moth_ocp policy file" in capsys.readouterr().err
+    junk = str(tmp_path / "junk.npz")
+    open(junk, "wb").write(b"not a zip")
+    assert main(base + ["--controller", "network", "--network", junk]) == 2
+    assert "not a readable" in capsys.readouterr().err
+    assert main(base + ["--controller", "network"]) == 2
+    assert "needs --network" in capsys.readouterr().err
+    with pytest.raises(FileNotFoundError):
+        policy.load_policy(str(tmp_path / "nope.npz"))
