@@ -22,10 +22,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     b.add_argument("--dagger-rollouts", type=int, default=100)
     b.add_argument("--dagger-duration", type=float, default=1.5)
     b.add_argument("--beta", type=float, default=0.0,
-                   help="DAgger: probability per stroke of applying the MPC's control instead of the learner's")
+                   help="DAgger: probability per stroke of applying the MPC's control, not the learner's")
     b.add_argument("--hidden", default="64,64", help="hidden widths, comma-separated")
     b.add_argument("--sparsity", type=float, default=0.9, help="final sparsity (fraction of weights pruned)")
-    b.add_argument("--networks", type=int, default=4, help="networks trained at once; the best on validation kept")
+    b.add_argument("--networks", type=int, default=4,
+                   help="networks trained at once; the best on validation kept")
     b.add_argument("--level-epochs", type=int, default=15, help="retraining epochs per pruning level")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--workers", type=int, default=2, help="processes for the rollouts")
@@ -46,14 +47,16 @@ def run(args: argparse.Namespace) -> int:
     base = (0.3, 0.5, 0.65, 0.75, 0.82, 0.87)
     schedule = tuple(s for s in base if s < args.sparsity) + (args.sparsity,)
     cfg = BuildConfig(rollouts=args.rollouts, duration=args.duration, dagger_rounds=args.dagger_rounds,
-                      dagger_rollouts=args.dagger_rollouts, dagger_duration=args.dagger_duration, beta=args.beta,
+                      dagger_rollouts=args.dagger_rollouts, dagger_duration=args.dagger_duration,
+                      beta=args.beta,
                       seed=args.seed, workers=args.workers,
                       train=PolicyTrainConfig(hidden=hidden, n_networks=args.networks, seed=args.seed,
                                               schedule=schedule, level_epochs=args.level_epochs))
     command = "moth-ocp " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["policy"] \
         else "moth-ocp policy build " + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items()
                                                  if k in ("out", "rollouts", "duration", "dagger_rounds",
-                                                          "dagger_rollouts", "dagger_duration", "beta", "hidden",
+                                                          "dagger_rollouts", "dagger_duration", "beta",
+                                                          "hidden",
                                                           "sparsity", "networks", "level_epochs", "seed"))
     final = build_policy(args.out, cfg, command=command)
     if args.copy_to:

@@ -104,9 +104,11 @@ def load_policy(path) -> Policy:
         raise ValueError(f"{path}: malformed meta ({e})") from None
     if not isinstance(meta, dict) or meta.get("format") != POLICY_FORMAT:
         raise ValueError(f"{path} is not a moth_ocp policy file (format "
-                         f"{meta.get('format') if isinstance(meta, dict) else None!r}, expected {POLICY_FORMAT!r})")
+                         f"{meta.get('format') if isinstance(meta, dict) else None!r}, "
+                         f"expected {POLICY_FORMAT!r})")
     if int(meta.get("version", -1)) != POLICY_VERSION:
-        raise ValueError(f"{path}: unsupported policy version {meta.get('version')!r} (reader: {POLICY_VERSION})")
+        raise ValueError(f"{path}: unsupported policy version {meta.get('version')!r} "
+                         f"(reader: {POLICY_VERSION})")
     L = len(meta["sizes"]) - 1
     try:
         ws = [d[f"W{i}"] for i in range(L)]
@@ -174,7 +176,8 @@ class PolicyController:
         if not np.all(np.isfinite(w)):
             w = self._w_prev
         u = controls_from_labels(w)
-        self._w_prev = np.array([u[0] * math.cos(u[1]) / F_MAX, u[0] * math.sin(u[1]) / F_MAX, u[2] / TAU_MAX])
+        self._w_prev = np.array([u[0] * math.cos(u[1]) / F_MAX, u[0] * math.sin(u[1]) / F_MAX,
+                                 u[2] / TAU_MAX])
         self.last_w = self._w_prev
         self.last_solve_time = time.perf_counter() - t0
         self.last_status = "policy"

@@ -163,7 +163,8 @@ def policy_rollout(spec: PolicyDataSpec, index: int, policy_path: str | None = N
     x = task.x0 + d["offset"]
     w_prev = initial_w_prev(x, model.params)
     n = int(round(spec.duration / dt))
-    rows: dict[str, list] = {k: [] for k in ("inputs", "labels", "state", "t", "u", "mpc_ok", "mpc_iterations")}
+    keys = ("inputs", "labels", "state", "t", "u", "mpc_ok", "mpc_iterations")
+    rows: dict[str, list] = {k: [] for k in keys}
     from ._features import policy_inputs
 
     for k in range(n):
@@ -281,7 +282,8 @@ def generate_policy_data(spec: PolicyDataSpec, path, *, policy_path: str | None 
             with open(mpath) as fh:
                 old = json.load(fh)
             if old != manifest:
-                diff = [f"{k}: journal {old['spec'].get(k)!r} vs now {v!r}" for k, v in manifest["spec"].items()
+                diff = [f"{k}: journal {old['spec'].get(k)!r} vs now {v!r}"
+                        for k, v in manifest["spec"].items()
                         if old.get("spec", {}).get(k) != v]
                 raise ValueError(f"{journal} belongs to a run with other settings ({'; '.join(diff)}); "
                                  "remove it to start over")
@@ -350,7 +352,8 @@ def _write_h5(path: str, spec: PolicyDataSpec, manifest: dict, parts: list, comm
         put("mpc_iterations", cat["mpc_iterations"], ("iterations",), ("1",), "Ipopt iterations")
         put("rollout", rollout, ("rollout",), ("1",), "rollout index")
         put("stroke", stroke, ("stroke",), ("1",), "stroke within the rollout")
-        put("rollout_draws", draws, ("phase_seed", "mass_factor", "noise", *[f"offset_{s}" for s in STATE_NAMES]),
+        put("rollout_draws", draws,
+            ("phase_seed", "mass_factor", "noise", *[f"offset_{s}" for s in STATE_NAMES]),
             ("1", "1", "1 (--noise unit)", *_STATE_UNITS), "per rollout: perturbations drawn")
     os.replace(tmp, path)
 

@@ -62,7 +62,8 @@ def fly(task: Task, controller, simulator: PlantSimulator | None = None, strokes
     reason, k_end, div_t = "", K, None
     for k in range(K):
         t = ts[k]
-        goal = task.goal([t + horizon_time]) if horizon_time is not None else task.goal(t + dt * np.arange(1, H + 1))
+        goal = (task.goal([t + horizon_time]) if horizon_time is not None
+                else task.goal(t + dt * np.arange(1, H + 1)))
         u = controller.step(x, t, goal)
         us[k] = u
         st[k] = controller.last_solve_time

@@ -5,7 +5,6 @@ MPC data -> train + prune -> DAgger rounds (learner rollouts relabelled by the M
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -15,7 +14,7 @@ import numpy as np
 
 from ..data import MinMaxScaler
 from ._controller import Policy, load_policy, save_policy
-from ._data import PolicyDataSpec, _Progress, _sha256, generate_policy_data, read_policy_data
+from ._data import PolicyDataSpec, _sha256, generate_policy_data, read_policy_data
 from ._features import policy_input_names
 
 __all__ = ["PolicyTrainConfig", "train_policy", "BuildConfig", "build_policy"]
@@ -92,7 +91,8 @@ def train_policy(data_paths, out_path, cfg: PolicyTrainConfig | None = None, *, 
     n_train = len(splits.X_train)
     nb = max(1, n_train // cfg.batch_size)
     win = max(20, min(200, nb))
-    tc = nets.TrainConfig(learning_rate=cfg.learning_rate, batch_size=cfg.batch_size, max_epochs=cfg.max_epochs,
+    tc = nets.TrainConfig(learning_rate=cfg.learning_rate, batch_size=cfg.batch_size,
+                          max_epochs=cfg.max_epochs,
                           window=win, min_batches=max(2 * win, 10 * nb), check_every=max(10, win // 2),
                           min_ratio=1.002, data_seed=cfg.seed)
     pc = nets.PruneConfig(schedule=cfg.schedule, level_epochs=cfg.level_epochs)
@@ -147,12 +147,14 @@ def build_policy(out_dir, cfg: BuildConfig | None = None, *, command: str = "", 
     out_dir = os.fspath(out_dir)
     os.makedirs(os.path.join(out_dir, "data"), exist_ok=True)
     settings = {"rollouts": cfg.rollouts, "duration": cfg.duration, "dagger_rounds": cfg.dagger_rounds,
-                "dagger_rollouts": cfg.dagger_rollouts, "dagger_duration": cfg.dagger_duration, "beta": cfg.beta,
+                "dagger_rollouts": cfg.dagger_rollouts, "dagger_duration": cfg.dagger_duration,
+                "beta": cfg.beta,
                 "seed": cfg.seed, "train": cfg.train.to_dict()}
     extra = {"build_settings": settings, "data_phase_seeds": [0, 99]}
     data = [os.path.join(out_dir, "data", "mpc.h5")]
     log(f"[1/{2 + 2 * cfg.dagger_rounds}] MPC rollouts -> {data[0]}")
-    generate_policy_data(PolicyDataSpec(kind="mpc", n_rollouts=cfg.rollouts, duration=cfg.duration, seed=cfg.seed),
+    generate_policy_data(PolicyDataSpec(kind="mpc", n_rollouts=cfg.rollouts, duration=cfg.duration,
+                                        seed=cfg.seed),
                          data[0], workers=cfg.workers, command=command)
     step = 2
     pol_path = os.path.join(out_dir, "policy_round0.npz")
@@ -177,6 +179,3 @@ def build_policy(out_dir, cfg: BuildConfig | None = None, *, command: str = "", 
     save_policy(final, pol)
     log(f"done: {final} (sparsity {pol.sparsity:.3f}, {pol.n_nonzero} nonzero weights)")
     return final
-
-
-_ = (json, _Progress)

@@ -32,7 +32,7 @@ def tiny_data(tmp_path_factory):
 def _tiny_policy(horizon=2, seed=0):
     rng = np.random.default_rng(seed)
     sizes = (9 + 5 * horizon, 16, 3)
-    ws = [rng.normal(0, 0.3, (a, b)) for a, b in zip(sizes[:-1], sizes[1:])]
+    ws = [rng.normal(0, 0.3, (a, b)) for a, b in zip(sizes[:-1], sizes[1:], strict=True)]
     for w in ws:  # prune 90 %
         w[np.abs(w) < np.quantile(np.abs(w), 0.9)] = 0.0
     bs = [np.zeros(b) for b in sizes[1:]]
