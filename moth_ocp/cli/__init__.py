@@ -15,7 +15,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "report": ("moth_ocp.cli._report", "write the report (markdown, HTML, figures) from a results folder"),
     "inverse": ("moth_ocp.cli._inverse", "solve inverse-control problems (shooting + Ipopt collocation)"),
     "mpc": ("moth_ocp.cli._mpc", "closed-loop MPC (Ipopt, the sampling baseline or a policy network)"),
-    "policy": ("moth_ocp.cli._policy", "build a pruned policy network that imitates the MPC (data, train, prune)"),
+    "policy": ("moth_ocp.cli._policy", "build a pruned policy network imitating the MPC (data, training)"),
     "train": ("moth_ocp.cli._nets", "train dense networks on a dataset"),
     "prune": ("moth_ocp.cli._nets", "sequential magnitude pruning of trained networks"),
     "montecarlo": ("moth_ocp.cli._nets", "Monte Carlo study over random initialisations"),
