@@ -4,6 +4,7 @@ Inputs found in RESULTS_DIR (each optional; a missing one leaves its section out
     montecarlo/batch_*.h5, montecarlo/analysis.json   `moth-ocp montecarlo`, `moth-ocp analyze`
     compare.json, predictions.npz                     :func:`moth_ocp.study.compare`
     closed_loop.json, closed_loop.npz                 :func:`moth_ocp.study.run_closed_loop_study`
+    policy.json                                       `python -m benchmarks.policy` (issue 11)
     commands.json                                     the command that produced each file
 Every number in the report is read from these files; each section names its file and command.
 """
@@ -586,6 +587,33 @@ def _closed_loop_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> None:
         )
 
 
+def _policy_section(doc: _Doc, res: Path) -> None:
+    """The pruned policy network (issue 11) next to the MPC and the sampler, from policy.json
+    (``python -m benchmarks.policy``)."""
+    jp = res / "policy.json"
+    if not jp.exists():
+        return
+    s = json.loads(jp.read_text())
+    doc.h(2, "Closed loop: the pruned policy network vs MPC vs sampler")
+    doc.p(
+        f"Source: {jp}, from `{s.get('command', '?')}`; policy `{s.get('policy')}` made by "
+        f"`{s.get('policy_command', '?')}`: {s.get('sizes')}, sparsity {_fmt(s.get('sparsity'))} "
+        f"({s.get('nonzero_weights')} of {s.get('dense_weights')} weights).  Flower tasks of "
+        f"{s.get('duration_s')} s with held-out phase seeds (data: {s['seeds'].get('data_phase_seeds')}).  "
+        "Unlike the one-stroke inverse map above, the policy imitates what the MPC does over its horizon."
+    )
+    rows = []
+    for cond, R in s["results"].items():
+        for ctl, r in R.items():
+            if not r:
+                continue
+            rows.append([cond, ctl, f"{r['diverged']} / {r['runs']}", r.get("rms_y_cm_after_1s_median"),
+                         r.get("rms_x_cm_after_1s_median"), r.get("rms_theta_rad_after_1s_median"),
+                         r["stroke_time_median_s"]])
+    doc.table(["condition", "controller", "diverged / runs", "rms y from 1 s [cm] (median)",
+               "rms x from 1 s [cm]", "rms theta from 1 s [rad]", "compute per stroke [s]"], rows)
+
+
 def build_report(results_dir, out_dir=None) -> Path:
     """Write OUT/index.md, OUT/index.html and OUT/figures/*.png from RESULTS_DIR; returns index.html."""
     res = Path(results_dir)
@@ -602,6 +630,7 @@ def build_report(results_dir, out_dir=None) -> Path:
     m = _montecarlo_section(doc, res, fig, cmds)
     c = _compare_section(doc, res, fig, cmds)
     _closed_loop_section(doc, res, fig, cmds)
+    _policy_section(doc, res)
     doc.h(2, "Our numbers beside the paper's")
     rows = [["median dense loss", m.get("median_dense_loss"), PAPER_NUMBERS["median_dense_loss"]]]
     if m:
