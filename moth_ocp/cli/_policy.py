@@ -18,16 +18,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     b.add_argument("--out", required=True, help="output folder (data/, policy_round*.npz, flower_policy.npz)")
     b.add_argument("--rollouts", type=int, default=100, help="MPC rollouts (one flower phase seed each)")
     b.add_argument("--duration", type=float, default=1.5, help="s per rollout")
-    b.add_argument("--dagger-rounds", type=int, default=1)
-    b.add_argument("--dagger-rollouts", type=int, default=100)
+    b.add_argument("--dagger-rounds", type=int, default=2)
+    b.add_argument("--dagger-rollouts", type=int, default=80)
     b.add_argument("--dagger-duration", type=float, default=1.5)
-    b.add_argument("--beta", type=float, default=0.0,
-                   help="DAgger: probability per stroke of applying the MPC's control, not the learner's")
+    b.add_argument("--beta", type=float, default=0.5,
+                   help="DAgger: round r applies the MPC's control with probability beta**r per stroke")
     b.add_argument("--hidden", default="64,64", help="hidden widths, comma-separated")
     b.add_argument("--sparsity", type=float, default=0.9, help="final sparsity (fraction of weights pruned)")
-    b.add_argument("--networks", type=int, default=4,
+    b.add_argument("--networks", type=int, default=2,
                    help="networks trained at once; the best on validation kept")
-    b.add_argument("--level-epochs", type=int, default=15, help="retraining epochs per pruning level")
+    b.add_argument("--level-epochs", type=int, default=10, help="retraining epochs per pruning level")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--workers", type=int, default=2, help="processes for the rollouts")
     b.add_argument("--copy-to", default=None, help="also copy the final policy to this path")
@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     hidden = tuple(int(h) for h in args.hidden.split(",") if h.strip())
     if not 0.0 < args.sparsity < 1.0:
         raise ValueError(f"--sparsity must be in (0, 1), got {args.sparsity}")
-    base = (0.3, 0.5, 0.65, 0.75, 0.82, 0.87)
+    base = (0.5, 0.7, 0.8, 0.86)
     schedule = tuple(s for s in base if s < args.sparsity) + (args.sparsity,)
     cfg = BuildConfig(rollouts=args.rollouts, duration=args.duration, dagger_rounds=args.dagger_rounds,
                       dagger_rollouts=args.dagger_rollouts, dagger_duration=args.dagger_duration,

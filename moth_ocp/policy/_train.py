@@ -30,13 +30,13 @@ class PolicyTrainConfig:
 
     hidden: tuple[int, ...] = (64, 64)
     activation: str = "tanh"
-    n_networks: int = 4
+    n_networks: int = 2
     seed: int = 0
-    schedule: tuple[float, ...] = (0.3, 0.5, 0.65, 0.75, 0.82, 0.87, 0.9)
-    level_epochs: int = 15
-    learning_rate: float = 2e-3
-    batch_size: int = 64
-    max_epochs: int = 150
+    schedule: tuple[float, ...] = (0.5, 0.7, 0.8, 0.86, 0.9)
+    level_epochs: int = 10
+    learning_rate: float = 3e-3
+    batch_size: int = 256
+    max_epochs: int = 100
     val_fraction: float = 0.1
 
     def __post_init__(self) -> None:
@@ -90,11 +90,11 @@ def train_policy(data_paths, out_path, cfg: PolicyTrainConfig | None = None, *, 
     mlp = nets.MLPConfig(sizes=(Xs.shape[1], *cfg.hidden, 3), activation=cfg.activation, init="glorot")
     n_train = len(splits.X_train)
     nb = max(1, n_train // cfg.batch_size)
-    win = max(20, min(200, nb))
+    win = max(20, min(200, 2 * nb))
     tc = nets.TrainConfig(learning_rate=cfg.learning_rate, batch_size=cfg.batch_size,
                           max_epochs=cfg.max_epochs,
-                          window=win, min_batches=max(2 * win, 10 * nb), check_every=max(10, win // 2),
-                          min_ratio=1.002, data_seed=cfg.seed)
+                          window=win, min_batches=max(2 * win, 5 * nb), check_every=max(10, win // 2),
+                          min_ratio=1.001, data_seed=cfg.seed)
     pc = nets.PruneConfig(schedule=cfg.schedule, level_epochs=cfg.level_epochs)
     params = nets.init_stacked(nets.network_keys(cfg.seed, range(cfg.n_networks)), mlp)
     log(f"training {cfg.n_networks} x {mlp.sizes} on {n_train} rows ({len(splits.X_val)} validation), "
@@ -126,14 +126,15 @@ def train_policy(data_paths, out_path, cfg: PolicyTrainConfig | None = None, *, 
 @dataclass(frozen=True)
 class BuildConfig:
     """The whole build: rollouts / duration of the MPC data and of each DAgger round, dagger_rounds,
-    beta (DAgger mixing), seed, workers (processes), train (PolicyTrainConfig)."""
+    beta (DAgger mixing: round r applies the MPC's control with probability beta**r per stroke),
+    seed, workers (processes), train (PolicyTrainConfig)."""
 
     rollouts: int = 100
     duration: float = 1.5
-    dagger_rounds: int = 1
-    dagger_rollouts: int = 100
+    dagger_rounds: int = 2
+    dagger_rollouts: int = 80
     dagger_duration: float = 1.5
-    beta: float = 0.0
+    beta: float = 0.5
     seed: int = 0
     workers: int = 2
     train: PolicyTrainConfig = PolicyTrainConfig()
@@ -166,7 +167,7 @@ def build_policy(out_dir, cfg: BuildConfig | None = None, *, command: str = "", 
         dpath = os.path.join(out_dir, "data", f"dagger{r}.h5")
         log(f"[{step}/{2 + 2 * cfg.dagger_rounds}] DAgger round {r}: learner {pol_path} -> {dpath}")
         spec = PolicyDataSpec(kind="dagger", n_rollouts=cfg.dagger_rollouts, duration=cfg.dagger_duration,
-                              seed=cfg.seed + r, beta=cfg.beta, policy_sha256=_sha256(pol_path))
+                              seed=cfg.seed + r, beta=cfg.beta ** r, policy_sha256=_sha256(pol_path))
         generate_policy_data(spec, dpath, policy_path=pol_path, workers=cfg.workers, command=command)
         data.append(dpath)
         step += 1
