@@ -23,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     b.add_argument("--dagger-duration", type=float, default=1.5)
     b.add_argument("--beta", type=float, default=0.5,
                    help="DAgger: round r applies the MPC's control with probability beta**r per stroke")
-    b.add_argument("--hidden", default="64,64", help="hidden widths, comma-separated")
+    b.add_argument("--hidden", default="128,128", help="hidden widths, comma-separated")
     b.add_argument("--sparsity", type=float, default=0.9, help="final sparsity (fraction of weights pruned)")
     b.add_argument("--networks", type=int, default=2,
                    help="networks trained at once; the best on validation kept")

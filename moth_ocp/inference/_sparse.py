@@ -470,6 +470,14 @@ void net_serial(long n, const double *x, double *y) {{
             self._sx_lib = lib
         return self._sx_lib
 
+    def raw_single_query(self):
+        """The compiled SX single query as a ctypes function ``fn(x_ptr, y_ptr) -> int`` of two raw
+        float64 pointers (d_in and d_out values, physical units when scalers were given), for
+        callers that keep their own buffers (no per-call array checks: the caller owns them)."""
+        lib = self._sx()
+        proto = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p)
+        return proto(ctypes.cast(lib.net_one, ctypes.c_void_p).value)
+
     def predict_one(self, x) -> np.ndarray:
         """One query x (d_in,) -> (d_out,) float64 with the configured single-query path."""
         x = np.asarray(x, np.float64).ravel()

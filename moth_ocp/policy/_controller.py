@@ -22,7 +22,9 @@ from .._util import atomic_write
 from ..control import PredictionModel
 from ..data import MinMaxScaler
 from ..inference import SparseConfig, SparseNetwork
-from ._features import F_MAX, TAU_MAX, controls_from_labels, policy_inputs
+from ._features import _STATE_IDX, F_MAX, TAU_MAX
+
+_GOAL_COLS = [0, 2, 1, 3, 4]  # x_g, y_g, xdot_g, ydot_g, theta_g (minus x, y, 0, 0, theta)
 
 __all__ = ["POLICY_FORMAT", "Policy", "load_policy", "save_policy", "PolicyController", "initial_w_prev"]
 
@@ -151,11 +153,17 @@ class PolicyController:
         self.label = label
         self.sparse = bool(sparse)
         self.net = None
+        d_in = 9 + 5 * self.H
+        self._z = np.zeros(d_in)  # input buffer, filled in place each step
+        self._zr = self._z[9:].reshape(self.H, 5)
+        self._y = np.zeros(3)
+        self._off = np.zeros(5)
         if self.sparse:
             self.net = SparseNetwork(self.policy.weights, self.policy.biases, self.policy.activation,
                                      x_scaler=self.policy.x_scaler, y_scaler=self.policy.y_scaler,
                                      config=config or SparseConfig(single_query="sx"))
-            self.net.predict_one(np.zeros(self.net.d_in))  # compile before the clock starts
+            self._fn = self.net.raw_single_query()  # compiled before the clock starts
+            self._zp, self._yp = self._z.ctypes.data, self._y.ctypes.data
         self.reset()
 
     def reset(self) -> None:
@@ -164,21 +172,40 @@ class PolicyController:
         self.last_status = ""
         self.last_w = None
 
+    def inputs(self, x, goal) -> np.ndarray:
+        """The network inputs for state x and goal (H, 8) (fills and returns the input buffer;
+        the same values as :func:`policy_inputs`)."""
+        z = self._z
+        z[:6] = x[_STATE_IDX]
+        z[6:9] = self._w_prev
+        off = self._off
+        off[0], off[1], off[4] = x[0], x[2], x[4]
+        np.subtract(goal[:, _GOAL_COLS], off, out=self._zr)
+        return z
+
     def step(self, x, t: float, goal) -> np.ndarray:
         t0 = time.perf_counter()
+        x = np.asarray(x, np.float64)
+        goal = np.asarray(goal, np.float64).reshape(self.H, 8)
         if self._w_prev is None:
             self._w_prev = initial_w_prev(x, self.model.params)
-        z = policy_inputs(x, goal, self._w_prev)
+        z = self.inputs(x, goal)
         if self.net is not None:
-            w = self.net.predict_one(z)
+            self._fn(self._zp, self._yp)
+            w = self._y
         else:
             w = self.policy.predict_dense(z[None])[0]
-        if not np.all(np.isfinite(w)):
+        if not (math.isfinite(w[0]) and math.isfinite(w[1]) and math.isfinite(w[2])):
             w = self._w_prev
-        u = controls_from_labels(w)
-        self._w_prev = np.array([u[0] * math.cos(u[1]) / F_MAX, u[0] * math.sin(u[1]) / F_MAX,
-                                 u[2] / TAU_MAX])
+        # the MPC's bounds: |(Fx, Fy)| <= F_max, |tau| <= tau_max
+        wx, wy, wt = float(w[0]), float(w[1]), float(w[2])
+        r = math.hypot(wx, wy)
+        if r > 1.0:
+            wx, wy, r = wx / r, wy / r, 1.0
+        wt = -1.0 if wt < -1.0 else (1.0 if wt > 1.0 else wt)
+        self._w_prev = np.array([wx, wy, wt])
         self.last_w = self._w_prev
+        u = np.array([r * F_MAX, math.atan2(wy, wx) % (2 * math.pi), wt * TAU_MAX])
         self.last_solve_time = time.perf_counter() - t0
         self.last_status = "policy"
         return u

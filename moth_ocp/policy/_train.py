@@ -26,9 +26,11 @@ class PolicyTrainConfig:
     one with the lowest validation loss at the final sparsity is kept); seed; schedule: pruning
     levels (absolute sparsity, the last is the result's); level_epochs: retraining epochs per
     level; learning_rate, batch_size, max_epochs (dense phase); val_fraction: rollouts held out for
-    validation (the choice of network)."""
+    validation (the choice of network); input_scaling: "spread" maps mean -/+ 2 std of each input
+    onto [-0.5, 0.5] (the closed loop lives in a small part of the data's range: the min-max scaling
+    of the inverse networks leaves it little resolution), "minmax" the training range."""
 
-    hidden: tuple[int, ...] = (64, 64)
+    hidden: tuple[int, ...] = (128, 128)
     activation: str = "tanh"
     n_networks: int = 2
     seed: int = 0
@@ -38,12 +40,16 @@ class PolicyTrainConfig:
     batch_size: int = 256
     max_epochs: int = 100
     val_fraction: float = 0.1
+    input_scaling: str = "spread"
 
     def __post_init__(self) -> None:
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
             raise ValueError(f"PolicyTrainConfig.hidden must be positive widths, got {self.hidden!r}")
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
         object.__setattr__(self, "schedule", tuple(float(s) for s in self.schedule))
+        if self.input_scaling not in ("spread", "minmax"):
+            raise ValueError("PolicyTrainConfig.input_scaling must be 'spread' or 'minmax', "
+                             f"got {self.input_scaling!r}")
         if not 0.0 < self.val_fraction < 0.5:
             raise ValueError(f"PolicyTrainConfig.val_fraction must be in (0, 0.5), got {self.val_fraction!r}")
 
@@ -83,7 +89,13 @@ def train_policy(data_paths, out_path, cfg: PolicyTrainConfig | None = None, *, 
     ug = np.unique(groups)
     val_g = rng.choice(ug, max(1, int(round(cfg.val_fraction * len(ug)))), replace=False)
     is_val = np.isin(groups, val_g)
-    xs, ys = MinMaxScaler.fit(X[~is_val]), MinMaxScaler.fit(Y[~is_val])
+    if cfg.input_scaling == "minmax":
+        xs = MinMaxScaler.fit(X[~is_val])
+    else:
+        mu, sd = X[~is_val].mean(axis=0), X[~is_val].std(axis=0)
+        sd = np.where(sd > 0, sd, 1.0)
+        xs = MinMaxScaler(mu - 2 * sd, mu + 2 * sd)
+    ys = MinMaxScaler.fit(Y[~is_val])
     Xs, Ys = xs.transform(X).astype(np.float32), ys.transform(Y).astype(np.float32)
     splits = nets.Splits(Xs[~is_val], Ys[~is_val], Xs[is_val], Ys[is_val],
                          np.zeros((0, Xs.shape[1]), np.float32), np.zeros((0, 3), np.float32))
