@@ -9,12 +9,15 @@ controllers' model, state noise; noise seed = phase seed, the same for every con
 controller and condition: RMS y / x / theta from 1 s on (median, max over seeds), divergence count,
 controller compute per stroke (median of the per-run medians).  The MPC and the sampler run on the
 first ``--mpc-seeds`` / ``--sampler-seeds`` of the seeds (all of them for the full run); the JSON
-says which.  Runs go in processes; JSON goes to benchmarks/results/policy.json.
+says which.  Runs go in processes; JSON goes to benchmarks/results/policy.json.  With ``--cache DIR``
+every finished run is kept as DIR/<run>.json (the policy's by its file digest), so an interrupted
+benchmark resumes; the JSON records when each run was made (``made_utc``).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import multiprocessing as mp
 import os
@@ -58,8 +61,14 @@ def one_run(controller: str, condition: str, seed: int, duration: float, policy_
         params=policy.plant_params(mass), noise_std=tuple(noise * s for s in policy.NOISE_UNIT), seed=seed))
     t0 = time.perf_counter()
     _, s = policy.fly(task, ctl, sim)
-    s.update(controller=controller, condition=condition, phase_seed=seed, wall_s=time.perf_counter() - t0)
+    s.update(controller=controller, condition=condition, phase_seed=seed, wall_s=time.perf_counter() - t0,
+             made_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
     return s
+
+
+def _key(controller, condition, seed, duration, samples, digest) -> str:
+    tail = {"policy": digest[:16], "sampler": f"n{samples}", "mpc": "default"}[controller]
+    return f"{controller}_{condition}_{seed}_{duration:g}s_{tail}"
 
 
 def _agg(runs: list[dict]) -> dict:
@@ -91,6 +100,8 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--conditions", default=",".join(CONDITIONS))
     ap.add_argument("--out", default="benchmarks/results/policy.json")
+    ap.add_argument("--cache", default=None, help="keep each finished run here (resume)")
+    ap.add_argument("--controllers", default="policy,mpc,sampler")
     a = ap.parse_args(argv)
     from moth_ocp import policy
 
@@ -105,26 +116,42 @@ def main(argv=None) -> int:
     n_smp = len(seeds) if a.sampler_seeds is None else a.sampler_seeds
     conds = [c for c in a.conditions.split(",") if c]
     jobs = []
+    ctls = a.controllers.split(",")
     for c in conds:
-        jobs += [("policy", c, s) for s in seeds]
-        jobs += [("mpc", c, s) for s in seeds[:n_mpc]]
-        jobs += [("sampler", c, s) for s in seeds[:n_smp]]
+        jobs += [("policy", c, s) for s in seeds if "policy" in ctls]
+        jobs += [("mpc", c, s) for s in seeds[:n_mpc] if "mpc" in ctls]
+        jobs += [("sampler", c, s) for s in seeds[:n_smp] if "sampler" in ctls]
     # slowest first, so the pool stays busy to the end
     order = {"sampler": 0, "mpc": 1, "policy": 2}
     jobs.sort(key=lambda j: order[j[0]])
     t0 = time.perf_counter()
     runs: list[dict] = []
+    digest = hashlib.sha256(Path(a.policy).read_bytes()).hexdigest()
+    cache = Path(a.cache) if a.cache else None
+    todo = []
+    for j in jobs:
+        cp = cache / (_key(*j, a.duration, a.samples, digest) + ".json") if cache else None
+        if cp is not None and cp.exists():
+            runs.append(json.loads(cp.read_text()))
+        else:
+            todo.append((j, cp))
+    if cache:
+        cache.mkdir(parents=True, exist_ok=True)
+        print(f"{len(runs)} runs from {cache}, {len(todo)} to run", file=sys.stderr)
     with ProcessPoolExecutor(a.workers, mp_context=mp.get_context("spawn")) as ex:
-        futs = [ex.submit(one_run, *j, a.duration, a.policy, a.samples) for j in jobs]
+        futs = {ex.submit(one_run, *j, a.duration, a.policy, a.samples): cp for j, cp in todo}
         for fu in as_completed(futs):
             r = fu.result()
             runs.append(r)
+            if futs[fu] is not None:
+                futs[fu].write_text(json.dumps(r, default=float))
             print(f"[{len(runs)}/{len(jobs)} {time.perf_counter() - t0:.0f} s] {r['controller']} "
                   f"{r['condition']} "
                   f"seed {r['phase_seed']}: rms y after 1 s {r['rms_y_cm_after_1s']:.4g} cm, diverged "
                   f"{r['diverged']}, {r['stroke_time_median_s'] * 1e6:.1f} us/stroke",
                   file=sys.stderr, flush=True)
-    res: dict = {"issue": 11, "policy": a.policy, "policy_command": pol.meta.get("command"),
+    res: dict = {"issue": 11, "policy": a.policy, "policy_sha256": digest,
+                 "policy_command": pol.meta.get("command"),
                  "sparsity": pol.sparsity, "nonzero_weights": pol.n_nonzero, "dense_weights": pol.n_weights,
                  "sizes": pol.meta.get("sizes"), "duration_s": a.duration,
                  "seeds": {"policy": seeds, "mpc": seeds[:n_mpc], "sampler": seeds[:n_smp],
@@ -134,7 +161,9 @@ def main(argv=None) -> int:
                                                                   "noise": CONDITIONS[c][1]} for c in conds},
                  "divergence_limits": policy.DIVERGENCE_LIMITS,
                  "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
-                             "note": "2 shared cores, other jobs running: timings are upper bounds"},
+                             "note": "2 cores shared with other jobs: timings are upper bounds; runs "
+                                     "taken from --cache were made earlier on the same machine (made_utc "
+                                     "per run)"},
                  "command": "python -m benchmarks.policy " + " ".join(sys.argv[1:] if argv is None else argv),
                  "wall_s": time.perf_counter() - t0, "results": {}, "targets": {}}
     for c in conds:
