@@ -155,3 +155,18 @@ def test_cli_bad_network(tmp_path, tiny_policy_file, capsys):
     assert "needs --network" in capsys.readouterr().err
     with pytest.raises(FileNotFoundError):
         policy.load_policy(str(tmp_path / "nope.npz"))
+
+
+def test_report_shows_the_policy(tmp_path):
+    from moth_ocp.study import build_report
+
+    r = {"runs": 2, "diverged": 0, "rms_y_cm_after_1s_median": 0.1, "rms_x_cm_after_1s_median": 0.1,
+         "rms_theta_rad_after_1s_median": 0.01, "stroke_time_median_s": 5e-5}
+    js = {"command": "python -m benchmarks.policy", "policy": "p.npz", "policy_command": "moth-ocp policy build",
+          "sizes": [29, 128, 128, 3], "sparsity": 0.9, "nonzero_weights": 2047, "dense_weights": 20480,
+          "duration_s": 4.0, "seeds": {"data_phase_seeds": [0, 99]},
+          "results": {"nominal": {"policy": r, "mpc": dict(r, stroke_time_median_s=0.08), "sampler": {}}}}
+    (tmp_path / "policy.json").write_text(json.dumps(js))
+    out = build_report(tmp_path)
+    md = (out.parent / "index.md").read_text()
+    assert "pruned policy network vs MPC vs sampler" in md and "2047 of 20480" in md
