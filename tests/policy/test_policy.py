@@ -162,7 +162,8 @@ def test_report_shows_the_policy(tmp_path):
 
     r = {"runs": 2, "diverged": 0, "rms_y_cm_after_1s_median": 0.1, "rms_x_cm_after_1s_median": 0.1,
          "rms_theta_rad_after_1s_median": 0.01, "stroke_time_median_s": 5e-5}
-    js = {"command": "python -m benchmarks.policy", "policy": "p.npz", "policy_command": "moth-ocp policy build",
+    js = {"command": "python -m benchmarks.policy", "policy": "p.npz",
+          "policy_command": "moth-ocp policy build",
           "sizes": [29, 128, 128, 3], "sparsity": 0.9, "nonzero_weights": 2047, "dense_weights": 20480,
           "duration_s": 4.0, "seeds": {"data_phase_seeds": [0, 99]},
           "results": {"nominal": {"policy": r, "mpc": dict(r, stroke_time_median_s=0.08), "sampler": {}}}}
