@@ -7,8 +7,10 @@ on flower tasks with held-out phase seeds (the data used seeds 0..99; these defa
 Two conditions: the nominal moth, and ``--mass-factor 1.2 --noise 1`` (a heavier plant than the
 controllers' model, state noise; noise seed = phase seed, the same for every controller).  Per
 controller and condition: RMS y / x / theta from 1 s on (median, max over seeds), divergence count,
-controller compute per stroke (median of the per-run medians).  The MPC and the sampler run on the
-first ``--mpc-seeds`` / ``--sampler-seeds`` of the seeds (all of them for the full run); the JSON
+controller compute per stroke (median of the per-run medians).  RMS figures are over the runs that
+did not diverge, except the sampler's: it flies every run to the end (its body angle leaves the
+divergence limit while it still follows the flower in y) and all its runs count.  The MPC and the
+sampler run on the first ``--mpc-seeds`` / ``--sampler-seeds`` of the seeds (all of them for the full run); the JSON
 says which.  Runs go in processes; JSON goes to benchmarks/results/policy.json.  With ``--cache DIR``
 every finished run is kept as DIR/<run>.json (the policy's by its file digest), so an interrupted
 benchmark resumes; the JSON records when each run was made (``made_utc``).
@@ -60,14 +62,16 @@ def one_run(controller: str, condition: str, seed: int, duration: float, policy_
     sim = control.PlantSimulator(control.SimulatorSettings(
         params=policy.plant_params(mass), noise_std=tuple(noise * s for s in policy.NOISE_UNIT), seed=seed))
     t0 = time.perf_counter()
-    _, s = policy.fly(task, ctl, sim)
+    # The sampler's body angle strays beyond the divergence limit (theta) while it still follows the
+    # flower in y: it flies on to the end so that its RMS y exists; the others stop when they diverge.
+    _, s = policy.fly(task, ctl, sim, stop_on_divergence=controller != "sampler")
     s.update(controller=controller, condition=condition, phase_seed=seed, wall_s=time.perf_counter() - t0,
              made_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
     return s
 
 
 def _key(controller, condition, seed, duration, samples, digest) -> str:
-    tail = {"policy": digest[:16], "sampler": f"n{samples}", "mpc": "default"}[controller]
+    tail = {"policy": digest[:16], "sampler": f"n{samples}_full", "mpc": "default"}[controller]
     return f"{controller}_{condition}_{seed}_{duration:g}s_{tail}"
 
 
@@ -82,7 +86,7 @@ def _agg(runs: list[dict]) -> dict:
            "diverged_seeds": sorted(r["phase_seed"] for r in runs if r["diverged"]),
            "stroke_time_median_s": float(np.median(col("stroke_time_median_s")))}
     for k in ("rms_y_cm_after_1s", "rms_x_cm_after_1s", "rms_theta_rad_after_1s", "rms_y_cm"):
-        v = np.array([r[k] for r in ok], float)
+        v = np.array([r[k] for r in (runs if runs[0]["controller"] == "sampler" else ok)], float)
         out[f"{k}_median"] = float(np.median(v)) if len(v) else None
         out[f"{k}_max"] = float(np.max(v)) if len(v) else None
     return out
@@ -176,7 +180,7 @@ def main(argv=None) -> int:
         common = sorted(set(p.get("seeds", [])) & set(m.get("seeds", [])))
         def med(ctrl, seeds_=common, c=c):
             v = [r["rms_y_cm_after_1s"] for r in runs if r["controller"] == ctrl and r["condition"] == c
-                 and r["phase_seed"] in seeds_ and not r["diverged"]]
+                 and r["phase_seed"] in seeds_ and (ctrl == "sampler" or not r["diverged"])]
             return float(np.median(v)) if v else None
         pm, mm = med("policy"), med("mpc")
         common_s = sorted(set(p.get("seeds", [])) & set(s.get("seeds", [])))
