@@ -3,17 +3,20 @@ on flower tasks with held-out phase seeds (the data used seeds 0..99; these defa
 
     python -m benchmarks.policy [--policy benchmarks/results/policy/flower_policy.npz]
         [--seeds 1000-1019] [--mpc-seeds 20] [--sampler-seeds 5] [--duration 4] [--workers 2]
+        [--cache DIR]
 
 Two conditions: the nominal moth, and ``--mass-factor 1.2 --noise 1`` (a heavier plant than the
 controllers' model, state noise; noise seed = phase seed, the same for every controller).  Per
 controller and condition: RMS y / x / theta from 1 s on (median, max over seeds), divergence count,
 controller compute per stroke (median of the per-run medians).  RMS figures are over the runs that
 did not diverge, except the sampler's: it flies every run to the end (its body angle leaves the
-divergence limit while it still follows the flower in y) and all its runs count.  The MPC and the
-sampler run on the first ``--mpc-seeds`` / ``--sampler-seeds`` of the seeds (all of them for the full run); the JSON
-says which.  Runs go in processes; JSON goes to benchmarks/results/policy.json.  With ``--cache DIR``
-every finished run is kept as DIR/<run>.json (the policy's by its file digest), so an interrupted
-benchmark resumes; the JSON records when each run was made (``made_utc``).
+divergence limit while it still follows the flower in y) and all its runs count.
+
+The MPC and the sampler run on the first ``--mpc-seeds`` / ``--sampler-seeds`` of the seeds (all
+of them for the full run); the JSON says which.  Runs go in processes; JSON goes to
+benchmarks/results/policy.json.  With ``--cache DIR`` every finished run is kept as DIR/<run>.json
+(the policy's by its file digest), so an interrupted benchmark resumes; the JSON records when each
+run was made (``made_utc``).
 """
 
 from __future__ import annotations
