@@ -5,6 +5,7 @@ MPC data -> train + prune -> DAgger rounds (learner rollouts relabelled by the M
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 import time
@@ -139,7 +140,10 @@ def train_policy(data_paths, out_path, cfg: PolicyTrainConfig | None = None, *, 
 class BuildConfig:
     """The whole build: rollouts / duration of the MPC data and of each DAgger round, dagger_rounds,
     beta (DAgger mixing: round r applies the MPC's control with probability beta**r per stroke),
-    seed, workers (processes), train (PolicyTrainConfig)."""
+    seed, workers (processes), train (PolicyTrainConfig).  select_seeds / select_duration: the
+    rounds' policies fly flower tasks with these phase seeds (neither data, 0..99, nor the
+    benchmark's 1000..) with the nominal moth and with mass 1.2 / noise 1; the one with the fewest
+    divergences, then the lowest median RMS y from 1 s on, is the result (empty: the last round)."""
 
     rollouts: int = 100
     duration: float = 1.5
@@ -150,6 +154,8 @@ class BuildConfig:
     seed: int = 0
     workers: int = 2
     train: PolicyTrainConfig = PolicyTrainConfig()
+    select_seeds: tuple[int, ...] = (500, 501, 502, 503, 504, 505)
+    select_duration: float = 2.0
 
 
 def build_policy(out_dir, cfg: BuildConfig | None = None, *, command: str = "", log=None) -> str:
@@ -189,6 +195,60 @@ def build_policy(out_dir, cfg: BuildConfig | None = None, *, command: str = "", 
             train_policy(data, pol_path, cfg.train, command=command, log=log, extra_meta=extra)
     final = os.path.join(out_dir, "flower_policy.npz")
     pol = load_policy(pol_path)
+    if cfg.select_seeds:
+        rounds = [os.path.join(out_dir, f"policy_round{r}.npz") for r in range(cfg.dagger_rounds + 1)]
+        log(f"[select] flying the {len(rounds)} rounds' policies on phase seeds {list(cfg.select_seeds)}")
+        scores = [_select_score(p, cfg, log) for p in rounds]
+        best = min(range(len(rounds)),
+                   key=lambda i: (scores[i]["diverged"], scores[i]["rms_y_cm_after_1s_median"]))
+        pol = load_policy(rounds[best])
+        pol.meta["selection"] = {"seeds": list(cfg.select_seeds), "duration_s": cfg.select_duration,
+                                 "conditions": [[1.0, 0.0], [1.2, 1.0]], "chosen_round": best,
+                                 "scores": scores}
+        log(f"  chose round {best}: {scores[best]}")
     save_policy(final, pol)
     log(f"done: {final} (sparsity {pol.sparsity:.3f}, {pol.n_nonzero} nonzero weights)")
     return final
+
+
+def _select_one(args) -> dict:
+    path, seed, mass, noise, duration = args
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    from ..control import PlantSimulator, SimulatorSettings, flower_task
+    from ._controller import PolicyController
+    from ._data import NOISE_UNIT, plant_params
+    from ._fly import fly
+
+    task = flower_task(duration=duration, phase_seed=seed)
+    sim = PlantSimulator(SimulatorSettings(params=plant_params(mass),
+                                           noise_std=tuple(noise * s for s in NOISE_UNIT), seed=seed))
+    _, s = fly(task, PolicyController(path, sparse=False), sim)
+    return {"diverged": s["diverged"], "rms_y_cm_after_1s": s["rms_y_cm_after_1s"]}
+
+
+def _select_score(path: str, cfg: BuildConfig, log) -> dict:
+    """Closed-loop score of one policy on the selection seeds (cached next to it as JSON)."""
+    cache = path[:-4] + "_selection.json"
+    digest = _sha256(path)
+    if os.path.exists(cache):
+        with open(cache) as fh:
+            d = json.load(fh)
+        if d.get("sha256") == digest and d.get("seeds") == list(cfg.select_seeds):
+            return d["score"]
+    jobs = [(path, s, m, n, cfg.select_duration) for s in cfg.select_seeds
+            for (m, n) in ((1.0, 0.0), (1.2, 1.0))]
+    if cfg.workers > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn")) as ex:
+            runs = list(ex.map(_select_one, jobs))
+    else:
+        runs = [_select_one(j) for j in jobs]
+    ok = [r["rms_y_cm_after_1s"] for r in runs if not r["diverged"]]
+    score = {"diverged": int(sum(r["diverged"] for r in runs)), "runs": len(runs),
+             "rms_y_cm_after_1s_median": float(np.median(ok)) if ok else float("inf")}
+    with open(cache, "w") as fh:
+        json.dump({"sha256": digest, "seeds": list(cfg.select_seeds), "score": score}, fh)
+    log(f"  {os.path.basename(path)}: {score}")
+    return score
