@@ -24,6 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     b.add_argument("--beta", type=float, default=0.5,
                    help="DAgger: round r applies the MPC's control with probability beta**r per stroke")
     b.add_argument("--hidden", default="128,128", help="hidden widths, comma-separated")
+    b.add_argument("--final-hidden", default="",
+                   help="also train a policy of these hidden widths on all data after the last round")
     b.add_argument("--sparsity", type=float, default=0.9, help="final sparsity (fraction of weights pruned)")
     b.add_argument("--networks", type=int, default=2,
                    help="networks trained at once; the best on validation kept")
@@ -50,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
                       dagger_rollouts=args.dagger_rollouts, dagger_duration=args.dagger_duration,
                       beta=args.beta,
                       seed=args.seed, workers=args.workers,
+                      final_hidden=tuple(int(h) for h in args.final_hidden.split(",") if h.strip()),
                       train=PolicyTrainConfig(hidden=hidden, n_networks=args.networks, seed=args.seed,
                                               schedule=schedule, level_epochs=args.level_epochs))
     command = "moth-ocp " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["policy"] \

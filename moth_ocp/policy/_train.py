@@ -140,7 +140,9 @@ def train_policy(data_paths, out_path, cfg: PolicyTrainConfig | None = None, *, 
 class BuildConfig:
     """The whole build: rollouts / duration of the MPC data and of each DAgger round, dagger_rounds,
     beta (DAgger mixing: round r applies the MPC's control with probability beta**r per stroke),
-    seed, workers (processes), train (PolicyTrainConfig).  select_seeds / select_duration: the
+    seed, workers (processes), train (PolicyTrainConfig).  final_hidden: also train a policy of
+    these hidden widths on all the data after the last round (a candidate).
+    select_seeds / select_duration: the
     rounds' policies fly flower tasks with these phase seeds (neither data, 0..99, nor the
     benchmark's 1000..) with the nominal moth and with mass 1.2 / noise 1; the one with the fewest
     divergences, then the lowest median RMS y from 1 s on, is the result (empty: the last round)."""
@@ -154,6 +156,7 @@ class BuildConfig:
     seed: int = 0
     workers: int = 2
     train: PolicyTrainConfig = PolicyTrainConfig()
+    final_hidden: tuple[int, ...] = ()
     select_seeds: tuple[int, ...] = (500, 501, 502, 503, 504, 505)
     select_duration: float = 2.0
 
@@ -165,7 +168,8 @@ def build_policy(out_dir, cfg: BuildConfig | None = None, *, command: str = "", 
     log = log or (lambda s: print(s, file=sys.stderr, flush=True))
     out_dir = os.fspath(out_dir)
     os.makedirs(os.path.join(out_dir, "data"), exist_ok=True)
-    settings = {"rollouts": cfg.rollouts, "duration": cfg.duration, "dagger_rounds": cfg.dagger_rounds,
+    settings = {"final_hidden": list(cfg.final_hidden), "select_seeds": list(cfg.select_seeds),
+                "rollouts": cfg.rollouts, "duration": cfg.duration, "dagger_rounds": cfg.dagger_rounds,
                 "dagger_rollouts": cfg.dagger_rollouts, "dagger_duration": cfg.dagger_duration,
                 "beta": cfg.beta,
                 "seed": cfg.seed, "train": cfg.train.to_dict()}
@@ -194,18 +198,29 @@ def build_policy(out_dir, cfg: BuildConfig | None = None, *, command: str = "", 
         if not os.path.exists(pol_path):
             train_policy(data, pol_path, cfg.train, command=command, log=log, extra_meta=extra)
     final = os.path.join(out_dir, "flower_policy.npz")
+    rounds = [os.path.join(out_dir, f"policy_round{r}.npz") for r in range(cfg.dagger_rounds + 1)]
+    if cfg.final_hidden:
+        fh = "x".join(str(h) for h in cfg.final_hidden)
+        pol_path = os.path.join(out_dir, f"policy_all_{fh}.npz")
+        log(f"[final] train + prune a {fh} policy on all {len(data)} datasets -> {pol_path}")
+        if not os.path.exists(pol_path):
+            from dataclasses import replace
+
+            train_policy(data, pol_path, replace(cfg.train, hidden=tuple(cfg.final_hidden)), command=command,
+                         log=log, extra_meta=extra)
+        rounds.append(pol_path)
     pol = load_policy(pol_path)
     if cfg.select_seeds:
-        rounds = [os.path.join(out_dir, f"policy_round{r}.npz") for r in range(cfg.dagger_rounds + 1)]
-        log(f"[select] flying the {len(rounds)} rounds' policies on phase seeds {list(cfg.select_seeds)}")
+        log(f"[select] flying the {len(rounds)} candidate policies on phase seeds {list(cfg.select_seeds)}")
         scores = [_select_score(p, cfg, log) for p in rounds]
         best = min(range(len(rounds)),
                    key=lambda i: (scores[i]["diverged"], scores[i]["rms_y_cm_after_1s_median"]))
         pol = load_policy(rounds[best])
         pol.meta["selection"] = {"seeds": list(cfg.select_seeds), "duration_s": cfg.select_duration,
-                                 "conditions": [[1.0, 0.0], [1.2, 1.0]], "chosen_round": best,
-                                 "scores": scores}
-        log(f"  chose round {best}: {scores[best]}")
+                                 "conditions": [[1.0, 0.0], [1.2, 1.0]],
+                                 "chosen": os.path.basename(rounds[best]),
+                                 "candidates": [os.path.basename(r) for r in rounds], "scores": scores}
+        log(f"  chose {os.path.basename(rounds[best])}: {scores[best]}")
     save_policy(final, pol)
     log(f"done: {final} (sparsity {pol.sparsity:.3f}, {pol.n_nonzero} nonzero weights)")
     return final
