@@ -221,6 +221,7 @@ def build_policy(out_dir, cfg: BuildConfig | None = None, *, command: str = "", 
                                  "chosen": os.path.basename(rounds[best]),
                                  "candidates": [os.path.basename(r) for r in rounds], "scores": scores}
         log(f"  chose {os.path.basename(rounds[best])}: {scores[best]}")
+    pol = top_up_sparsity(pol, cfg.train.schedule[-1])
     save_policy(final, pol)
     log(f"done: {final} (sparsity {pol.sparsity:.3f}, {pol.n_nonzero} nonzero weights)")
     return final
@@ -267,3 +268,19 @@ def _select_score(path: str, cfg: BuildConfig, log) -> dict:
         json.dump({"sha256": digest, "seeds": list(cfg.select_seeds), "score": score}, fh)
     log(f"  {os.path.basename(path)}: {score}")
     return score
+
+
+def top_up_sparsity(pol: Policy, target: float) -> Policy:
+    """Prune the smallest remaining weights (all layers together) until at least ``target`` of all
+    weights are pruned: the per-layer counts of nets' schedule round to the nearest integer, which
+    can leave a network a fraction of a weight short of the target."""
+    need = int(np.ceil(target * pol.n_weights - 1e-9)) - (pol.n_weights - pol.n_nonzero)
+    if need <= 0:
+        return pol
+    ws = [np.array(w, np.float64) for w in pol.weights]
+    cand = [(abs(v), li, idx) for li, w in enumerate(ws) for idx, v in np.ndenumerate(w) if v != 0]
+    cand.sort(key=lambda c: (c[0], c[1], c[2]))
+    for _, li, idx in cand[:need]:
+        ws[li][idx] = 0.0
+    meta = dict(pol.meta, topped_up_weights=int(need))
+    return Policy(ws, list(pol.biases), pol.activation, pol.x_scaler, pol.y_scaler, meta)
