@@ -91,7 +91,7 @@ def test_policy_data_resumes_after_interruption(tiny_data, tmp_path):
 
 
 def test_train_prune_and_fly(tiny_data, tmp_path):
-    cfg = policy.PolicyTrainConfig(hidden=(8,), n_networks=2, schedule=(0.5, 0.9), level_epochs=1,
+    cfg = policy.PolicyTrainConfig(hidden=(8,), n_networks=2, schedule=(0.9,), level_epochs=1,
                                    max_epochs=2, batch_size=4, val_fraction=0.34)
     out = str(tmp_path / "p.npz")
     pol = policy.train_policy([tiny_data], out, cfg, command="test", log=lambda s: None)
