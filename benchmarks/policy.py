@@ -188,15 +188,22 @@ def main(argv=None) -> int:
         pm, mm = med("policy"), med("mpc")
         common_s = sorted(set(p.get("seeds", [])) & set(s.get("seeds", [])))
         ps, ss = med("policy", common_s), med("sampler", common_s)
+        def div_on(seeds_, c=c):
+            return sorted(r["phase_seed"] for r in runs if r["controller"] == "policy" and r["condition"] == c
+                          and r["phase_seed"] in seeds_ and r["diverged"])
+        dm, ds = div_on(common), div_on(common_s)
         res["targets"][c] = {
             "rms_y_after_1s_policy_over_mpc": None if not (pm and mm) else pm / mm,
             "rms_y_after_1s_policy_over_sampler": None if not (ps and ss) else ps / ss,
+            "note": "medians over the paired seeds the policy did not diverge on; a target counts as met "
+                    "only if the policy diverged on none of them",
             "paired_seeds_mpc": common, "paired_seeds_sampler": common_s,
+            "policy_diverged_on_paired_seeds_mpc": dm, "policy_diverged_on_paired_seeds_sampler": ds,
             "policy_diverged": p.get("diverged"), "policy_runs": p.get("runs"),
             "compute_ratio_mpc_over_policy": (m["stroke_time_median_s"] / p["stroke_time_median_s"]
                                               if m and p else None),
-            "met": {"rms_le_2x_mpc": None if not (pm and mm) else pm <= 2 * mm,
-                    "rms_le_third_sampler": None if not (ps and ss) else ps <= ss / 3,
+            "met": {"rms_le_2x_mpc": None if not (pm and mm) else (pm <= 2 * mm and not dm),
+                    "rms_le_third_sampler": None if not (ps and ss) else (ps <= ss / 3 and not ds),
                     "no_divergence": p.get("diverged") == 0,
                     "compute_1000x": (m["stroke_time_median_s"] / p["stroke_time_median_s"] >= 1000)
                     if m and p else None,
