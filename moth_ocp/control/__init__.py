@@ -8,8 +8,8 @@ from ._loop import ClosedLoopResult, run_closed_loop
 from ._mpc import MPCController, MPCSettings, PredictionModel
 from ._plant import PlantSimulator, SimulatorSettings
 from ._sampler import SamplingController, SamplingSettings
-from ._tasks import FLOWER_FREQUENCIES, Task, flower_task, hover_task, rest_state
+from ._tasks import FLOWER_FREQUENCIES, Task, flower_phases, flower_task, hover_task, rest_state
 
 __all__ = ["FLOWER_FREQUENCIES", "ClosedLoopResult", "Controller", "MPCController", "MPCSettings",
            "PlantSimulator", "PredictionModel", "SamplingController", "SamplingSettings", "SimulatorSettings",
-           "Task", "flower_task", "hover_task", "rest_state", "run_closed_loop"]
+           "Task", "flower_phases", "flower_task", "hover_task", "rest_state", "run_closed_loop"]
