@@ -11,6 +11,8 @@ from .control import (
     MPCSettings,
     PlantSimulator,
     PredictionModel,
+    RTIController,
+    RTISettings,
     SamplingController,
     SamplingSettings,
     SimulatorSettings,
@@ -22,5 +24,5 @@ from .control import (
 )
 
 __all__ = ["FLOWER_FREQUENCIES", "ClosedLoopResult", "Controller", "MPCController", "MPCSettings",
-           "PlantSimulator", "PredictionModel", "SamplingController", "SamplingSettings",
+           "PlantSimulator", "PredictionModel", "RTIController", "RTISettings", "SamplingController", "SamplingSettings",
            "SimulatorSettings", "Task", "flower_task", "hover_task", "rest_state", "run_closed_loop"]
