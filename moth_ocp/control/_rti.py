@@ -25,6 +25,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -135,6 +136,31 @@ def _compiled(model: PredictionModel, H: int, vscale: np.ndarray):
         return hit
 
 
+def _step_library():
+    """The compiled ``_rti_step.c`` linked to CasADi's DAQP, or None where it cannot be built."""
+    with _LOCK:
+        if "step" in _LIBS:
+            return _LIBS["step"]
+        lib = None
+        try:
+            cdir = Path(ca.__file__).parent
+            src = (Path(__file__).with_name("_rti_step.c")).read_text()
+            path = build_shared_library(src, "moth_rti_step",
+                                        ["-O2", "-fPIC", "-shared", f"-I{cdir / 'include'}", "-DLINK_DAQP"],
+                                        link_flags=("-Wl,--no-as-needed", f"-L{cdir}", "-ldaqp",
+                                                    f"-Wl,-rpath,{cdir}"),
+                                        what="the RTI step")
+            ctypes.CDLL(str(cdir / "libdaqp.so"), mode=ctypes.RTLD_GLOBAL)
+            lib = ctypes.CDLL(str(path))
+            lib.moth_rti_step.restype = ctypes.c_int
+            lib.moth_rti_step.argtypes = [ctypes.c_int] + [ctypes.c_void_p] * 15 + [ctypes.c_double] + \
+                [ctypes.c_void_p] * 4
+        except (OSError, RuntimeError):
+            lib = None  # no compiler or no DAQP: the numpy + CasADi conic path
+        _LIBS["step"] = lib
+        return lib
+
+
 class RTIController:
     """Real-time-iteration MPC (see the module docstring); the Controller protocol.
 
@@ -182,6 +208,26 @@ class RTIController:
                            _qp_options(self.settings.qp_solver))
         self.lbw = np.tile([-1.0, -1.0, s.tau[0] / tmax], H)
         self.ubw = np.tile([1.0, 1.0, s.tau[1] / tmax], H)
+        self._step_lib = _step_library() if self.settings.qp_solver == "daqp" and H <= 8 else None
+        if self._step_lib is not None:
+            self._dW = np.zeros(nw)
+            self._dS = np.zeros((NX, H), order="F")
+            self._dK = np.zeros((3 * NX, H), order="F")
+            self._sqc = np.ascontiguousarray(self._sq)
+            self._xsc = np.ascontiguousarray(NLP_STATE_SCALE, dtype=np.float64)
+            self._rwc = np.ascontiguousarray(np.sqrt(np.asarray(s.rate_weight)))
+            self._HEc = np.asfortranarray(self._HE)
+            self._lbwc = np.ascontiguousarray(self.lbw)
+            self._ubwc = np.ascontiguousarray(self.ubw)
+            self._cbuf = (np.zeros((NU, H), order="F"), np.zeros((NX, H), order="F"),
+                          np.zeros((3 * NX, H), order="F"), np.zeros((H, NX)), np.zeros(NU))
+            self._it = ctypes.c_int(0)
+            Wb, Sb, Kb, gb, pb = self._cbuf
+            self._cptr_in = tuple(a.ctypes.data for a in (
+                *self._outs, Sb, Kb, Wb, gb, pb, self._sqc, self._xsc, self._rwc, self._HEc,
+                self._lbwc, self._ubwc))
+            self._cptr_out = (self._dW.ctypes.data, self._dS.ctypes.data, self._dK.ctypes.data,
+                              ctypes.addressof(self._it))
         self.reset()
 
     def reset(self) -> None:
@@ -232,16 +278,45 @@ class RTIController:
         self._K = K
 
     def _sqp_step(self, x: np.ndarray, goal: np.ndarray, max_step: float = math.inf) -> str:
-        H, xsc = self.H, NLP_STATE_SCALE
-        S, K, W = self._S, self._K, self._W
+        if self._step_lib is not None:
+            return self._sqp_step_c(x, goal, max_step)
+        return self._sqp_step_py(x, goal, max_step)
+
+    def _jacobians(self, x: np.ndarray) -> None:
         sig, zet, wv = self._ins
-        sig[:, 0] = x / xsc
-        sig[:, 1:] = S[:, :-1]
-        zet[:] = K
-        wv[:] = W
+        sig[:, 0] = x / NLP_STATE_SCALE
+        sig[:, 1:] = self._S[:, :-1]
+        zet[:] = self._K
+        wv[:] = self._W
         if self._lib.moth_rti_jac(ctypes.addressof(self._arg), ctypes.addressof(self._res),
                                   self._iw.ctypes.data, self._w.ctypes.data, 0):
             raise RuntimeError("the RTI Jacobian function failed")
+
+    def _sqp_step_c(self, x: np.ndarray, goal: np.ndarray, max_step: float) -> str:
+        """The SQP step in C (``_rti_step.c``: condensing and DAQP), same maths as ``_sqp_step_py``."""
+        H = self.H
+        self._jacobians(x)
+        t0 = time.perf_counter()
+        Wb, Sb, Kb, gb, pb = self._cbuf
+        Wb[:] = self._W
+        Sb[:] = self._S
+        Kb[:] = self._K
+        gb[:] = goal
+        pb[:] = self._w_prev
+        flag = self._step_lib.moth_rti_step(H, *self._cptr_in, float(max_step), *self._cptr_out)
+        self.last_qp_time += time.perf_counter() - t0
+        if flag < 1 or not np.all(np.isfinite(self._dW)):
+            raise FloatingPointError(f"RTI QP failed (DAQP exit flag {flag})")
+        self._W = Wb + self._dW.reshape(NU, H, order="F")
+        self._S = Sb + self._dS
+        self._K = Kb + self._dK
+        return "optimal" if flag == 1 else f"daqp:{flag}"
+
+    def _sqp_step_py(self, x: np.ndarray, goal: np.ndarray, max_step: float = math.inf) -> str:
+        """The SQP step with numpy condensing and the CasADi conic plugin ``settings.qp_solver``."""
+        H, xsc = self.H, NLP_STATE_SCALE
+        S, K, W = self._S, self._K, self._W
+        self._jacobians(x)
         G, Gz, Gs, Gw = self._outs
         nz = 3 * NX
         Gz3 = Gz.reshape(nz, nz, H, order="F").transpose(2, 0, 1)
