@@ -1,4 +1,5 @@
-"""`moth-ocp mpc`: closed-loop control of the moth (Ipopt MPC or the authors' sampling controller).
+"""`moth-ocp mpc`: closed-loop control of the moth (Ipopt MPC, real-time-iteration MPC or the authors'
+sampling controller).
 
 Writes the closed-loop trajectory, controls, goal, tracking error and per-stroke solve times to
 HDF5, and a PNG of target vs moth.
@@ -11,7 +12,9 @@ import argparse
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", choices=("flower", "hover"), default="flower")
-    parser.add_argument("--controller", choices=("mpc", "sampling"), default="mpc")
+    parser.add_argument("--controller", choices=("mpc", "sampling", "rti"), default="mpc",
+                        help="mpc: converged Ipopt MPC; rti: real-time iteration (one SQP step per stroke)")
+    parser.add_argument("--qp-solver", default="daqp", help="CasADi conic plugin of the RTI QP (rti)")
     parser.add_argument("--strokes", type=int, default=None, help="wing strokes (default: whole task)")
     parser.add_argument("--duration", type=float, default=10.0, help="task length, s (flower)")
     parser.add_argument("--horizon", type=int, default=4, help="MPC horizon, strokes")
@@ -38,6 +41,9 @@ def run(args: argparse.Namespace) -> int:
     model = mpc.PredictionModel()
     if args.controller == "mpc":
         ctrl = mpc.MPCController(model, mpc.MPCSettings(horizon=args.horizon))
+    elif args.controller == "rti":
+        ctrl = mpc.RTIController(model, mpc.RTISettings(mpc=mpc.MPCSettings(horizon=args.horizon),
+                                                        qp_solver=args.qp_solver))
     else:
         ctrl = mpc.SamplingController(model, mpc.SamplingSettings(n_samples=args.samples, seed=args.seed))
     plant_params = MothParams()
