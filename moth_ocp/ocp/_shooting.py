@@ -42,6 +42,15 @@ class ShootingSettings:
     fd_step: forward-difference step in the scaled variables.
     max_iter: iterations (kernel calls) per problem at most.
     lm_init: initial Levenberg-Marquardt damping (relative to diag(J^T J)).
+    accept_fraction: a problem whose tight-tolerance residual is at most this fraction of the
+        caller's tolerance is accepted as soon as the iteration stops making progress (an accepted
+        step that less than halves the cost, or a rejected step).  Targets computed by the fast
+        integrator lie 1e-8 - 1e-6 off the reachable set (4 equations, 3 unknowns), so the
+        least-squares residual of such a target has a floor; without this rule the problems whose
+        floor is between ``residual_fraction`` and 1 times the tolerance stall to ``lam > 1e8``
+        (about 30 iterations) and then go to Ipopt (0.4 % of dataset rows at 1e-6).  The tight
+        integration is accurate to about 1e-9, so the reference re-measurement stays below the
+        tolerance.
     """
 
     residual_fraction: float = 0.3
@@ -51,10 +60,11 @@ class ShootingSettings:
     fd_step: float = 1e-6
     max_iter: int = 40
     lm_init: float = 1e-8
+    accept_fraction: float = 0.9
 
     def __post_init__(self) -> None:
         for name in ("residual_fraction", "loose_rtol", "tight_rtol", "switch_residual", "fd_step",
-                     "lm_init"):
+                     "lm_init", "accept_fraction"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ValueError(f"ShootingSettings.{name} must be a positive number, got {v!r}")
@@ -112,6 +122,7 @@ def shooting_solve(X0: np.ndarray, TG: np.ndarray, W0: np.ndarray, *, params: Mo
     """
     s = ShootingSettings() if settings is None else settings
     goal = s.residual_fraction * float(residual_tol)
+    accept = s.accept_fraction * float(residual_tol)
     n = X0.shape[0]
     fmax = float(F_bounds[1])
     flo = float(F_bounds[0]) / fmax
@@ -132,6 +143,7 @@ def shooting_solve(X0: np.ndarray, TG: np.ndarray, W0: np.ndarray, *, params: Mo
     spent = np.zeros(n)
     active = np.ones(n, dtype=bool)
     trial = w.copy()
+    slow = np.zeros(n, dtype=bool)  # the last iteration did not halve the cost
     steps_of_lane = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=float)
     for _ in range(s.max_iter):
         idx = np.flatnonzero(active)
@@ -164,6 +176,7 @@ def shooting_solve(X0: np.ndarray, TG: np.ndarray, W0: np.ndarray, *, params: Mo
                 # first tight call after loose ones: the loose cost is not comparable, re-baseline
                 cost[group[~tight_eval[group]]] = np.inf
             better = c_new < cost[group]
+            slow[group] = ~(c_new < 0.5 * cost[group])
             acc = group[better]
             w[acc] = trial[acc]
             cost[acc] = c_new[better]
@@ -178,7 +191,7 @@ def shooting_solve(X0: np.ndarray, TG: np.ndarray, W0: np.ndarray, *, params: Mo
             iters[group] += 1
             spent[group] += (time.perf_counter() - t0) / m
         # convergence: only a residual from a tight integration counts
-        done_now = active & (resid <= goal) & tight_eval
+        done_now = active & tight_eval & ((resid <= goal) | ((resid <= accept) & slow))
         solved[done_now] = True
         active[done_now] = False
         stalled = active & (lam > 1e8)
