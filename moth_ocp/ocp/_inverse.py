@@ -117,6 +117,9 @@ class InverseSettings:
     starts: how many initial guesses to try at most (the user's guess first, then built-in ones).
     rank_tol: relative singular-value threshold of the scaled 4x3 sensitivity for uniqueness.
     F_zero_tol: F / F_max below which alpha is undetermined (solution reported non-unique).
+    time_budget: wall-clock seconds the Ipopt fallback may spend on one problem over all its starts
+        (Ipopt's ``max_wall_time`` per start, and no further start once spent); the best point so
+        far is returned (outcome "failed" or "unreachable" when not solved).
     """
 
     method: str = "shooting"
@@ -133,6 +136,7 @@ class InverseSettings:
     starts: int = 6
     rank_tol: float = 1e-7
     F_zero_tol: float = 1e-9
+    time_budget: float = 1.0
 
     def __post_init__(self) -> None:
         if self.method not in ("shooting", "collocation"):
@@ -141,7 +145,7 @@ class InverseSettings:
         if not isinstance(self.shooting, ShootingSettings):
             raise TypeError("InverseSettings.shooting must be a ShootingSettings")
         for name in ("h0", "growth", "hmax", "position_scale", "residual_tol", "tol", "acceptable_tol",
-                     "mu_init", "rank_tol", "F_zero_tol"):
+                     "mu_init", "rank_tol", "F_zero_tol", "time_budget"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ValueError(f"InverseSettings.{name} must be a positive number, got {v!r}")
@@ -240,6 +244,7 @@ class _InverseSolver:
                 "ipopt.tol": s.tol, "ipopt.acceptable_tol": s.acceptable_tol,
                 "ipopt.acceptable_iter": 3, "ipopt.max_iter": s.max_iter,
                 "ipopt.mu_init": s.mu_init, "ipopt.mu_strategy": "adaptive",
+                "ipopt.max_wall_time": s.time_budget,
                 "calc_lam_p": False, "error_on_fail": False}
         self.nlp = ca.nlpsol("moth_inverse", "ipopt", nlp, opts)
         self.final = ca.Function("moth_inverse_final", [nlp["x"], x0], [xk], ["w", "x0"], ["xf"])
@@ -324,6 +329,8 @@ class _InverseSolver:
             if best is None or (cand[0], cand[1]) > (best[0], best[1]):
                 best = cand
             if converged and resid <= s.residual_tol:
+                break
+            if time.perf_counter() - t0 >= s.time_budget:
                 break
         converged, _, wsol, xf, resid, status = best
         wv = wsol[:3]
