@@ -1,6 +1,12 @@
 """Benchmark of issue 3: inverse-control solves and flower-tracking MPC vs the sampling baseline.
 
     .venv/bin/python -m benchmarks.inverse_mpc [--n 200] [--strokes 500] [--samples 2500]
+        [--dataset D.h5 --n-dataset 5000 --n-single 1000]
+
+With ``--dataset`` (e.g. ``moth-ocp generate --n 20000 --seed 77 --out D.h5``): dataset targets
+at residual_tol 1e-6, the forward integrator on the same rows in the same run, the batch (wall
+throughput, fallback count, amortised percentiles) and one problem at a time (p50 ... p99.9).
+Sections not measured in a run are kept from the existing JSON.
 
 Inverse problems are generated here: states and controls drawn from Table S3 (SamplingRanges),
 final states by simulate(method="reference"); the residual is re-measured with the reference.
@@ -83,6 +89,63 @@ def bench_inverse(n: int, seed: int, workers: int) -> dict:
     return out
 
 
+def _pct(t: np.ndarray) -> dict:
+    t = np.asarray(t) * 1e3
+    return {"n": int(t.size), "p50": float(np.median(t)), "p90": float(np.percentile(t, 90)),
+            "p99": float(np.percentile(t, 99)), "p99.9": float(np.percentile(t, 99.9)), "max": float(t.max())}
+
+
+def bench_inverse_dataset(path: str, n: int, n_single: int, workers: int) -> dict:
+    """Dataset targets (fast-integrator final states, residual_tol 1e-6, as the README says):
+    forward integrator and inverse batch on the same rows in one run, then one problem at a time."""
+    import h5py
+
+    from moth_ocp.ocp import InverseSettings
+
+    with h5py.File(path, "r") as f:
+        x0, xf, u = f["x0"][:n], f["xf"][:n], f["u"][:n]
+        src_method = f.attrs.get("method")
+    tg = xf[:, list(POSITION_INDEX)]
+    st = InverseSettings(residual_tol=1e-6)
+    fwd = []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        simulate(x0, u, workers=workers)
+        fwd.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    res = solve_inverse(x0, tg, settings=st, workers=workers)
+    wall = time.perf_counter() - t0
+    fallback = res.status != "Shooting_Converged"
+    single, cpu = [], []
+    for i in range(min(n_single, len(x0))):
+        t1, c1 = time.perf_counter(), time.process_time()
+        solve_inverse(x0[i], tg[i], settings=st, workers=1)
+        single.append(time.perf_counter() - t1)
+        cpu.append(time.process_time() - c1)
+    fwd_rate = len(x0) / min(fwd)
+    inv_rate = len(x0) / wall
+    out = {"dataset": os.path.basename(path), "targets_made_by": str(src_method), "n": int(len(x0)),
+           "workers": workers, "residual_tol": 1e-6,
+           "forward_traj_per_s": fwd_rate, "inverse_wall_s": wall, "inverse_problems_per_s": inv_rate,
+           "forward_over_inverse": fwd_rate / inv_rate, "target_forward_over_inverse_max": 30.0,
+           "fallback_rows": int(fallback.sum()), "fallback_fraction": float(fallback.mean()),
+           "target_fallback_fraction_max": 5e-4, "success_rate": float(res.success.mean()),
+           "amortised_ms": _pct(res.solve_time), "one_at_a_time_ms": _pct(np.array(single)),
+           "one_at_a_time_cpu_ms": _pct(np.array(cpu)),
+           "note": "one_at_a_time_ms is wall time; on a loaded machine it exceeds the process CPU time "
+                   "(one_at_a_time_cpu_ms) by the time the process waits for a core",
+           "target_p99.9_ms_max": 20.0,
+           "statuses": {s: int(np.sum(res.status == s)) for s in set(res.status)}}
+    a, o = out["amortised_ms"], out["one_at_a_time_ms"]
+    print(f"inverse on {out['dataset']} ({n} rows, targets by {src_method}): fallback {out['fallback_rows']} "
+          f"({out['fallback_fraction']:.3%}), success {out['success_rate']:.2%}; forward {fwd_rate:.0f} traj/s, "
+          f"inverse {inv_rate:.0f} problems/s (ratio {out['forward_over_inverse']:.0f}); amortised p50 "
+          f"{a['p50']:.2f} p99.9 {a['p99.9']:.2f} ms; one at a time (n={o['n']}) p50 {o['p50']:.2f} p90 "
+          f"{o['p90']:.2f} p99 {o['p99']:.2f} p99.9 {o['p99.9']:.2f} max {o['max']:.2f} ms (CPU p50 "
+          f"{out['one_at_a_time_cpu_ms']['p50']:.2f} p99.9 {out['one_at_a_time_cpu_ms']['p99.9']:.2f} ms)")
+    return out
+
+
 def bench_mpc(strokes: int, samples: int, horizon: int, seed: int) -> dict:
     task = mpc.flower_task(duration=strokes * 0.02)
     out = {}
@@ -108,9 +171,18 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=2500)
     ap.add_argument("--horizon", type=int, default=4)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--dataset", default=None, help="HDF5 dataset (moth-ocp generate) for dataset targets")
+    ap.add_argument("--n-dataset", type=int, default=5000, help="dataset rows for the inverse batch")
+    ap.add_argument("--n-single", type=int, default=1000, help="dataset rows solved one at a time")
     ap.add_argument("--out", default=str(Path(__file__).with_name("results") / "inverse_mpc.json"))
     a = ap.parse_args(argv)
-    result = {"machine": {"cpus": os.cpu_count(), "platform": platform.platform()}, "args": vars(a)}
+    result = {}
+    if Path(a.out).exists():  # keep the sections this run does not re-measure
+        result = json.loads(Path(a.out).read_text())
+    result.update({"machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
+                               "loadavg": os.getloadavg()}, "args": vars(a)})
+    if a.dataset:
+        result["inverse_dataset"] = bench_inverse_dataset(a.dataset, a.n_dataset, a.n_single, a.workers)
     if a.n > 0:
         result["inverse"] = bench_inverse(a.n, a.seed, a.workers)
     if a.strokes > 0:
