@@ -138,7 +138,8 @@ def bench_inverse_dataset(path: str, n: int, n_single: int, workers: int) -> dic
            "statuses": {s: int(np.sum(res.status == s)) for s in set(res.status)}}
     a, o = out["amortised_ms"], out["one_at_a_time_ms"]
     print(f"inverse on {out['dataset']} ({n} rows, targets by {src_method}): fallback {out['fallback_rows']} "
-          f"({out['fallback_fraction']:.3%}), success {out['success_rate']:.2%}; forward {fwd_rate:.0f} traj/s, "
+          f"({out['fallback_fraction']:.3%}), success {out['success_rate']:.2%}; "
+          f"forward {fwd_rate:.0f} traj/s, "
           f"inverse {inv_rate:.0f} problems/s (ratio {out['forward_over_inverse']:.0f}); amortised p50 "
           f"{a['p50']:.2f} p99.9 {a['p99.9']:.2f} ms; one at a time (n={o['n']}) p50 {o['p50']:.2f} p90 "
           f"{o['p90']:.2f} p99 {o['p99']:.2f} p99.9 {o['p99.9']:.2f} max {o['max']:.2f} ms (CPU p50 "

@@ -31,7 +31,8 @@ NOISE_UNIT = (1e-3, 1e-1, 1e-3, 1e-1, 1e-3, 1e-1, 1e-3, 1e-1)  # moth-ocp mpc --
 
 def flower_with_phases(duration: float, phase_seed: int) -> mpc.Task:
     fr = np.asarray(mpc.FLOWER_FREQUENCIES)
-    ph = np.zeros_like(fr) if phase_seed == 0 else np.random.default_rng(phase_seed).uniform(0, 2 * np.pi, fr.size)
+    ph = (np.zeros_like(fr) if phase_seed == 0
+          else np.random.default_rng(phase_seed).uniform(0, 2 * np.pi, fr.size))
     base = mpc.rest_state(math.pi / 4)
 
     def ref(t):

@@ -24,5 +24,6 @@ from .control import (
 )
 
 __all__ = ["FLOWER_FREQUENCIES", "ClosedLoopResult", "Controller", "MPCController", "MPCSettings",
-           "PlantSimulator", "PredictionModel", "RTIController", "RTISettings", "SamplingController", "SamplingSettings",
+           "PlantSimulator", "PredictionModel", "RTIController", "RTISettings", "SamplingController",
+           "SamplingSettings",
            "SimulatorSettings", "Task", "flower_task", "hover_task", "rest_state", "run_closed_loop"]

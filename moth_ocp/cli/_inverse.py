@@ -144,7 +144,8 @@ class _Progress:
             rate = (self.done - self.start_done) / max(now - self.t0, 1e-9)
             eta = (self.total - self.done) / rate if rate > 0 else float("inf")
             print(f"inverse: {self.done}/{self.total} problems ({self.done / max(self.total, 1):.1%}), "
-                  f"{rate:.0f}/s, ETA {eta:.0f} s, fallback to Ipopt {fallbacks}", file=sys.stderr, flush=True)
+                  f"{rate:.0f}/s, ETA {eta:.0f} s, fallback to Ipopt {fallbacks}",
+                  file=sys.stderr, flush=True)
 
     def close(self) -> None:
         if self.bar is not None:
