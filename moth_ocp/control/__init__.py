@@ -1,7 +1,8 @@
 """Closed-loop control: tasks (``_tasks.py``), the :class:`Controller` protocol
 (``_controller.py``), the MPC (``_mpc.py``), the real-time-iteration MPC (``_rti.py``) and
-sampling (``_sampler.py``) controllers, the plant simulator (``_plant.py``) and :func:`run_closed_loop` (``_loop.py``).  Network controllers (built
-in :mod:`moth_ocp.study`) plug in through the same protocol."""
+sampling (``_sampler.py``) controllers, the plant simulator (``_plant.py``) and
+:func:`run_closed_loop` (``_loop.py``).  Network controllers (built in :mod:`moth_ocp.study`) plug
+in through the same protocol."""
 
 from ._controller import Controller
 from ._loop import ClosedLoopResult, run_closed_loop
