@@ -59,7 +59,7 @@ class ShootingSettings:
     residual_fraction: float = 0.3
     loose_rtol: float = 1e-7
     tight_rtol: float = 1e-10
-    switch_residual: float = 1e-4
+    switch_residual: float = 1e-3
     fd_step: float = 1e-6
     max_iter: int = 40
     lm_init: float = 1e-8
