@@ -1,5 +1,5 @@
-"""`moth-ocp mpc`: closed-loop control of the moth (Ipopt MPC, the authors' sampling controller or a
-stored policy network, ``--controller network --network FILE``).
+"""`moth-ocp mpc`: closed-loop control of the moth (Ipopt MPC, real-time-iteration MPC, the authors'
+sampling controller or a stored policy network, ``--controller network --network FILE``).
 
 Writes the closed-loop trajectory, controls, goal, tracking error and per-stroke solve times to
 HDF5, and a PNG of target vs moth.
@@ -12,7 +12,10 @@ import argparse
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", choices=("flower", "hover"), default="flower")
-    parser.add_argument("--controller", choices=("mpc", "sampling", "network"), default="mpc")
+    parser.add_argument("--controller", choices=("mpc", "rti", "sampling", "network"), default="mpc",
+                        help="mpc: converged Ipopt MPC; rti: real-time iteration (one SQP step per stroke); "
+                             "sampling: the authors' sampling controller; network: a stored policy network")
+    parser.add_argument("--qp-solver", default="daqp", help="CasADi conic plugin of the RTI QP (rti)")
     parser.add_argument("--network", default=None,
                         help="policy network file (.npz of 'moth-ocp policy build'; --controller network)")
     parser.add_argument("--phase-seed", type=int, default=None,
@@ -56,6 +59,9 @@ def run(args: argparse.Namespace) -> int:
         ctrl = mpc.MPCController(model, mpc.MPCSettings(horizon=args.horizon))
     elif args.controller == "network":
         ctrl = PolicyController(args.network)
+    elif args.controller == "rti":
+        ctrl = mpc.RTIController(model, mpc.RTISettings(mpc=mpc.MPCSettings(horizon=args.horizon),
+                                                        qp_solver=args.qp_solver))
     else:
         ctrl = mpc.SamplingController(model, mpc.SamplingSettings(n_samples=args.samples, seed=args.seed))
     if args.mass_factor <= 0:
