@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 from pathlib import Path
 
 import h5py
@@ -33,6 +34,14 @@ __all__ = ["save_networks", "load_networks", "RunWriter", "read_run", "read_leve
 
 NETWORKS_FORMAT = "nets.networks"
 RUN_FORMAT = "nets.run"
+
+
+def _temp_for(path: Path, suffix: str = ".tmp") -> Path:
+    """A fresh temp file for ``path`` in its directory (mkstemp: O_EXCL, random name, never a planted
+    symlink); the caller writes it, renames it onto ``path`` or removes it on failure."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    os.close(fd)
+    return Path(tmp)
 
 
 def _is_h5(path) -> bool:
@@ -78,26 +87,31 @@ def save_networks(
             raise ValueError(f"save_networks: extra array {k!r} must be numeric or bool, got {v.dtype}")
         arrays[f"extra_{k}"] = v
     meta_s = json.dumps(meta or {})
-    tmp = path.with_name(path.name + ".tmp" + path.suffix)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if _is_h5(path):
-        with h5py.File(tmp, "w") as f:
-            f.attrs["format"] = NETWORKS_FORMAT
-            f.attrs["version"] = 1
-            f.attrs["meta"] = meta_s
-            f.attrs["n_layers"] = len(params.weights)
-            for k, v in arrays.items():
-                f.create_dataset(k, data=v, compression="gzip" if v.size > 4096 else None)
-    else:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(
-                fh,
-                format=np.array(NETWORKS_FORMAT),
-                meta=np.array(meta_s),
-                n_layers=np.array(len(params.weights)),
-                **arrays,
-            )
-    os.replace(tmp, path)
+    tmp = _temp_for(path, ".tmp" + path.suffix)
+    try:
+        if _is_h5(path):
+            with h5py.File(tmp, "w") as f:
+                f.attrs["format"] = NETWORKS_FORMAT
+                f.attrs["version"] = 1
+                f.attrs["meta"] = meta_s
+                f.attrs["n_layers"] = len(params.weights)
+                for k, v in arrays.items():
+                    f.create_dataset(k, data=v, compression="gzip" if v.size > 4096 else None)
+        else:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(
+                    fh,
+                    format=np.array(NETWORKS_FORMAT),
+                    meta=np.array(meta_s),
+                    n_layers=np.array(len(params.weights)),
+                    **arrays,
+                )
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return path
 
 
@@ -138,9 +152,13 @@ class RunWriter:
 
     def __init__(self, path, mlp: MLPConfig, network_ids, sparsity, *, store_weights: bool = True):
         self.path = Path(path)
-        self.tmp = self.path.with_name(self.path.name + ".tmp")
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.f = h5py.File(self.tmp, "w")
+        self.tmp = _temp_for(self.path)
+        try:
+            self.f = h5py.File(self.tmp, "w")
+        except BaseException:
+            self.tmp.unlink(missing_ok=True)
+            raise
         self.store_weights = store_weights
         ids = np.asarray(network_ids, np.int64)
         P, L = len(ids), len(sparsity)
@@ -193,6 +211,7 @@ class RunWriter:
         f.attrs["meta"] = json.dumps(meta)
         f.attrs["complete"] = True
         f.close()
+        os.chmod(self.tmp, 0o644)
         os.replace(self.tmp, self.path)
         return self.path
 

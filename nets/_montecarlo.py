@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._io import read_run, run_sequence_to_file
+from ._io import _temp_for, read_run, run_sequence_to_file
 from ._mlp import MLPConfig, init_stacked, network_keys
 from ._prune import PruneConfig
 from ._sequence import Splits
@@ -112,9 +112,13 @@ def run_montecarlo(
                 "use another --out or the same settings"
             )
     else:
-        tmp = mpath.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(manifest, indent=1))
-        tmp.replace(mpath)
+        tmp = _temp_for(mpath)
+        try:
+            tmp.write_text(json.dumps(manifest, indent=1))
+            tmp.replace(mpath)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
     L = 1 + len(pc.schedule)
     paths = []
     for b in range(mc.n_batches):

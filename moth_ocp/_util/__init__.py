@@ -7,10 +7,24 @@ Semi-public: for moth_ocp's own subpackages and tests; not part of the user API.
 """
 
 from ._cbuild import build_shared_library, cache_dir
-from ._files import FileLock, atomic_write, commit_file, fsync_dir, write_text_atomic
+from ._files import (
+    FileLock,
+    atomic_write,
+    check_free_space,
+    check_output_path,
+    check_owned,
+    commit_file,
+    disk_full_message,
+    fsync_dir,
+    make_temp,
+    remove_quietly,
+    write_text_atomic,
+)
 from ._process import watch_parent
 from ._threads import per_thread
 from ._validate import check_batch, check_finite, int_field
 
 __all__ = ["FileLock", "atomic_write", "build_shared_library", "cache_dir", "check_batch", "check_finite",
-           "commit_file", "fsync_dir", "int_field", "per_thread", "watch_parent", "write_text_atomic"]
+           "check_free_space", "check_output_path", "check_owned", "commit_file", "disk_full_message",
+           "fsync_dir", "int_field", "make_temp", "per_thread", "remove_quietly", "watch_parent",
+           "write_text_atomic"]

@@ -13,13 +13,17 @@ import subprocess
 import tempfile
 from pathlib import Path
 
+from ._files import check_owned
+
 __all__ = ["cache_dir", "build_shared_library"]
 
 
 def cache_dir() -> Path:
-    """``$MOTH_OCP_CACHE`` or ``~/.cache/moth_ocp`` (created)."""
+    """``$MOTH_OCP_CACHE`` or ``~/.cache/moth_ocp`` (created, mode 0700).  OSError when it is owned
+    by another user or writable by others: its libraries would be loaded into this process."""
     d = Path(os.environ.get("MOTH_OCP_CACHE", Path.home() / ".cache" / "moth_ocp"))
-    d.mkdir(parents=True, exist_ok=True)
+    d.mkdir(mode=0o700, parents=True, exist_ok=True)
+    check_owned(str(d), "compiled-kernel cache directory")
     return d
 
 
@@ -37,7 +41,8 @@ def build_shared_library(src: str, stem: str, flags: list[str], *, link_flags: t
         raise RuntimeError(no_compiler)
     key = hashlib.sha256("\0".join([src, cc, *flags, platform.machine(), platform.node()]).encode())
     lib = cache_dir() / f"{stem}_{key.hexdigest()[:20]}.so"
-    if lib.exists():
+    if os.path.lexists(lib):
+        check_owned(str(lib), "cached compiled library", directory=False)  # before anyone loads it
         return lib
     with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:
         c_file = Path(tmp) / "k.c"
@@ -49,5 +54,6 @@ def build_shared_library(src: str, stem: str, flags: list[str], *, link_flags: t
             r = subprocess.run([*cmd, "-lm"], capture_output=True, text=True)
         if r.returncode != 0:
             raise RuntimeError(f"compiling {what or stem} failed ({cc}):\n{r.stderr[-2000:]}")
+        os.chmod(out, 0o755)
         os.replace(out, lib)  # atomic: concurrent processes never load a half-written library
     return lib

@@ -1,13 +1,99 @@
-"""Atomic files (temp file, fsync, ``os.replace``, fsync of the directory) and exclusive file locks
-(``flock``: released by the OS when the holder dies, even by SIGKILL)."""
+"""Atomic files (temp file, fsync, ``os.replace``, fsync of the directory), exclusive file locks
+(``flock``: released by the OS when the holder dies, even by SIGKILL), and the safety checks of
+every writer: temp files are created with ``mkstemp`` (``O_CREAT | O_EXCL``, a random name, mode
+0600) in the target's own directory and removed on every failure, so a symlink planted at a
+predictable name is never followed; directories and cached files owned by another user (or
+writable by others) are refused; free disk space is checked before big writes, and ENOSPC becomes
+an OSError that says what to do."""
 
 from __future__ import annotations
 
+import errno
 import os
+import stat
+import tempfile
 import time
 from collections.abc import Callable
 
-__all__ = ["fsync_dir", "atomic_write", "write_text_atomic", "commit_file", "FileLock"]
+__all__ = ["fsync_dir", "atomic_write", "write_text_atomic", "commit_file", "FileLock", "make_temp",
+           "remove_quietly", "check_owned", "check_free_space", "check_output_path", "disk_full_message"]
+
+
+def make_temp(path: str, suffix: str = ".tmp") -> str:
+    """Create a fresh empty temp file for ``path`` in its directory (``.NAME.XXXXXXXX.tmp``, created
+    with O_EXCL by mkstemp: never an existing file or symlink) and return its name."""
+    d, base = os.path.split(os.path.abspath(os.fspath(path)))
+    fd, tmp = tempfile.mkstemp(prefix=f".{base}.", suffix=suffix, dir=d)
+    os.close(fd)
+    return tmp
+
+
+def remove_quietly(path: str | None) -> None:
+    """Remove a file if it exists (errors ignored): cleanup of a temp file after a failure."""
+    if path:
+        try:
+            os.unlink(path)
+        except OSError:
+            pass
+
+
+def check_owned(path: str, what: str, *, directory: bool = True) -> None:
+    """Refuse ``path`` (OSError naming it) unless it is a real directory (or a regular file),
+    not a symlink, owned by the current user and not writable by others (world-writable).  Applies
+    to root too: root must not trust another user's journal or cache."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return
+    kind_ok = stat.S_ISDIR(st.st_mode) if directory else stat.S_ISREG(st.st_mode)
+    if stat.S_ISLNK(st.st_mode) or not kind_ok:
+        raise OSError(errno.EPERM, f"refusing {what} {path}: it is "
+                      f"{'a symlink' if stat.S_ISLNK(st.st_mode) else 'not a ' + ('directory' if directory else 'regular file')}")
+    uid = os.getuid()
+    if st.st_uid != uid:
+        raise OSError(errno.EPERM, f"refusing {what} {path}: it is owned by uid {st.st_uid}, not by this "
+                      f"user (uid {uid}); remove it or use another location")
+    if st.st_mode & 0o002:
+        raise OSError(errno.EPERM, f"refusing {what} {path}: it is writable by others (mode "
+                      f"{stat.S_IMODE(st.st_mode):o}); chmod o-w it or remove it")
+
+
+def disk_full_message(path: str, what: str = "writing") -> str:
+    return (f"no space left on the device of {path} while {what}; free some space and run the same "
+            "command again (finished work is kept in the journal and resumes)")
+
+
+def check_free_space(path: str, need_bytes: int, what: str) -> None:
+    """OSError(ENOSPC) when the filesystem of ``path`` (a directory) has less than ``need_bytes``
+    free: checked before a big write starts instead of failing in the middle of it."""
+    try:
+        st = os.statvfs(path)
+    except OSError:
+        return
+    free = st.f_bavail * st.f_frsize
+    if free < need_bytes:
+        raise OSError(errno.ENOSPC, f"not enough free disk space in {path} for {what}: about "
+                      f"{need_bytes / 2**20:.1f} MiB needed, {free / 2**20:.1f} MiB free; free some space "
+                      "(finished chunks are kept and resume)")
+
+
+def check_output_path(path, what: str = "output") -> str:
+    """Check at the start, before any work, that ``path`` can be written: its directory exists
+    and accepts a new file (a temp file is created and removed: catches read-only mounts for
+    root too) and ``path`` is not a directory.  Returns the absolute path; OSError otherwise."""
+    path = os.path.abspath(os.fspath(path))
+    d = os.path.dirname(path)
+    if not os.path.isdir(d):
+        raise FileNotFoundError(errno.ENOENT, f"{what} directory {d} does not exist ({what} {path})")
+    if os.path.isdir(path):
+        raise IsADirectoryError(errno.EISDIR, f"{what} {path} is a directory")
+    try:
+        tmp = make_temp(path, ".probe")
+    except OSError as e:
+        raise OSError(e.errno, f"cannot write the {what} {path}: {e.strerror or e} (checked before "
+                      "starting)") from None
+    remove_quietly(tmp)
+    return path
 
 
 def fsync_dir(path: str) -> None:
@@ -24,16 +110,30 @@ def fsync_dir(path: str) -> None:
         os.close(fd)
 
 
-def atomic_write(path: str, write: Callable, *, tmp: str | None = None) -> None:
-    """Write ``path`` atomically: ``write(fh)`` into ``tmp`` (default ``path + '.tmp'``, binary
-    mode), flush, fsync, ``os.replace`` onto ``path``, fsync the directory."""
-    tmp = path + ".tmp" if tmp is None else tmp
-    with open(tmp, "wb") as fh:
-        write(fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    fsync_dir(os.path.dirname(path) or ".")
+def atomic_write(path: str, write: Callable) -> None:
+    """Write ``path`` atomically: ``write(fh)`` into a fresh temp file of :func:`make_temp` (binary
+    mode), flush, fsync, ``os.replace`` onto ``path``, fsync the directory.  The temp file is
+    removed on any failure (ENOSPC included)."""
+    path = os.fspath(path)
+    d, base = os.path.split(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=f".{base}.", suffix=".tmp", dir=d)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644 & ~_umask())
+        os.replace(tmp, path)
+    except BaseException:
+        remove_quietly(tmp)
+        raise
+    fsync_dir(d)
+
+
+def _umask() -> int:
+    m = os.umask(0o022)
+    os.umask(m)
+    return m
 
 
 def write_text_atomic(path, text: str) -> None:

@@ -27,7 +27,8 @@ Generation is split into work chunks of ``chunk_size`` rows.  Each finished chun
 atomically (temp file, fsync, ``os.replace``) into a journal directory ``FILE.h5.parts/`` next to
 the output, beside a manifest of the job's settings.  Run again after an interruption (Ctrl-C,
 SIGKILL, power loss), the job checks the manifest, skips finished chunks, and once all are done
-assembles ``FILE.h5.tmp`` slab by slab, fsyncs it, renames it to ``FILE.h5`` and removes the
+assembles a fresh temp file ``.FILE.h5.XXXXXXXX.tmp`` (mkstemp: never a planted symlink) slab by
+slab, fsyncs it, renames it to ``FILE.h5`` and removes the
 journal.  The file never exists half-written under its final name.  Peak memory is a few work
 chunks, whatever N is.
 
@@ -48,7 +49,15 @@ from dataclasses import dataclass
 import h5py
 import numpy as np
 
-from .._util import atomic_write, commit_file
+from .._util import (
+    atomic_write,
+    check_free_space,
+    check_owned,
+    commit_file,
+    disk_full_message,
+    make_temp,
+    remove_quietly,
+)
 from ..integrate import Status
 from ..model import CONTROL_NAMES, CONTROL_UNITS, STATE_NAMES, STATE_UNITS
 from ._hdf5 import open_dataset
@@ -57,6 +66,8 @@ from ._spec import (
     _DATASETS,
     _STATUS_NAMES,
     DEFAULT_CHUNK_SIZE,
+    FILE_BYTES_PER_ROW,
+    JOURNAL_BYTES_PER_ROW,
     FORMAT,
     FORMAT_VERSION,
     H5_CHUNK_ROWS,
@@ -136,9 +147,11 @@ def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK
             raise FileExistsError(f"output {path} already exists; pass --overwrite (overwrite=True) "
                                   "to replace it")
 
-    if os.path.exists(journal) and not os.path.isdir(journal):
+    if os.path.lexists(journal) and (os.path.islink(journal) or not os.path.isdir(journal)):
         raise ValueError(f"journal path {journal} exists and is not a directory")
-    os.makedirs(journal, exist_ok=True)
+    check_owned(journal, "journal directory")  # another user's journal is never trusted
+    os.makedirs(journal, mode=0o755, exist_ok=True)
+    check_owned(journal, "journal directory")
     lock = _Lock(journal)
     try:
         mpath = os.path.join(journal, "manifest.json")
@@ -149,7 +162,10 @@ def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK
                     old = json.load(fh)
             except (OSError, json.JSONDecodeError) as e:
                 raise ValueError(f"journal manifest {mpath} is unreadable ({e}); remove {journal}") from None
-            if old != manifest:
+            if old != manifest and not parts:  # nothing computed under the old settings: start afresh
+                log(f"replacing the empty journal {journal} (it holds no finished chunk)")
+                old = None
+            elif old != manifest:
                 diffs = _diff(old, manifest)
                 if not overwrite:
                     hint = ("; rerun with the original --chunk-size" if [d for d in diffs if
@@ -172,6 +188,7 @@ def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK
         for f in os.listdir(journal):
             if f.endswith(".tmp"):
                 os.remove(os.path.join(journal, f))
+        _remove_stale_temps(path)
 
         done: set[int] = set()
         for f in parts:
@@ -191,6 +208,8 @@ def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK
         todo = [i for i in range(nchunks) if i not in done]
         if done:
             log(f"resuming {path}: {len(done)} of {nchunks} chunks already done")
+        rows_todo = sum(b - a for a, b in (_chunk_rows(i, chunk_size, spec.n) for i in todo))
+        check_free_space(journal, rows_todo * JOURNAL_BYTES_PER_ROW + 2**20, f"the journal of {path}")
 
         bar = None
         if progress and todo:
@@ -272,9 +291,49 @@ def _root_attrs(spec: DatasetSpec, identity: dict) -> dict:
     }
 
 
+def _remove_stale_temps(path: str) -> None:
+    """Remove this output's temp files left by a killed run (ours only: regular files, our uid)."""
+    d, base = os.path.split(path)
+    for f in os.listdir(d):
+        if (f.startswith(f".{base}.") and f.endswith(".tmp")) or f == base + ".tmp":  # (older name)
+            p = os.path.join(d, f)
+            try:
+                st = os.lstat(p)
+            except OSError:
+                continue
+            if os.path.isfile(p) and not os.path.islink(p) and st.st_uid == os.getuid():
+                remove_quietly(p)
+
+
 def _assemble(path, journal, spec, identity, chunk_size, nchunks, mhash, progress) -> dict:
-    """Stream the journal into ``path + '.tmp'`` in whole HDF5 chunks, fsync, rename.  Returns counts."""
-    tmp = path + ".tmp"
+    """Stream the journal into a fresh temp file in whole HDF5 chunks, fsync, rename.  Returns counts.
+
+    The free space is checked first (uncompressed size: an upper bound); any failure while writing
+    (ENOSPC included) closes and removes the temp file and keeps the journal, so the same command
+    resumes once space is freed."""
+    n = spec.n
+    check_free_space(os.path.dirname(path), n * FILE_BYTES_PER_ROW + 2**20, f"the final file {path}")
+    tmp = make_temp(path)
+    try:
+        counts = _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash, progress)
+        commit_file(tmp, path)
+    except BaseException as e:
+        remove_quietly(tmp)
+        if _is_disk_full(e):
+            raise OSError(28, disk_full_message(path, "writing the final file")) from None
+        raise
+    return counts
+
+
+def _is_disk_full(e: BaseException) -> bool:
+    if isinstance(e, OSError) and e.errno == 28:
+        return True
+    text = str(e).lower()
+    return isinstance(e, (OSError, RuntimeError)) and ("no space" in text or "errno = 28" in text
+                                                       or "file write failed" in text)
+
+
+def _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash, progress) -> dict:
     n = spec.n
     H = min(n, H5_CHUNK_ROWS)
     counts = np.zeros(3, dtype=np.int64)
@@ -340,7 +399,6 @@ def _assemble(path, journal, spec, identity, chunk_size, nchunks, mhash, progres
             attrs["status_counts"] = json.dumps({_STATUS_NAMES[c]: int(counts[c]) for c in range(3)})
             for k, v in attrs.items():
                 f.attrs[k] = v
-        commit_file(tmp, path)
     finally:
         if bar is not None:
             bar.close()

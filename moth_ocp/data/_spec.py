@@ -29,7 +29,7 @@ from ..integrate import (
 from ..model import MothParams, SamplingRanges
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "SAMPLING_BLOCK", "SAMPLER", "H5_CHUNK_ROWS", "DEFAULT_CHUNK_SIZE",
-           "JOURNAL_SUFFIX", "METHODS", "DatasetSpec", "sample_inputs"]
+           "JOURNAL_SUFFIX", "METHODS", "MAX_ROWS", "DatasetSpec", "sample_inputs"]
 
 
 FORMAT = "moth_ocp.dataset"
@@ -40,6 +40,9 @@ SAMPLER = ("SeedSequence(seed, spawn_key=(block,)) -> PCG64 Generator; U = rando
 H5_CHUNK_ROWS = 16384  # HDF5 chunk rows (fixed, so the file does not depend on the work chunk size)
 DEFAULT_CHUNK_SIZE = 16384  # rows per work chunk (journal granularity)
 JOURNAL_SUFFIX = ".parts"
+MAX_ROWS = 10**10  # largest n of a DatasetSpec (about 1.5 TB of output): refused before any work
+JOURNAL_BYTES_PER_ROW = 70  # journal part bytes per row (xf, status), for the free-space check
+FILE_BYTES_PER_ROW = 160  # final file bytes per row, uncompressed upper bound (x0, u, xf, status)
 METHODS = ("fast", "reference")
 
 
@@ -81,7 +84,7 @@ class DatasetSpec:
     atol_scale: tuple = field(default=(), init=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "n", _int_field("DatasetSpec", "n", self.n, 1))
+        object.__setattr__(self, "n", _int_field("DatasetSpec", "n", self.n, 1, MAX_ROWS))
         object.__setattr__(self, "seed", _int_field("DatasetSpec", "seed", self.seed, 0, 2**63 - 1))
         if not isinstance(self.params, MothParams):
             raise TypeError(f"DatasetSpec.params must be a MothParams, got {type(self.params).__name__}")

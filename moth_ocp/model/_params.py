@@ -66,6 +66,15 @@ class MothParams:
             v = getattr(self, name)
             if v < 0:
                 raise ValueError(f"MothParams.{name} must be >= 0, got {v!r}")
+        for name in ("m1", "m2", "I1", "I2"):  # derived quantities must be finite numbers too
+            try:
+                v = getattr(self, name)
+            except OverflowError:
+                v = math.inf
+            if not math.isfinite(v) or v <= 0:
+                raise ValueError(f"MothParams: derived {name} = {v!r} is not a positive finite number "
+                                 "(lengths or densities too large or too small; e.g. a --scale far "
+                                 "out of range)")
 
     # ----- Table S2: derived quantities -------------------------------------------------
     @property
@@ -104,6 +113,8 @@ class MothParams:
         if s <= 0:
             raise ValueError(f"MothParams.scaled: scale factor s must be > 0, got {s!r}")
         lengths = ("L1", "L2", "L3", "a_head", "b_head", "a_butt", "b_butt")
+        if not 1e-6 <= s <= 1e6:
+            raise ValueError(f"MothParams.scaled: scale factor s must be in [1e-6, 1e6], got {s!r}")
         return dataclasses.replace(self, **{k: getattr(self, k) * s for k in lengths})
 
     def replace(self, **changes: float) -> MothParams:

@@ -264,11 +264,13 @@ def test_resume_repairs_leftovers_and_kill_during_assembly(base, tmp_path, monke
     parts = sorted(journal.glob("part-*.npz"))
     parts[2].unlink()  # a chunk that was never finished
     (journal / "part-00000003.npz.tmp").write_bytes(b"half a file")  # killed mid-write
-    Path(str(out) + ".tmp").write_bytes(b"half an HDF5 file")  # killed mid-assembly
+    Path(str(out) + ".tmp").write_bytes(b"half an HDF5 file")  # killed mid-assembly (older name)
+    (tmp_path / ".out.h5.abcd1234.tmp").write_bytes(b"half an HDF5 file")  # killed mid-assembly
     res = generate_dataset(out, spec(), chunk_size=100)
     assert res.chunks_computed == 1 and res.chunks_resumed == len(parts) - 1
     assert sha(out) == sha(base)
     assert not journal.exists() and not Path(str(out) + ".tmp").exists()
+    assert not list(tmp_path.glob(".out.h5.*.tmp"))
 
 
 def test_killed_after_rename_before_cleanup(base, tmp_path, monkeypatch):
