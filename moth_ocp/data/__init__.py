@@ -31,10 +31,13 @@ from ._hdf5 import Dataset, ValidationReport, _take_rows, open_dataset, validate
 from ._network import SPLITS, NetworkData, load_network_data, load_scalers, save_scalers
 from ._spec import (
     DEFAULT_CHUNK_SIZE,
+    FILE_BYTES_PER_ROW,
     FORMAT,
     FORMAT_VERSION,
     H5_CHUNK_ROWS,
+    JOURNAL_BYTES_PER_ROW,
     JOURNAL_SUFFIX,
+    MAX_ROWS,
     SAMPLING_BLOCK,
     DatasetSpec,
     sample_inputs,
@@ -43,7 +46,7 @@ from ._spec import (
 output_matches = _output_matches
 take_rows = _take_rows
 
-__all__ = ["DEFAULT_CHUNK_SIZE", "FORMAT", "FORMAT_VERSION", "H5_CHUNK_ROWS", "INPUT_NAMES", "INPUT_UNITS",
+__all__ = ["DEFAULT_CHUNK_SIZE", "FILE_BYTES_PER_ROW", "JOURNAL_BYTES_PER_ROW", "MAX_ROWS", "FORMAT", "FORMAT_VERSION", "H5_CHUNK_ROWS", "INPUT_NAMES", "INPUT_UNITS",
            "JOURNAL_SUFFIX", "OUTPUT_NAMES", "OUTPUT_UNITS", "SAMPLING_BLOCK", "SPLITS", "Dataset",
            "DatasetSpec", "GenerateResult", "MinMaxScaler", "NetworkData", "ValidationReport",
            "check_version", "chunk_task", "connect", "controls_from_outputs", "generate_dataset",

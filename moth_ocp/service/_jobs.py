@@ -8,7 +8,11 @@ A service data directory ``DIR`` holds::
     DIR/networks/<name>.h5     stored networks served by POST /inverse (see ``_service``)
     DIR/server.lock            flock held by the running server (one server per directory)
 
-A job is ``queued`` -> ``running`` -> ``done`` or ``failed``.  Each running job is a separate
+A job is ``queued`` -> ``running`` -> ``done`` or ``failed``.  A job process that dies without
+reporting an error (killed, out of memory) is queued again, up to ``max_attempts`` attempts in
+all; a job that fails for good has its journal and partial files removed.  Finished and failed
+jobs are removed with their files ``retention_s`` after they ended; ``DELETE /datasets/{id}``
+(:meth:`JobRunner.cancel`) stops a job and removes it at once.  Each running job is a separate
 process (``python -m moth_ocp.service DIR ID``) that calls :func:`moth_ocp.data.generate_dataset`,
 which journals every finished chunk; a process killed at any point (server SIGKILL, SIGTERM,
 power loss) loses at most the chunks in flight.  When a server starts, every job that is still
@@ -21,6 +25,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import sqlite3
 import subprocess
 import sys
@@ -32,7 +37,7 @@ from dataclasses import dataclass
 from .._util import FileLock, watch_parent
 
 __all__ = ["Job", "JobStore", "JobRunner", "STATES", "spec_to_doc", "doc_to_spec", "job_progress",
-           "dataset_path", "ServerLock"]
+           "dataset_path", "remove_job_files", "ServerLock"]
 
 STATES = ("queued", "running", "done", "failed")
 ACTIVE = ("queued", "running")
@@ -102,6 +107,33 @@ def dataset_path(data_dir: str, job_id: str) -> str:
     return os.path.join(data_dir, "datasets", f"{job_id}.h5")
 
 
+def remove_job_files(data_dir: str, job_id: str, *, keep_file: bool = False, keep_log: bool = False) -> None:
+    """Remove a job's journal, temp files and (unless kept) its dataset and log."""
+    path = dataset_path(data_dir, job_id)
+    shutil.rmtree(path + ".parts", ignore_errors=True)
+    d = os.path.dirname(path)
+    base = os.path.basename(path)
+    try:
+        names = os.listdir(d)
+    except OSError:
+        names = []
+    for f in names:
+        if (f.startswith(f".{base}.") and f.endswith(".tmp")) or f == base + ".tmp":
+            _unlink(os.path.join(d, f))
+    if not keep_file:
+        _unlink(path)
+    if not keep_log:
+        _unlink(os.path.join(data_dir, "logs", f"{job_id}.log"))
+        _unlink(os.path.join(data_dir, "logs", f"{job_id}.lock"))
+
+
+def _unlink(p: str) -> None:
+    try:
+        os.unlink(p)
+    except OSError:
+        pass
+
+
 class JobStore:
     """The job table in ``DIR/jobs.sqlite``.  Thread- and process-safe (a connection per call)."""
 
@@ -134,17 +166,44 @@ class JobStore:
             row = con.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
         return None if row is None else _job(row)
 
-    def list(self, states: tuple[str, ...] | None = None, limit: int | None = None) -> list[Job]:
-        """Jobs in submission order (optionally only those in ``states``; the first ``limit``)."""
+    def list(self, states: tuple[str, ...] | None = None, limit: int | None = None,
+             offset: int = 0) -> list[Job]:
+        """Jobs in submission order (optionally only those in ``states``; ``limit`` from ``offset``)."""
         q, args = "SELECT * FROM jobs", []
         if states:
             q += f" WHERE state IN ({', '.join('?' * len(states))})"
             args = list(states)
         q += " ORDER BY seq"
-        if limit is not None:
-            q += f" LIMIT {int(limit)}"
+        if limit is not None or offset:
+            q += f" LIMIT {-1 if limit is None else int(limit)} OFFSET {int(offset)}"
         with self._connect() as con:
             return [_job(r) for r in con.execute(q, args).fetchall()]
+
+    def count(self) -> int:
+        with self._connect() as con:
+            return int(con.execute("SELECT COUNT(*) FROM jobs").fetchone()[0])
+
+    def pending_totals(self) -> tuple[int, int]:
+        """(jobs queued or running, their rows in all)."""
+        with self._connect() as con:
+            rows = con.execute("SELECT spec FROM jobs WHERE state IN ('queued', 'running')").fetchall()
+        return len(rows), sum(int(json.loads(r["spec"])["n"]) for r in rows)
+
+    def delete(self, job_id: str) -> None:
+        with self._connect() as con:
+            con.execute("DELETE FROM jobs WHERE id = ?", (job_id,))
+
+    def requeue(self, job_id: str, note: str) -> None:
+        """Back to ``queued`` after its process died (attempts are kept)."""
+        with self._connect() as con:
+            con.execute("UPDATE jobs SET state = 'queued', error = ? WHERE id = ?", (note[-2000:], job_id))
+
+    def expired(self, before: float) -> list[str]:
+        """Ids of done/failed jobs that ended before ``before`` (UNIX seconds)."""
+        with self._connect() as con:
+            rows = con.execute("SELECT id FROM jobs WHERE state IN ('done', 'failed') AND finished < ?",
+                               (before,)).fetchall()
+        return [r["id"] for r in rows]
 
     def state_counts(self) -> dict:
         with self._connect() as con:
@@ -228,11 +287,18 @@ class JobRunner:
     """Starts queued/unfinished jobs as child processes (at most ``max_parallel`` at a time) and
     records their outcome.  ``workers``/``threads``/``scheduler`` go to generate_dataset (they do not
     change the file).  ``nice``: niceness increment of job processes, so the API stays responsive.
+    ``max_attempts``: a job whose process died (a signal, not a reported error) is started again
+    until it has had this many attempts.  ``retention_s``: done/failed jobs and their files are
+    removed this long after they ended (checked every ``sweep_s``).
     """
 
     def __init__(self, store: JobStore, *, max_parallel: int = 1, workers: int = 1, threads: int = 1,
-                 scheduler: str | None = None, nice: int = 5, poll_s: float = 0.2):
+                 scheduler: str | None = None, nice: int = 5, poll_s: float = 0.2, max_attempts: int = 3,
+                 retention_s: float = 7 * 86400.0, sweep_s: float = 60.0):
         self.store = store
+        self.max_attempts, self.retention_s, self.sweep_s = max_attempts, retention_s, sweep_s
+        self._last_sweep = 0.0
+        self._lock = threading.RLock()
         self.max_parallel, self.workers, self.threads = max_parallel, workers, threads
         self.scheduler, self.nice, self.poll_s = scheduler, nice, poll_s
         self.procs: dict[str, subprocess.Popen] = {}
@@ -275,7 +341,38 @@ class JobRunner:
             self._wake.wait(self.poll_s)
             self._wake.clear()
 
+    def cancel(self, job_id: str) -> str | None:
+        """Stop job ``job_id`` if it runs, remove it from the table and remove its files.  Returns
+        the state it had (None if unknown)."""
+        with self._lock:
+            job = self.store.get(job_id)
+            p = self.procs.pop(job_id, None)
+            if p is not None and p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+            self.store.delete(job_id)
+            remove_job_files(self.store.data_dir, job_id)
+        return None if job is None else job.state
+
+    def _sweep(self) -> None:
+        now = time.time()
+        if now - self._last_sweep < self.sweep_s:
+            return
+        self._last_sweep = now
+        for job_id in self.store.expired(now - self.retention_s):
+            self.store.delete(job_id)
+            remove_job_files(self.store.data_dir, job_id)
+
     def _step(self) -> None:
+        with self._lock:
+            self._sweep()
+            self._step_locked()
+
+    def _step_locked(self) -> None:
         for job_id, p in list(self.procs.items()):
             rc = p.poll()
             if rc is None:
@@ -320,7 +417,17 @@ class JobRunner:
                 return
             self.store.mark_done(job_id, counts)
             return
-        self.store.mark_failed(job_id, f"job process exited with status {rc}: {self._log_tail(job_id)}")
+        job = self.store.get(job_id)
+        if job is None:
+            return
+        tail = self._log_tail(job_id)
+        if rc != 2 and job.attempts < self.max_attempts:  # died (signal, OOM), not a reported error
+            self.store.requeue(job_id, f"attempt {job.attempts} ended with status {rc} ({tail}); "
+                                       "started again")
+            return
+        self.store.mark_failed(job_id, f"job process exited with status {rc} after {job.attempts} "
+                                       f"attempt(s): {tail}")
+        remove_job_files(self.store.data_dir, job_id, keep_log=True)  # the journal holds disk
 
     def _log_tail(self, job_id: str, nbytes: int = 1500) -> str:
         path = os.path.join(self.store.data_dir, "logs", f"{job_id}.log")

@@ -8,18 +8,26 @@ Endpoints (JSON; units CGS and radians, state order STATE_NAMES, controls (F, al
                                   network?} -> {controls (N, 3), residual (N,), ...}
     GET  /networks               names of the stored networks (DIR/networks/*.h5|*.npz)
     POST /datasets               a DatasetSpec -> 202 {id, state, ...}; the job runs in its own process
-    GET  /datasets               all jobs;  GET /datasets/{id}: state and progress
+    GET  /datasets?offset&limit  one page of jobs;  GET /datasets/{id}: state and progress
+    DELETE /datasets/{id}        cancel the job (if running) and remove it and its files
     GET  /datasets/{id}/file     the finished HDF5 file (409 while the job is not done)
     GET  /openapi.json, /docs    the schema
 
 Validation happens at the edge: shapes, finiteness and value ranges (``STATE_LIMITS`` etc.: far
 outside the sampling box, they reject garbage, not physics) and per-request row caps, with 422
-errors that name the field, row and column; request bodies over ``max_body_bytes`` get 413 (the
-Content-Length header and the streamed bytes are both counted).  When a token is configured,
-every endpoint but /health and the schema needs ``Authorization: Bearer <token>``.
+errors that name the field, row and column; JSON types are strict (``"1e3"`` and ``true`` are
+not numbers).  Every error body has one shape: ``{"error": "<message>", "detail": [{"loc": [...],
+"msg": "..."}, ...]}``.  Request bodies over ``max_body_bytes`` get 413 (the Content-Length header
+and the streamed bytes are both counted).  When a token is configured, every endpoint but /health
+and the schema needs ``Authorization: Bearer <token>``; it is checked by the outermost (pure
+ASGI) middleware before any byte of the body is read.  Bodies over 64 KiB are parsed in a thread,
+off the event loop.
 
-CPU-bound work (simulate, inverse) runs in a process pool, dataset jobs in their own processes
-(``_jobs``), so the event loop only parses, validates and answers.
+CPU-bound work runs in two bounded pools of killable worker processes (``_pool``): /simulate and
+/inverse never share a worker, each pool has a queue bound (beyond it: 429) and a per-request
+deadline (a computation that runs past it is stopped: 504), and a computation whose client has
+disconnected is stopped.  Dataset jobs run in their own processes (``_jobs``) under quotas
+(queued jobs, rows per job, pending rows, free disk: 413 / 429 / 507 with the reason).
 """
 
 from __future__ import annotations
@@ -28,17 +36,19 @@ import asyncio
 import hmac
 import os
 import re
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from fastapi import Depends, FastAPI, HTTPException, Request
+from fastapi import Depends, FastAPI, HTTPException, Query, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from ._pool import PoolBusy, PoolDeadline, PoolDisconnected, PoolWorkerDied, WorkerPool
 
 from ..integrate import STATUS_NAMES
 from ..model import POSITION_INDEX
@@ -51,8 +61,10 @@ STATE_LIMITS = {"x": (-1e6, 1e6), "xdot": (-1e5, 1e5), "y": (-1e6, 1e6), "ydot":
                 "theta": (-1e3, 1e3), "thetadot": (-1e4, 1e4), "phi": (-1e3, 1e3), "phidot": (-1e4, 1e4)}
 CONTROL_LIMITS = {"F": (0.0, 1e6), "alpha": (-1e3, 1e3), "tau": (-1e7, 1e7)}
 TARGET_LIMITS = {"x_f": (-1e6, 1e6), "y_f": (-1e6, 1e6), "theta_f": (-1e3, 1e3), "phi_f": (-1e3, 1e3)}
-_JOB_ID = re.compile(r"^[0-9a-f]{16}$")
-_NET_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+_JOB_ID = re.compile(r"[0-9a-f]{16}")  # used with fullmatch: a trailing newline does not pass
+_NET_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
+PUBLIC_PATHS = frozenset({"/health", "/openapi.json", "/docs", "/docs/oauth2-redirect", "/redoc"})
+PARSE_IN_THREAD_BYTES = 65536
 
 
 @dataclass(frozen=True)
@@ -63,9 +75,17 @@ class ServiceConfig:
     auth; required by ``moth-ocp serve`` on a non-loopback address).  max_body_bytes: request body
     cap.  max_simulate_rows / max_reference_rows: rows per /simulate (fast / reference method).
     max_inverse_rows / max_network_rows: rows per /inverse (optimizer / network).
-    max_dataset_rows: n cap of POST /datasets.  compute_workers: processes of the compute pool.
-    max_pending: computations queued or running at once (beyond: 503).  job_parallel: dataset jobs
-    run at once; job_workers / job_threads / scheduler: passed to generate_dataset.
+    compute_workers: processes of the /simulate pool; max_pending: /simulate requests queued or
+    running at once (beyond: 429); simulate_deadline_s: a /simulate computation is stopped after
+    this long (504).  inverse_workers / max_inverse_pending / inverse_deadline_s: the same for
+    /inverse (its own pool, lower CPU priority).
+    Dataset jobs: max_dataset_rows: n cap per job (413); max_queued_jobs: jobs queued or running
+    (429); max_pending_rows: their rows in all (429); min_free_bytes: disk that must stay free
+    after the estimated output of all pending jobs (507); retention_s: finished and failed jobs
+    (and their files) are removed this long after they ended; max_job_attempts: a job whose
+    process died is started again up to this many attempts in all; max_page: largest ``limit``
+    of GET /datasets.  job_parallel: dataset jobs run at once; job_workers / job_threads /
+    scheduler: passed to generate_dataset.
     """
 
     data_dir: str
@@ -78,6 +98,16 @@ class ServiceConfig:
     max_dataset_rows: int = 20_000_000
     compute_workers: int = 2
     max_pending: int = 256
+    simulate_deadline_s: float = 30.0
+    inverse_workers: int = 1
+    max_inverse_pending: int = 4
+    inverse_deadline_s: float = 30.0
+    max_queued_jobs: int = 16
+    max_pending_rows: int = 40_000_000
+    min_free_bytes: int = 2**30
+    retention_s: float = 7 * 86400.0
+    max_job_attempts: int = 3
+    max_page: int = 1000
     job_parallel: int = 1
     job_workers: int = 1
     job_threads: int = 1
@@ -86,10 +116,18 @@ class ServiceConfig:
     def __post_init__(self) -> None:
         for name in ("max_body_bytes", "max_simulate_rows", "max_reference_rows", "max_inverse_rows",
                      "max_network_rows", "max_dataset_rows", "compute_workers", "max_pending",
-                     "job_parallel", "job_workers", "job_threads"):
+                     "inverse_workers", "max_inverse_pending", "max_queued_jobs", "max_pending_rows",
+                     "max_job_attempts", "max_page", "job_parallel", "job_workers", "job_threads"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"ServiceConfig.{name} must be a positive integer, got {v!r}")
+        if isinstance(self.min_free_bytes, bool) or not isinstance(self.min_free_bytes, int) \
+                or self.min_free_bytes < 0:
+            raise ValueError(f"ServiceConfig.min_free_bytes must be an integer >= 0, got {self.min_free_bytes!r}")
+        for name in ("simulate_deadline_s", "inverse_deadline_s", "retention_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 < v < float("inf")):
+                raise ValueError(f"ServiceConfig.{name} must be a positive number of seconds, got {v!r}")
         if self.token is not None and (not isinstance(self.token, str) or len(self.token) < 16):
             raise ValueError("ServiceConfig.token must be a string of at least 16 characters")
 
@@ -103,7 +141,7 @@ Rows = list[list[float]]
 class SimulateRequest(BaseModel):
     """A batch of trajectories: one wing stroke (params.dt = 0.02 s) each, controls held constant."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
     x0: Rows = Field(..., description="(N, 8) initial states (x, xdot, y, ydot, theta, thetadot, phi, phidot)"
                                       "; cm, cm/s, rad, rad/s")
     u: Rows = Field(..., description="(N, 3) controls (F [g cm/s^2] >= 0, alpha [rad], tau [g cm^2/s^2])")
@@ -120,7 +158,7 @@ class SimulateResponse(BaseModel):
 class InverseRequest(BaseModel):
     """Problems: constant controls that take x0 to the target position after one stroke."""
 
-    model_config = ConfigDict(extra="forbid", protected_namespaces=())
+    model_config = ConfigDict(extra="forbid", protected_namespaces=(), strict=True)
     x0: Rows = Field(..., description="(N, 8) initial states")
     target: Rows = Field(..., description="(N, 4) final (x_f [cm], y_f [cm], theta_f [rad], phi_f [rad])")
     solver: Literal["optimizer", "network"] = Field(
@@ -146,7 +184,7 @@ class InverseResponse(BaseModel):
 class DatasetRequest(BaseModel):
     """A dataset job (see DatasetSpec): n rows sampled from the (overridable) Table S3 box."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
     n: int = Field(..., ge=1, description="rows")
     seed: int = Field(0, ge=0, le=2**63 - 1)
     method: Literal["fast", "reference"] = "fast"
@@ -246,15 +284,16 @@ _NETS: dict = {}
 
 
 def _pool_init() -> None:
-    import signal
-
-    from .._util import watch_parent
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    watch_parent(exit_code=70)  # a SIGKILLed server leaves no compute process behind
+    """Warm-up of a /simulate worker: load the compiled integrator now."""
     from ..integrate import simulate
 
-    simulate(np.zeros((1, 8)), np.zeros((1, 3)), workers=1)  # load the compiled integrator now
+    simulate(np.zeros((1, 8)), np.zeros((1, 3)), workers=1)
+
+
+def _inverse_init() -> None:
+    """Warm-up of an /inverse worker: the integrator and the optimizer's libraries."""
+    _pool_init()
+    from .. import ocp  # noqa: F401  (CasADi, Ipopt)
 
 
 def _do_simulate(x0: np.ndarray, u: np.ndarray, method: str) -> tuple[np.ndarray, np.ndarray]:
@@ -330,23 +369,45 @@ def _do_inverse_network(path: str, index: int, x0: np.ndarray, target: np.ndarra
 # ---------------------------------------------------------------------------------------------
 # middleware
 # ---------------------------------------------------------------------------------------------
-class BodyLimit:
-    """ASGI middleware: 413 for a request body over ``limit`` bytes (Content-Length or streamed)."""
+def _error_doc(msg: str, loc: tuple | list = ()) -> dict:
+    """The one error body shape of every answer that is not a success."""
+    return {"error": msg, "detail": [{"loc": list(loc), "msg": msg}]}
 
-    def __init__(self, app, limit: int):
-        self.app, self.limit = app, limit
+
+class Guard:
+    """Pure ASGI middleware, outermost: the bearer token is checked from the headers before any
+    byte of the body is read (401), then the body size (413 for a Content-Length or a streamed
+    body over ``limit`` bytes).  ``public``: paths open without a token."""
+
+    def __init__(self, app, limit: int, token: str | None = None, public: frozenset = PUBLIC_PATHS):
+        self.app, self.limit, self.public = app, limit, public
+        self.token = None if token is None else token.encode()
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
-        for k, v in scope.get("headers", []):
+        headers = scope.get("headers", [])
+        if self.token is not None and scope.get("path", "") not in self.public:
+            auth = b""
+            for k, v in headers:
+                if k == b"authorization":
+                    auth = v
+                    break
+            scheme, _, tok = auth.partition(b" ")
+            if scheme.lower() != b"bearer" or not hmac.compare_digest(tok.strip(), self.token):
+                return await _send_json(send, 401, _error_doc(
+                    "missing or wrong bearer token (Authorization: Bearer <token>)"),
+                    extra=[(b"www-authenticate", b"Bearer")])
+        for k, v in headers:
             if k == b"content-length":
                 try:
                     declared = int(v)
                 except ValueError:
-                    return await _send_json(send, 400, {"error": "invalid Content-Length header"})
+                    return await _send_json(send, 400, _error_doc("invalid Content-Length header"))
                 if declared > self.limit:
                     return await _send_json(send, 413, self._msg(declared))
+        if scope.get("method") in ("GET", "HEAD", "DELETE", "OPTIONS"):
+            return await self.app(scope, receive, send)
         chunks, total = [], 0
         while True:  # read the whole body (at most `limit` bytes), counting what actually arrives
             msg = await receive()
@@ -372,65 +433,52 @@ class BodyLimit:
         await self.app(scope, replay, send)
 
     def _msg(self, n: int, streamed: bool = False) -> dict:
-        what = "more than" if streamed else ""
-        return {"error": f"request body of {what} {n} bytes exceeds the limit of {self.limit} bytes; "
-                         "split the batch".replace("of  ", "of ")}
+        what = "more than " if streamed else ""
+        return _error_doc(f"request body of {what}{n} bytes exceeds the limit of {self.limit} bytes; "
+                          "split the batch")
 
 
-async def _send_json(send, status: int, doc: dict) -> None:
+BodyLimit = Guard  # the former name
+
+
+async def _send_json(send, status: int, doc: dict, extra: list | None = None) -> None:
     import json
 
     body = json.dumps(doc).encode()
     await send({"type": "http.response.start", "status": status,
                 "headers": [(b"content-type", b"application/json"),
-                            (b"content-length", str(len(body)).encode()), (b"connection", b"close")]})
+                            (b"content-length", str(len(body)).encode()), (b"connection", b"close"),
+                            *(extra or [])]})
     await send({"type": "http.response.body", "body": body})
 
 
 # ---------------------------------------------------------------------------------------------
 # the app
 # ---------------------------------------------------------------------------------------------
-class _Compute:
-    """The process pool, with a bound on queued work and recovery from a crashed worker."""
+_PARSER = ThreadPoolExecutor(2, thread_name_prefix="moth-ocp-parse")
 
-    def __init__(self, workers: int, max_pending: int):
-        self.workers, self.max_pending = workers, max_pending
-        self.pending = 0
-        self.pool: ProcessPoolExecutor | None = None
 
-    def start(self) -> None:
-        import multiprocessing as mp
+def _body(model: type[BaseModel]):
+    """A dependency that reads and validates the JSON body as ``model`` (strict types); bodies
+    over PARSE_IN_THREAD_BYTES are parsed in a thread so the event loop keeps answering."""
 
-        self.pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"),
-                                        initializer=_pool_init)
-        for f in [self.pool.submit(os.getpid) for _ in range(self.workers)]:
-            f.result()
-
-    def stop(self) -> None:
-        if self.pool is not None:
-            procs = list((getattr(self.pool, "_processes", None) or {}).values())
-            self.pool.shutdown(wait=False, cancel_futures=True)
-            for p in procs:  # do not wait for a long computation nobody will read
-                p.terminate()
-            for p in procs:
-                p.join(5)
-            self.pool = None
-
-    async def run(self, fn, *args):
-        if self.pending >= self.max_pending:
-            raise HTTPException(503, f"server busy: {self.pending} computations queued; retry later")
-        self.pending += 1
+    async def parse(request: Request) -> BaseModel:
+        raw = await request.body()
         try:
-            return await asyncio.wrap_future(self.pool.submit(fn, *args))
-        except BrokenProcessPool:
-            self.stop()
-            self.start()
-            raise HTTPException(503, "a compute worker died (out of memory?); the pool was restarted, "
-                                     "retry the request") from None
-        except ValueError as e:  # input the model code refused: still the client's fault
-            raise EdgeError(str(e)) from None
-        finally:
-            self.pending -= 1
+            if len(raw) > PARSE_IN_THREAD_BYTES:
+                return await asyncio.get_running_loop().run_in_executor(_PARSER, model.model_validate_json,
+                                                                        raw)
+            return model.model_validate_json(raw)
+        except ValidationError as e:
+            raise RequestValidationError([{k: v for k, v in err.items() if k in ("loc", "msg", "type")}
+                                          for err in e.errors()]) from None
+
+    return Depends(parse)
+
+
+def _body_doc(model: type[BaseModel]) -> dict:
+    return {"requestBody": {"required": True, "content": {"application/json": {
+        "schema": {"$ref": f"#/components/schemas/{model.__name__}"}}}}}
 
 
 def is_loopback(host: str) -> bool:
@@ -446,15 +494,18 @@ def is_loopback(host: str) -> bool:
 
 
 def create_app(config: ServiceConfig) -> FastAPI:
-    """The FastAPI application for ``config`` (job runner and compute pool start with the app)."""
+    """The FastAPI application for ``config`` (job runner and compute pools start with the app)."""
     from contextlib import asynccontextmanager
 
     from .._version import __version__
-    from ._jobs import JobRunner, JobStore, ServerLock, dataset_path, job_progress
+    from ._jobs import JobRunner, JobStore, ServerLock, dataset_path, job_progress, remove_job_files
 
     data_dir = os.path.abspath(config.data_dir)
     state: dict = {}
-    compute = _Compute(config.compute_workers, config.max_pending)
+    sim_pool = WorkerPool("simulate", config.compute_workers, config.max_pending, config.simulate_deadline_s,
+                          warm=_pool_init)
+    inv_pool = WorkerPool("inverse", config.inverse_workers, config.max_inverse_pending,
+                          config.inverse_deadline_s, nice=10, warm=_inverse_init)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -462,27 +513,57 @@ def create_app(config: ServiceConfig) -> FastAPI:
         lock = ServerLock(data_dir)
         store = JobStore(data_dir)
         runner = JobRunner(store, max_parallel=config.job_parallel, workers=config.job_workers,
-                           threads=config.job_threads, scheduler=config.scheduler)
+                           threads=config.job_threads, scheduler=config.scheduler,
+                           max_attempts=config.max_job_attempts, retention_s=config.retention_s)
         state.update(store=store, runner=runner)
-        await asyncio.get_running_loop().run_in_executor(None, compute.start)
+        loop = asyncio.get_running_loop()
+        await asyncio.gather(loop.run_in_executor(None, sim_pool.start),
+                             loop.run_in_executor(None, inv_pool.start))
         runner.start()
         try:
             yield
         finally:
             runner.stop()
-            compute.stop()
+            sim_pool.stop()
+            inv_pool.stop()
             lock.release()
 
     app = FastAPI(title="moth_ocp", version=__version__, lifespan=lifespan,
                   description="Hawkmoth flight model: simulate, inverse control, dataset generation jobs. "
                               "CGS units and radians; states (x, xdot, y, ydot, theta, thetadot, phi, "
-                              "phidot), controls (F, alpha, tau).")
-    app.add_middleware(BodyLimit, limit=config.max_body_bytes)
+                              "phidot), controls (F, alpha, tau).  Every error answer is "
+                              '{"error": message, "detail": [{"loc", "msg"}]}.')
+    app.add_middleware(Guard, limit=config.max_body_bytes, token=config.token)
+
+    def custom_openapi() -> dict:
+        if app.openapi_schema:
+            return app.openapi_schema
+        from fastapi.openapi.utils import get_openapi
+
+        schema = get_openapi(title=app.title, version=app.version, description=app.description,
+                             routes=app.routes)
+        comps = schema.setdefault("components", {}).setdefault("schemas", {})
+        for m in (SimulateRequest, InverseRequest, DatasetRequest):
+            js = m.model_json_schema(ref_template="#/components/schemas/{model}")
+            for k, v in js.pop("$defs", {}).items():
+                comps.setdefault(k, v)
+            comps[m.__name__] = js
+        if config.token is not None:
+            comps_sec = schema["components"].setdefault("securitySchemes", {})
+            comps_sec["bearer"] = {"type": "http", "scheme": "bearer"}
+        app.openapi_schema = schema
+        return schema
+
+    app.openapi = custom_openapi
 
     @app.exception_handler(EdgeError)
     async def _edge(request: Request, exc: EdgeError):
-        return JSONResponse({"error": exc.msg, "detail": [{"loc": list(exc.loc), "msg": exc.msg}]},
-                            status_code=exc.status)
+        return JSONResponse(_error_doc(exc.msg, exc.loc), status_code=exc.status)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException):
+        msg = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
+        return JSONResponse(_error_doc(msg), status_code=exc.status_code, headers=getattr(exc, "headers", None))
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError):
@@ -496,36 +577,39 @@ def create_app(config: ServiceConfig) -> FastAPI:
         return JSONResponse(jsonable_encoder({"error": "; ".join(msgs[:5]), "detail": detail[:20]}),
                             status_code=422)
 
-    async def auth(request: Request) -> None:
-        if config.token is None:
-            return
-        h = request.headers.get("authorization", "")
-        scheme, _, tok = h.partition(" ")
-        if scheme.lower() != "bearer" or not hmac.compare_digest(tok.strip().encode(), config.token.encode()):
-            raise HTTPException(401, "missing or wrong bearer token (Authorization: Bearer <token>)",
-                                headers={"WWW-Authenticate": "Bearer"})
-
-    guarded = [Depends(auth)]
+    async def compute(pool: WorkerPool, request: Request, fn, *args):
+        try:
+            return await pool.run(fn, *args, is_disconnected=request.is_disconnected)
+        except PoolBusy as e:
+            raise HTTPException(429, f"server busy: {e}", headers={"Retry-After": "5"}) from None
+        except PoolDeadline as e:
+            raise HTTPException(504, f"stopped: {e}") from None
+        except PoolDisconnected as e:
+            raise HTTPException(499, str(e)) from None
+        except PoolWorkerDied as e:
+            raise HTTPException(503, str(e)) from None
+        except ValueError as e:  # input the model code refused: still the client's fault
+            raise EdgeError(str(e)) from None
 
     @app.get("/health", response_model=Health)
     async def health():
         store = state["store"]
         counts = await asyncio.get_running_loop().run_in_executor(None, store.state_counts)
         return Health(status="ok", version=__version__, jobs=counts, compute_workers=config.compute_workers,
-                      pending=compute.pending)
+                      pending=sim_pool.inflight + inv_pool.inflight)
 
-    @app.post("/simulate", response_model=SimulateResponse, dependencies=guarded)
-    async def simulate(req: SimulateRequest):
+    @app.post("/simulate", response_model=SimulateResponse, openapi_extra=_body_doc(SimulateRequest))
+    async def simulate(request: Request, req: SimulateRequest = _body(SimulateRequest)):
         cap = config.max_simulate_rows if req.method == "fast" else config.max_reference_rows
         x0 = _as_array("x0", req.x0, STATE_LIMITS, cap=cap, cap_hint=f" with method {req.method!r}")
         u = _as_array("u", req.u, CONTROL_LIMITS, n=len(x0))
-        xf, status = await compute.run(_do_simulate, x0, u, req.method)
+        xf, status = await compute(sim_pool, request, _do_simulate, x0, u, req.method)
         counts = {name: int((status == code).sum()) for code, name in STATUS_NAMES.items()}
         return SimulateResponse(xf=_nulls(xf), status=status.astype(int).tolist(), counts=counts,
                                 method=req.method)
 
     def _network_path(name: str) -> str:
-        if not _NET_NAME.match(name):
+        if not _NET_NAME.fullmatch(name):
             raise EdgeError(f"network: {name!r} is not a valid name (letters, digits, _ . -; at most 64)",
                             ("network",))
         base = os.path.join(data_dir, "networks")
@@ -535,7 +619,7 @@ def create_app(config: ServiceConfig) -> FastAPI:
                 return p
         raise HTTPException(404, f"no stored network {name!r} (see GET /networks)")
 
-    @app.get("/networks", dependencies=guarded)
+    @app.get("/networks")
     async def networks() -> dict:
         base = os.path.join(data_dir, "networks")
         exts = (".h5", ".hdf5", ".npz")
@@ -544,25 +628,27 @@ def create_app(config: ServiceConfig) -> FastAPI:
         return {"networks": names}
 
     @app.post("/inverse", response_model=InverseResponse, response_model_exclude_none=True,
-              dependencies=guarded)
-    async def inverse(req: InverseRequest):
+              openapi_extra=_body_doc(InverseRequest))
+    async def inverse(request: Request, req: InverseRequest = _body(InverseRequest)):
         network = req.solver == "network"
         cap = config.max_network_rows if network else config.max_inverse_rows
         x0 = _as_array("x0", req.x0, STATE_LIMITS, cap=cap, cap_hint=f" with solver {req.solver!r}")
         target = _as_array("target", req.target, TARGET_LIMITS, n=len(x0))
+        if req.network_index < 0:
+            raise EdgeError("network_index: must be >= 0", ("network_index",))
         if network:
             if req.network is None:
                 raise EdgeError("network: required when solver is 'network'", ("network",))
             if req.initial_guess is not None:
                 raise EdgeError("initial_guess: only used by solver 'optimizer'", ("initial_guess",))
             path = _network_path(req.network)
-            r = await compute.run(_do_inverse_network, path, req.network_index, x0, target)
+            r = await compute(sim_pool, request, _do_inverse_network, path, req.network_index, x0, target)
         else:
             if req.network is not None:
                 raise EdgeError("network: only used with solver 'network'", ("network",))
             guess = None if req.initial_guess is None else _as_array("initial_guess", req.initial_guess,
                                                                      CONTROL_LIMITS, n=len(x0))
-            r = await compute.run(_do_inverse_optimizer, x0, target, guess)
+            r = await compute(inv_pool, request, _do_inverse_optimizer, x0, target, guess)
         return InverseResponse(controls=_nulls(r["controls"]), residual=_nulls(r["residual"]),
                                success=r.get("success"), outcome=r.get("outcome"),
                                iterations=r.get("iterations"), solve_time=r.get("solve_time"),
@@ -576,14 +662,37 @@ def create_app(config: ServiceConfig) -> FastAPI:
                            spec=job.spec, chunk_size=job.chunk_size,
                            file_url=f"/datasets/{job.id}/file" if job.state == "done" else None)
 
-    @app.post("/datasets", response_model=JobResponse, status_code=202, dependencies=guarded)
-    async def submit(req: DatasetRequest):
+    def _admit(n: int) -> None:
+        """Quotas of a new job (runs in a thread): queued jobs, pending rows, free disk."""
+        from ..data import FILE_BYTES_PER_ROW, JOURNAL_BYTES_PER_ROW
+
+        store = state["store"]
+        jobs, rows = store.pending_totals()
+        if jobs >= config.max_queued_jobs:
+            raise HTTPException(429, f"{jobs} dataset jobs are queued or running (limit "
+                                f"{config.max_queued_jobs}); wait for one to finish or DELETE one",
+                                headers={"Retry-After": "60"})
+        if rows + n > config.max_pending_rows:
+            raise HTTPException(429, f"pending dataset jobs hold {rows} rows; {n} more would exceed the "
+                                f"limit of {config.max_pending_rows} rows in all; wait or DELETE a job",
+                                headers={"Retry-After": "60"})
+        st = os.statvfs(os.path.join(data_dir, "datasets"))
+        free = st.f_bavail * st.f_frsize
+        need = (rows + n) * (FILE_BYTES_PER_ROW + JOURNAL_BYTES_PER_ROW) + config.min_free_bytes
+        if need > free:
+            raise HTTPException(429, f"not enough free disk: the pending jobs and this one need about "
+                                f"{need / 2**30:.2f} GiB (with {config.min_free_bytes / 2**30:.2f} GiB kept "
+                                f"free), {free / 2**30:.2f} GiB are free; DELETE finished jobs or ask for "
+                                "fewer rows", headers={"Retry-After": "300"})
+
+    @app.post("/datasets", response_model=JobResponse, status_code=202, openapi_extra=_body_doc(DatasetRequest))
+    async def submit(req: DatasetRequest = _body(DatasetRequest)):
         from ..data import DatasetSpec
         from ..model import MothParams, SamplingRanges
 
         if req.n > config.max_dataset_rows:
-            raise EdgeError(f"n: {req.n} rows exceed this server's limit of {config.max_dataset_rows}",
-                            ("n",))
+            raise EdgeError(f"n: {req.n} rows exceed this server's limit of {config.max_dataset_rows} per "
+                            "job", ("n",), 413)
         try:
             params = MothParams().replace(**req.params) if req.params else MothParams()
         except (ValueError, TypeError) as e:
@@ -603,28 +712,51 @@ def create_app(config: ServiceConfig) -> FastAPI:
         except (ValueError, TypeError) as e:
             raise EdgeError(str(e)) from None
         store = state["store"]
-        job = await asyncio.get_running_loop().run_in_executor(None, store.create, spec, req.chunk_size)
+        loop = asyncio.get_running_loop()
+        async with state.setdefault("admit_lock", asyncio.Lock()):  # quotas and insert as one step
+            await loop.run_in_executor(None, _admit, req.n)
+            job = await loop.run_in_executor(None, store.create, spec, req.chunk_size)
         state["runner"].wake()
         return _job_response(job)
 
     async def _get_job(job_id: str):
-        if not _JOB_ID.match(job_id):
+        if not _JOB_ID.fullmatch(job_id):
             raise HTTPException(404, f"no dataset job {job_id!r} (ids are 16 hex digits)")
         job = await asyncio.get_running_loop().run_in_executor(None, state["store"].get, job_id)
         if job is None:
             raise HTTPException(404, f"no dataset job {job_id!r}")
         return job
 
-    @app.get("/datasets", dependencies=guarded)
-    async def list_jobs() -> dict:
-        jobs = await asyncio.get_running_loop().run_in_executor(None, state["store"].list)
-        return {"jobs": [jsonable_encoder(_job_response(j)) for j in jobs]}
+    @app.get("/datasets")
+    async def list_jobs(offset: int = Query(0, ge=0, description="jobs to skip (submission order)"),
+                        limit: int = Query(100, ge=1, description=f"jobs per page (at most {config.max_page})")
+                        ) -> dict:
+        if limit > config.max_page:
+            raise EdgeError(f"limit: at most {config.max_page} jobs per page, got {limit}", ("limit",))
 
-    @app.get("/datasets/{job_id}", response_model=JobResponse, dependencies=guarded)
+        def page() -> dict:
+            store = state["store"]
+            total = store.count()
+            jobs = store.list(limit=limit, offset=offset)
+            nxt = offset + len(jobs)
+            return {"jobs": [jsonable_encoder(_job_response(j)) for j in jobs], "total": total,
+                    "offset": offset, "limit": limit,
+                    "next": f"/datasets?offset={nxt}&limit={limit}" if nxt < total else None}
+
+        return await asyncio.get_running_loop().run_in_executor(None, page)
+
+    @app.get("/datasets/{job_id}", response_model=JobResponse)
     async def job_status(job_id: str):
-        return _job_response(await _get_job(job_id))
+        job = await _get_job(job_id)
+        return await asyncio.get_running_loop().run_in_executor(None, _job_response, job)
 
-    @app.get("/datasets/{job_id}/file", dependencies=guarded,
+    @app.delete("/datasets/{job_id}")
+    async def job_delete(job_id: str) -> dict:
+        job = await _get_job(job_id)
+        was = await asyncio.get_running_loop().run_in_executor(None, state["runner"].cancel, job.id)
+        return {"id": job.id, "deleted": True, "state_was": was}
+
+    @app.get("/datasets/{job_id}/file",
              responses={200: {"content": {"application/x-hdf5": {}}, "description": "the HDF5 dataset"}})
     async def job_file(job_id: str):
         job = await _get_job(job_id)
@@ -637,4 +769,6 @@ def create_app(config: ServiceConfig) -> FastAPI:
         return FileResponse(path, media_type="application/x-hdf5", filename=f"{job_id}.h5")
 
     app.state.config = config
+    app.state.pools = (sim_pool, inv_pool)
+    _ = remove_job_files
     return app

@@ -186,7 +186,7 @@ def test_inverse_network(client, server):
     # bad requests
     bad = client.post("/inverse", json={"x0": x0.tolist(), "target": target.tolist(), "solver": "network",
                                         "network": "nope"})
-    assert bad.status_code == 404 and "nope" in bad.json()["detail"]
+    assert bad.status_code == 404 and "nope" in bad.json()["error"]
     bad = client.post("/inverse", json={"x0": x0.tolist(), "target": target.tolist(), "solver": "network"})
     assert bad.status_code == 422 and "network: required" in bad.json()["error"]
     bad = client.post("/inverse", json={"x0": x0.tolist(), "target": target.tolist(), "solver": "network",
@@ -242,12 +242,13 @@ def test_dataset_job_roundtrip(client, server, tmp_path):
     direct = tmp_path / "direct.h5"
     generate_dataset(direct, DatasetSpec(n=5000, seed=7))
     assert f.content == direct.read_bytes()
-    assert any(x["id"] == job["id"] for x in client.get("/datasets").json()["jobs"])
+    assert any(x["id"] == job["id"] for x in client.get("/datasets", params={"limit": 1000}).json()["jobs"])
     # bad requests
     assert client.get("/datasets/0123456789abcdef").status_code == 404
     assert client.get("/datasets/..%2Fjobs").status_code == 404
+    r = client.post("/datasets", json={"n": 200000})
+    assert r.status_code == 413 and "limit of 100000" in r.json()["error"], r.text
     for body, words in [({"n": 0}, "n: Input should be greater than or equal to 1"),
-                        ({"n": 200000}, "limit of 100000"),
                         ({"n": 10, "ranges": {"speed": [0, 1]}}, "ranges: SamplingRanges has no field"),
                         ({"n": 10, "ranges": {"F": [-5, 1]}}, "ranges: SamplingRanges.F"),
                         ({"n": 10, "params": {"K": -1}}, "params:"),
@@ -303,7 +304,7 @@ def test_restart_mid_job(tmp_path):
         assert httpx.get(url + "/health").status_code == 200  # open
         job = {"n": 2400, "seed": 1, "method": "reference", "chunk_size": 100}
         r = httpx.post(url + "/datasets", json=job)
-        assert r.status_code == 401 and "bearer token" in r.json()["detail"]
+        assert r.status_code == 401 and "bearer token" in r.json()["error"]
         r = httpx.post(url + "/datasets", json=job,
                        headers={"authorization": "Bearer wrong-token-xxxxxxxxxxxx"})
         assert r.status_code == 401
@@ -315,7 +316,7 @@ def test_restart_mid_job(tmp_path):
                           or j["state"] not in ("queued", "running"))
             assert j["state"] == "running" and j["progress"]["chunks_done"] < 24, j
             r = c.get(f"/datasets/{job_id}/file")
-            assert r.status_code == 409 and "running" in r.json()["detail"]
+            assert r.status_code == 409 and "running" in r.json()["error"]
         first = (data / "logs" / f"{job_id}.log").read_text().splitlines()[0]
         job_pid = int(first.split("process ")[1].split()[0])
         children = _children(proc.pid)  # the job process and the compute pool
