@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["check_finite", "int_field", "check_batch"]
+__all__ = ["check_finite", "int_field", "check_batch", "as_rectangular"]
 
 
 def check_finite(owner: str, name: str, value: object) -> float:
@@ -32,13 +32,30 @@ def int_field(owner: str, name: str, v: object, lo: int, hi: int | None = None) 
     return v
 
 
+def as_rectangular(name: str, a: object) -> np.ndarray:
+    """``np.asarray(a)``; a ragged nested list (rows of different lengths) is a ValueError that
+    names the argument and the first row whose length differs."""
+    try:
+        return np.asarray(a)
+    except ValueError as e:
+        where = ""
+        if isinstance(a, (list, tuple)) and a:
+            try:
+                lens = [len(r) for r in a]
+                bad = next(i for i, k in enumerate(lens) if k != lens[0])
+                where = f": row {bad} has {lens[bad]} values, row 0 has {lens[0]}"
+            except (TypeError, StopIteration):
+                pass
+        raise ValueError(f"{name}: not a rectangular array{where} (every row needs the same number of "
+                         f"values; numpy: {e})") from None
+    except Exception as e:  # pragma: no cover - numpy raises many types
+        raise TypeError(f"{name}: cannot be read as an array ({e})") from None
+
+
 def check_batch(name: str, a: object, ncol: int, colnames: Sequence[str] | None = None) -> np.ndarray:
     """Validate a float batch (N, ncol): shape, dtype and finiteness; errors name row and column
     (and the column's name when ``colnames`` is given).  Returns a C-contiguous float64 copy/view."""
-    try:
-        arr = np.asarray(a)
-    except Exception as e:  # pragma: no cover - numpy raises many types
-        raise TypeError(f"{name}: cannot be read as an array ({e})") from None
+    arr = as_rectangular(name, a)
     if arr.dtype.kind not in "fiu" or arr.dtype == np.bool_:
         raise TypeError(f"{name}: expected real numbers, got dtype {arr.dtype}")
     arr = arr.astype(np.float64, copy=False)

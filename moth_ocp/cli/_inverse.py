@@ -78,9 +78,13 @@ def run(args: argparse.Namespace) -> int:
     import h5py
     import numpy as np
 
+    from .._util import check_output_path
     from ..ocp import InverseBounds, InverseSettings, solve_inverse
 
+    check_output_path(args.output, "output")  # before any work: a read-only target fails now
     x0, target, u, made_by = _read(args.input, args.limit)
+    if len(x0) == 0:
+        raise ValueError(f"{args.input}: no problems to solve (0 rows after filtering)")
     bounds = InverseBounds(F=(0.0, args.F_max), tau=(-args.tau_max, args.tau_max))
     tol = args.residual_tol
     if tol is None:

@@ -171,6 +171,9 @@ def run_train(args) -> int:
     from nets import check_xy, init_stacked, network_keys, save_networks, train_dense
     from nets import eval_all as _eval_all
 
+    from .._util import check_output_path
+
+    check_output_path(args.out, "--out")  # before any training: a read-only target fails now
     if args.networks < 1:
         raise ValueError(f"--networks must be >= 1, got {args.networks}")
     splits, info = _load(args)

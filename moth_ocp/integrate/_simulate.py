@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._util import as_rectangular, int_field
 from .._util import check_batch as _check_batch
 from ..model import CONTROL_NAMES, NU, NX, STATE_NAMES, MothParams
 from ._reference import REFERENCE_ATOL, REFERENCE_RTOL, reference_integrate
@@ -59,7 +60,7 @@ def simulate(x0, u, *, params: MothParams | None = None, method: str = "fast",
             ``integrate.TOLERANCE_SCALE`` (or an (8,) array in state units);
             reference 1e-12/1e-12).
         fallback: recompute uncertified fast trajectories with the reference (else FAILED).
-        workers: threads (default: all cores).
+        workers: threads (default: all cores; an integer >= 1 otherwise).
         max_steps: step limit per trajectory for the fast method (default 20000); a trajectory
             that needs more is uncertified (then recomputed or FAILED, see ``fallback``).
 
@@ -72,6 +73,10 @@ def simulate(x0, u, *, params: MothParams | None = None, method: str = "fast",
     p = MothParams() if params is None else params
     if not isinstance(p, MothParams):
         raise TypeError(f"simulate: params must be a MothParams, got {type(p).__name__}")
+    if workers is not None:
+        workers = int_field("simulate", "workers", workers, 1)
+    x0 = as_rectangular("x0", x0)
+    u = as_rectangular("u", u)
     single = np.ndim(x0) == 1
     if single:
         if np.ndim(u) != 1:

@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from .._util import per_thread
+from .._util import as_rectangular, per_thread
 from ..integrate import check_batch, fast_integrate, simulate
 from ..model import NU, NX, POSITION_INDEX, STATE_NAMES, VELOCITY_INDEX, MothParams
 from ._collocation import NLP_STATE_SCALE, RADAU_A, RADAU_C, force_vector_rhs, radau_mesh
@@ -148,8 +148,9 @@ class InverseResult:
     status: (N,) "Shooting_Converged" for problems the shooting solver solved, else the Ipopt
         return status string of the accepted collocation start.
     success: (N,) converged and residual <= residual_tol.
-    outcome: (N,) "solved", "unreachable" (converged, residual above tolerance: best
-        least-squares controls) or "failed" (no start converged).
+    outcome: (N,) "solved", "unreachable" (residual above tolerance: the best least-squares
+        controls found, from a feasible point of the NLP, e.g. a target too far to reach in one
+        stroke) or "failed" (no start gave a feasible point).
     iterations: (N,) shooting iterations (kernel calls) plus Ipopt iterations over the starts tried.
     starts: (N,) number of starts tried.
     solve_time: (N,) wall time per problem, s.
@@ -300,21 +301,37 @@ class _InverseSolver:
             xf = np.array(self.final(wsol, x0)).ravel()
             resid = float(np.max(np.abs(xf[list(POS_IDX)] - target)))
             status = st.get("return_status", "unknown")
-            converged = status in SUCCESS_STATUSES and bool(np.all(np.isfinite(wsol)))
+            finite = bool(np.all(np.isfinite(wsol))) and bool(np.all(np.isfinite(xf)))
+            converged = status in SUCCESS_STATUSES and finite
             obj = float(res["f"]) if np.isfinite(float(res["f"])) else np.inf
-            feas = float(np.max(np.abs(np.array(res["g"]).ravel()[:-1]))) if converged else np.inf
-            cand = (converged and feas < 1e-6, -obj, wsol, xf, resid, status)
-            if best is None or (cand[0], cand[1]) > (best[0], best[1]):
+            g = np.array(res["g"]).ravel()
+            feas = float(np.max(np.abs(g[:-1]))) if finite and np.all(np.isfinite(g)) else np.inf
+            # a feasible point (the dynamics hold) is a valid least-squares answer even when Ipopt
+            # stopped at its iteration limit: a far target is "unreachable", not "failed"
+            feasible = finite and feas < 1e-6 and self.lbg[-1] - 1e-9 <= g[-1] <= self.ubg[-1] + 1e-9
+            cand = (converged and feasible, feasible, -obj, wsol, xf, resid, status)
+            if best is None or cand[:3] > best[:3]:
                 best = cand
             if converged and resid <= s.residual_tol:
                 break
-        converged, _, wsol, xf, resid, status = best
+        converged, feasible, _, wsol, xf, resid, status = best
+        if not (converged or feasible) and np.all(np.isfinite(wsol[:3])):
+            # Ipopt stopped (iteration limit) short of a feasible point, as for a target far out of
+            # reach: the best controls found are the answer; their residual is measured by the
+            # integrator, so it is the residual they actually achieve
+            v = wsol[:3] * self.vscale
+            u = np.array([[math.hypot(v[0], v[1]), math.atan2(v[1], v[0]), v[2]]])
+            sim = simulate(x0[None, :], u, params=self.params, horizon=float(self.t_mesh[-1]), workers=1)
+            if bool(np.all(sim.ok)) and np.all(np.isfinite(sim.xf)):
+                xf = np.asarray(sim.xf[0], dtype=np.float64)
+                resid = float(np.max(np.abs(xf[list(POS_IDX)] - target)))
+                feasible = True
         wv = wsol[:3]
         v = wv * self.vscale
         F = math.hypot(v[0], v[1])
         alpha = math.atan2(v[1], v[0]) % (2.0 * math.pi)
         success = bool(converged and resid <= s.residual_tol)
-        outcome = "solved" if success else ("unreachable" if converged else "failed")
+        outcome = "solved" if success else ("unreachable" if converged or feasible else "failed")
         jac = self.sens(x0, wv)
         sv = np.linalg.svd(jac / np.array([1.0, 1.0, 1.0, 1.0])[:, None], compute_uv=False)
         cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else np.inf
@@ -328,7 +345,7 @@ def _solver_for(params, bounds, settings, horizon) -> _InverseSolver:
 
 
 def _as_batch(name: str, a, ncol: int, n: int | None, colnames) -> np.ndarray:
-    arr = np.asarray(a, dtype=np.float64) if not isinstance(a, np.ndarray) else a
+    arr = as_rectangular(name, a) if not isinstance(a, np.ndarray) else a
     if arr.ndim == 1:
         arr = arr[None, :]
     if arr.ndim != 2 or arr.shape[1] != ncol:
@@ -401,6 +418,8 @@ def solve_inverse(x0, target, *, params: MothParams | None = None,
         raise TypeError(f"solve_inverse: settings must be an InverseSettings, got {type(s).__name__}")
     X0 = _as_batch("x0", x0, NX, None, STATE_NAMES)
     n = X0.shape[0]
+    if n == 0:
+        raise ValueError("x0: empty batch (0 rows); give at least one problem (x0 (N, 8), target (N, 4))")
     TG = _as_batch("target", target, 4, n, TARGET_NAMES)
     VT = np.zeros((n, 4)) if velocity_target is None else _as_batch(
         "velocity_target", velocity_target, 4, n, ("xdot_f", "ydot_f", "thetadot_f", "phidot_f"))
