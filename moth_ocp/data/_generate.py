@@ -315,7 +315,7 @@ def _assemble(path, journal, spec, identity, chunk_size, nchunks, mhash, progres
     check_free_space(os.path.dirname(path), n * FILE_BYTES_PER_ROW + 2**20, f"the final file {path}")
     tmp = make_temp(path)
     try:
-        counts = _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash, progress)
+        counts = _write_isolated(tmp, journal, spec, identity, chunk_size, nchunks, mhash, progress)
         commit_file(tmp, path)
     except BaseException as e:
         remove_quietly(tmp)
@@ -323,6 +323,83 @@ def _assemble(path, journal, spec, identity, chunk_size, nchunks, mhash, progres
             raise OSError(28, disk_full_message(path, "writing the final file")) from None
         raise
     return counts
+
+
+def _write_child(conn, *args) -> None:
+    try:
+        conn.send(("ok", _write_file(*args, lambda m: conn.send(("progress", m)))))
+    except BaseException as e:  # noqa: BLE001 - reported to the parent
+        errno_ = getattr(e, "errno", None)
+        kind = "disk" if _is_disk_full(e) else type(e).__name__
+        try:
+            conn.send((kind, errno_, str(e)))
+        except BaseException:  # noqa: BLE001
+            pass
+    finally:
+        conn.close()
+        os._exit(0)  # skip interpreter teardown: h5py objects of a file whose flush failed crash it
+
+
+def _write_isolated(tmp, journal, spec, identity, chunk_size, nchunks, mhash, progress) -> dict:
+    """:func:`_write_file` in a forked child process: an HDF5 write that fails (a full disk) can
+    leave h5py in a state that crashes the interpreter (SIGSEGV) when its objects are freed; in a
+    child, that cannot take this process down, and the error comes back as an exception."""
+    import multiprocessing as mp
+
+    args = (tmp, journal, spec, identity, chunk_size, nchunks, mhash)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=spec.n, unit="row", unit_scale=True, file=sys.stderr, desc="writing",
+                   dynamic_ncols=True)
+    try:
+        ctx = mp.get_context("fork")
+    except ValueError:  # pragma: no cover - no fork (not POSIX): write here
+        try:
+            return _write_file(*args, None if bar is None else bar.update)
+        finally:
+            if bar is not None:
+                bar.close()
+    r, w = ctx.Pipe(duplex=False)
+    p = ctx.Process(target=_write_child, args=(w, *args), name="moth-ocp-write")
+    p.start()
+    w.close()
+    try:
+        msg = None
+        while True:
+            try:
+                msg = r.recv()
+            except EOFError:
+                msg = None
+                break
+            if msg[0] != "progress":
+                break
+            if bar is not None:
+                bar.update(msg[1])
+        p.join()
+    except BaseException:
+        p.kill()
+        p.join()
+        raise
+    finally:
+        r.close()
+        if bar is not None:
+            bar.close()
+    if msg is not None and msg[0] == "ok":
+        return msg[1]
+    if msg is None:
+        raise RuntimeError(f"writing {tmp} failed: the writer process ended with status {p.exitcode}")
+    kind, errno_, text = msg
+    if kind == "disk":
+        raise OSError(28, text)
+    if kind == "KeyboardInterrupt":
+        raise KeyboardInterrupt
+    exc = {"ValueError": ValueError, "TypeError": TypeError, "FileNotFoundError": FileNotFoundError,
+           "OSError": OSError}.get(kind, RuntimeError)
+    if exc is OSError or exc is FileNotFoundError:
+        raise exc(errno_, text) if errno_ is not None else exc(text)
+    raise exc(text)
 
 
 def _is_disk_full(e: BaseException) -> bool:
@@ -340,16 +417,12 @@ def _release_space(f) -> None:
         pass
 
 
-def _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash, progress) -> dict:
+def _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash, report=None) -> dict:
+    """Write the dataset file ``tmp`` from the journal; ``report(rows)`` after each slab."""
     n = spec.n
     H = min(n, H5_CHUNK_ROWS)
     counts = np.zeros(3, dtype=np.int64)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n, unit="row", unit_scale=True, file=sys.stderr, desc="writing", dynamic_ncols=True)
-    try:
+    if True:
         with h5py.File(tmp, "w") as f:
             try:
                 kw = dict(compression="gzip", compression_opts=1, shuffle=True, track_times=False)
@@ -375,8 +448,8 @@ def _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash, progre
                             buf[k] = [a[m:]]
                         written += m
                         buffered -= m
-                        if bar is not None:
-                            bar.update(m)
+                        if report is not None:
+                            report(m)
 
                 for i in range(nchunks):
                     rows = _chunk_rows(i, chunk_size, n)
@@ -413,9 +486,6 @@ def _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash, progre
                 # cleanly; a file left open after a failed flush crashes the interpreter at exit
                 _release_space(f)
                 raise
-    finally:
-        if bar is not None:
-            bar.close()
     return {_STATUS_NAMES[c]: int(counts[c]) for c in range(3)}
 
 

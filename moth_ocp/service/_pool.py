@@ -81,6 +81,7 @@ class WorkerPool:
         self.nice, self.warm, self.start_timeout_s = nice, warm, start_timeout_s
         self.inflight = 0
         self.stopped_by_deadline = 0
+        self.stopped_by_disconnect = 0
         self._ctx = mp.get_context("spawn")
         self._all: set[int] = set()
         self._procs: dict[int, _Worker] = {}
@@ -222,6 +223,7 @@ class WorkerPool:
                                        f"{self.deadline_s:g} s and was stopped; send fewer rows")
                 await asyncio.wait({fut}, timeout=min(poll_s, remaining))
                 if not fut.done() and is_disconnected is not None and await is_disconnected():
+                    self.stopped_by_disconnect += 1
                     raise PoolDisconnected("the client disconnected; the computation was stopped")
         finally:
             loop.remove_reader(fd)

@@ -27,7 +27,7 @@ CPU-bound work runs in two bounded pools of killable worker processes (``_pool``
 /inverse never share a worker, each pool has a queue bound (beyond it: 429) and a per-request
 deadline (a computation that runs past it is stopped: 504), and a computation whose client has
 disconnected is stopped.  Dataset jobs run in their own processes (``_jobs``) under quotas
-(queued jobs, rows per job, pending rows, free disk: 413 / 429 / 507 with the reason).
+(rows per job: 413; queued jobs, pending rows, free disk: 429; each with the reason).
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ class ServiceConfig:
     /inverse (its own pool, lower CPU priority).
     Dataset jobs: max_dataset_rows: n cap per job (413); max_queued_jobs: jobs queued or running
     (429); max_pending_rows: their rows in all (429); min_free_bytes: disk that must stay free
-    after the estimated output of all pending jobs (507); retention_s: finished and failed jobs
+    after the estimated output of all pending jobs (429); retention_s: finished and failed jobs
     (and their files) are removed this long after they ended; max_job_attempts: a job whose
     process died is started again up to this many attempts in all; max_page: largest ``limit``
     of GET /datasets.  job_parallel: dataset jobs run at once; job_workers / job_threads /
@@ -225,6 +225,8 @@ class Health(BaseModel):
     jobs: dict[str, int]
     compute_workers: int
     pending: int
+    stopped: dict[str, int] = Field(default_factory=dict, description="computations stopped: at the "
+                                    "deadline, or because the client disconnected")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -596,7 +598,10 @@ def create_app(config: ServiceConfig) -> FastAPI:
         store = state["store"]
         counts = await asyncio.get_running_loop().run_in_executor(None, store.state_counts)
         return Health(status="ok", version=__version__, jobs=counts, compute_workers=config.compute_workers,
-                      pending=sim_pool.inflight + inv_pool.inflight)
+                      pending=sim_pool.inflight + inv_pool.inflight,
+                      stopped={"deadline": sim_pool.stopped_by_deadline + inv_pool.stopped_by_deadline,
+                               "disconnected": sim_pool.stopped_by_disconnect
+                               + inv_pool.stopped_by_disconnect})
 
     @app.post("/simulate", response_model=SimulateResponse, openapi_extra=_body_doc(SimulateRequest))
     async def simulate(request: Request, req: SimulateRequest = _body(SimulateRequest)):
