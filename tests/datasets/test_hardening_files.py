@@ -66,17 +66,26 @@ def test_foreign_journal_and_cache_refused(tmp_path, monkeypatch):
     os.chown(journal, OTHER_UID, OTHER_UID)
     with pytest.raises(OSError, match="owned by uid 12345"):
         generate_dataset(out, DatasetSpec(n=100, seed=1), chunk_size=100)
-    from moth_ocp._util import build_shared_library, cache_dir
-
+    # the compiled-kernel cache: copy this user's kernels into a fresh cache, hand one set to another
+    # user; a process that would load them refuses (the kernel is found by its cached name)
+    src = Path(os.environ.get("MOTH_OCP_CACHE", Path.home() / ".cache" / "moth_ocp"))
+    code = "from moth_ocp import simulate; import numpy as np; simulate(np.zeros((1, 8)), np.zeros((1, 3)), workers=1)"
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=300, cwd=ROOT)  # make sure it is built
     cache = tmp_path / "cache"
-    monkeypatch.setenv("MOTH_OCP_CACHE", str(cache))
-    lib = build_shared_library("int moth_probe(void) { return 1; }\n", "probe", ["-O1", "-shared", "-fPIC"])
-    os.chown(lib, OTHER_UID, OTHER_UID)  # someone else's library under the cached name
-    with pytest.raises(OSError, match="cached compiled library.*owned by uid"):
-        build_shared_library("int moth_probe(void) { return 1; }\n", "probe", ["-O1", "-shared", "-fPIC"])
+    cache.mkdir(mode=0o700)
+    for so in src.glob("moth_rodas4*.so"):
+        (cache / so.name).write_bytes(so.read_bytes())
+        os.chown(cache / so.name, OTHER_UID, OTHER_UID)
+    env = dict(os.environ, MOTH_OCP_CACHE=str(cache))
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=ROOT,
+                       env=env)
+    assert r.returncode != 0 and "cached compiled library" in r.stderr and "owned by uid 12345" in r.stderr, \
+        r.stderr[-2000:]
     os.chown(cache, OTHER_UID, OTHER_UID)
-    with pytest.raises(OSError, match="cache directory.*owned by uid"):
-        cache_dir()
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=ROOT,
+                       env=env)
+    assert r.returncode != 0 and "cache directory" in r.stderr and "owned by uid 12345" in r.stderr, \
+        r.stderr[-2000:]
 
 
 # --- 6: disk full ---------------------------------------------------------------------------
