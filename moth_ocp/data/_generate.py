@@ -341,7 +341,8 @@ def _write_child(conn, *args) -> None:
 
 
 def _write_isolated(tmp, journal, spec, identity, chunk_size, nchunks, mhash, progress) -> dict:
-    """:func:`_write_file` in a forked child process: an HDF5 write that fails (a full disk) can
+    """:func:`_write_file` in a child process (forked; spawned when JAX or torch threads run here):
+    an HDF5 write that fails (a full disk) can
     leave h5py in a state that crashes the interpreter (SIGSEGV) when its objects are freed; in a
     child, that cannot take this process down, and the error comes back as an exception."""
     import multiprocessing as mp
@@ -353,8 +354,9 @@ def _write_isolated(tmp, journal, spec, identity, chunk_size, nchunks, mhash, pr
 
         bar = tqdm(total=spec.n, unit="row", unit_scale=True, file=sys.stderr, desc="writing",
                    dynamic_ncols=True)
+    threaded = any(m in sys.modules for m in ("jax", "torch"))  # forking them can deadlock
     try:
-        ctx = mp.get_context("fork")
+        ctx = mp.get_context("spawn" if threaded else "fork")
     except ValueError:  # pragma: no cover - no fork (not POSIX): write here
         try:
             return _write_file(*args, None if bar is None else bar.update)
@@ -422,70 +424,69 @@ def _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash, report
     n = spec.n
     H = min(n, H5_CHUNK_ROWS)
     counts = np.zeros(3, dtype=np.int64)
-    if True:
-        with h5py.File(tmp, "w") as f:
-            try:
-                kw = dict(compression="gzip", compression_opts=1, shuffle=True, track_times=False)
-                dsets = {k: f.create_dataset(k, shape=(n, c), dtype=np.float64, chunks=(H, c), **kw)
-                         for k, c in _DATASETS.items()}
-                dsets["status"] = f.create_dataset("status", shape=(n,), dtype=np.int8, chunks=(H,), **kw)
-                for k, (names, units) in {"x0": (STATE_NAMES, STATE_UNITS), "xf": (STATE_NAMES, STATE_UNITS),
-                                          "u": (CONTROL_NAMES, CONTROL_UNITS)}.items():
-                    dsets[k].attrs["columns"] = list(names)
-                    dsets[k].attrs["units"] = list(units)
-                dsets["status"].attrs["codes"] = json.dumps({v: k for k, v in _STATUS_NAMES.items()})
-                buf: dict[str, list] = {k: [] for k in dsets}
-                written = 0
-                buffered = 0
+    with h5py.File(tmp, "w") as f:
+        try:
+            kw = dict(compression="gzip", compression_opts=1, shuffle=True, track_times=False)
+            dsets = {k: f.create_dataset(k, shape=(n, c), dtype=np.float64, chunks=(H, c), **kw)
+                     for k, c in _DATASETS.items()}
+            dsets["status"] = f.create_dataset("status", shape=(n,), dtype=np.int8, chunks=(H,), **kw)
+            for k, (names, units) in {"x0": (STATE_NAMES, STATE_UNITS), "xf": (STATE_NAMES, STATE_UNITS),
+                                      "u": (CONTROL_NAMES, CONTROL_UNITS)}.items():
+                dsets[k].attrs["columns"] = list(names)
+                dsets[k].attrs["units"] = list(units)
+            dsets["status"].attrs["codes"] = json.dumps({v: k for k, v in _STATUS_NAMES.items()})
+            buf: dict[str, list] = {k: [] for k in dsets}
+            written = 0
+            buffered = 0
 
-                def flush(upto_all: bool):
-                    nonlocal written, buffered
-                    while buffered >= H or (upto_all and buffered > 0):
-                        m = min(H, buffered)
-                        for k in dsets:
-                            a = np.concatenate(buf[k])
-                            dsets[k][written:written + m] = a[:m]
-                            buf[k] = [a[m:]]
-                        written += m
-                        buffered -= m
-                        if report is not None:
-                            report(m)
+            def flush(upto_all: bool):
+                nonlocal written, buffered
+                while buffered >= H or (upto_all and buffered > 0):
+                    m = min(H, buffered)
+                    for k in dsets:
+                        a = np.concatenate(buf[k])
+                        dsets[k][written:written + m] = a[:m]
+                        buf[k] = [a[m:]]
+                    written += m
+                    buffered -= m
+                    if report is not None:
+                        report(m)
 
-                for i in range(nchunks):
-                    rows = _chunk_rows(i, chunk_size, n)
-                    d = _read_part(journal, i, rows, mhash)
-                    x0, u = sample_inputs(spec.seed, spec.ranges, *rows)
-                    if not np.array_equal(_digest(x0, u), d["digest"]):
-                        raise ValueError(f"journal part {_part_path(journal, i)}: its inputs differ from the "
-                                         "seed's sample (was the journal written by another numpy?)")
-                    st = d["status"]
-                    bad_status = ~np.isin(st, list(_STATUS_NAMES))
-                    if bad_status.any():
-                        r = int(np.flatnonzero(bad_status)[0])
-                        raise ValueError(f"row {rows[0] + r}: invalid status {int(st[r])}")
-                    cert = st != Status.FAILED
-                    nonfinite = ~np.isfinite(d["xf"]) & cert[:, None]
-                    if nonfinite.any():
-                        r, c = np.argwhere(nonfinite)[0]
-                        raise ValueError(f"row {rows[0] + r}, column {c} ({STATE_NAMES[c]}): the integrator "
-                                         "returned a non-finite certified final state")
-                    counts += np.bincount(st, minlength=3)[:3]
-                    for k, a in (("x0", x0), ("u", u), ("xf", d["xf"]), ("status", st)):
-                        buf[k].append(a)
-                    buffered += rows[1] - rows[0]
-                    flush(False)
-                flush(True)
-                assert written == n
-                attrs = _root_attrs(spec, identity)
-                attrs["status_counts"] = json.dumps({_STATUS_NAMES[c]: int(counts[c]) for c in range(3)})
-                for k, v in attrs.items():
-                    f.attrs[k] = v
-                f.flush()  # a full disk fails here, inside the try, not in close()
-            except BaseException:
-                # free the space first (the file is discarded): HDF5 can then close the file
-                # cleanly; a file left open after a failed flush crashes the interpreter at exit
-                _release_space(f)
-                raise
+            for i in range(nchunks):
+                rows = _chunk_rows(i, chunk_size, n)
+                d = _read_part(journal, i, rows, mhash)
+                x0, u = sample_inputs(spec.seed, spec.ranges, *rows)
+                if not np.array_equal(_digest(x0, u), d["digest"]):
+                    raise ValueError(f"journal part {_part_path(journal, i)}: its inputs differ from the "
+                                     "seed's sample (was the journal written by another numpy?)")
+                st = d["status"]
+                bad_status = ~np.isin(st, list(_STATUS_NAMES))
+                if bad_status.any():
+                    r = int(np.flatnonzero(bad_status)[0])
+                    raise ValueError(f"row {rows[0] + r}: invalid status {int(st[r])}")
+                cert = st != Status.FAILED
+                nonfinite = ~np.isfinite(d["xf"]) & cert[:, None]
+                if nonfinite.any():
+                    r, c = np.argwhere(nonfinite)[0]
+                    raise ValueError(f"row {rows[0] + r}, column {c} ({STATE_NAMES[c]}): the integrator "
+                                     "returned a non-finite certified final state")
+                counts += np.bincount(st, minlength=3)[:3]
+                for k, a in (("x0", x0), ("u", u), ("xf", d["xf"]), ("status", st)):
+                    buf[k].append(a)
+                buffered += rows[1] - rows[0]
+                flush(False)
+            flush(True)
+            assert written == n
+            attrs = _root_attrs(spec, identity)
+            attrs["status_counts"] = json.dumps({_STATUS_NAMES[c]: int(counts[c]) for c in range(3)})
+            for k, v in attrs.items():
+                f.attrs[k] = v
+            f.flush()  # a full disk fails here, inside the try, not in close()
+        except BaseException:
+            # free the space first (the file is discarded): HDF5 can then close the file
+            # cleanly; a file left open after a failed flush crashes the interpreter at exit
+            _release_space(f)
+            raise
     return {_STATUS_NAMES[c]: int(counts[c]) for c in range(3)}
 
 
