@@ -24,7 +24,8 @@ from ._process import watch_parent
 from ._threads import per_thread
 from ._validate import as_rectangular, check_batch, check_finite, int_field
 
-__all__ = ["FileLock", "as_rectangular", "atomic_write", "build_shared_library", "cache_dir", "check_batch", "check_finite",
+__all__ = ["FileLock", "as_rectangular", "atomic_write", "build_shared_library", "cache_dir", "check_batch",
+           "check_finite",
            "check_free_space", "check_output_path", "check_owned", "commit_file", "disk_full_message",
            "fsync_dir", "int_field", "make_temp", "per_thread", "remove_quietly", "watch_parent",
            "write_text_atomic"]

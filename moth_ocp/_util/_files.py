@@ -47,8 +47,9 @@ def check_owned(path: str, what: str, *, directory: bool = True) -> None:
         return
     kind_ok = stat.S_ISDIR(st.st_mode) if directory else stat.S_ISREG(st.st_mode)
     if stat.S_ISLNK(st.st_mode) or not kind_ok:
-        raise OSError(errno.EPERM, f"refusing {what} {path}: it is "
-                      f"{'a symlink' if stat.S_ISLNK(st.st_mode) else 'not a ' + ('directory' if directory else 'regular file')}")
+        kind = "a symlink" if stat.S_ISLNK(st.st_mode) else \
+            "not a directory" if directory else "not a regular file"
+        raise OSError(errno.EPERM, f"refusing {what} {path}: it is {kind}")
     uid = os.getuid()
     if st.st_uid != uid:
         raise OSError(errno.EPERM, f"refusing {what} {path}: it is owned by uid {st.st_uid}, not by this "

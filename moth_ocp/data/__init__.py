@@ -46,7 +46,8 @@ from ._spec import (
 output_matches = _output_matches
 take_rows = _take_rows
 
-__all__ = ["DEFAULT_CHUNK_SIZE", "FILE_BYTES_PER_ROW", "JOURNAL_BYTES_PER_ROW", "MAX_ROWS", "FORMAT", "FORMAT_VERSION", "H5_CHUNK_ROWS", "INPUT_NAMES", "INPUT_UNITS",
+__all__ = ["DEFAULT_CHUNK_SIZE", "FILE_BYTES_PER_ROW", "JOURNAL_BYTES_PER_ROW", "MAX_ROWS",
+           "FORMAT", "FORMAT_VERSION", "H5_CHUNK_ROWS", "INPUT_NAMES", "INPUT_UNITS",
            "JOURNAL_SUFFIX", "OUTPUT_NAMES", "OUTPUT_UNITS", "SAMPLING_BLOCK", "SPLITS", "Dataset",
            "DatasetSpec", "GenerateResult", "MinMaxScaler", "NetworkData", "ValidationReport",
            "check_version", "chunk_task", "connect", "controls_from_outputs", "generate_dataset",

@@ -48,10 +48,9 @@ from fastapi.responses import FileResponse, JSONResponse
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from ._pool import PoolBusy, PoolDeadline, PoolDisconnected, PoolWorkerDied, WorkerPool
-
 from ..integrate import STATUS_NAMES
 from ..model import POSITION_INDEX
+from ._pool import PoolBusy, PoolDeadline, PoolDisconnected, PoolWorkerDied, WorkerPool
 
 __all__ = ["ServiceConfig", "create_app", "STATE_LIMITS", "CONTROL_LIMITS", "TARGET_LIMITS"]
 
@@ -123,7 +122,8 @@ class ServiceConfig:
                 raise ValueError(f"ServiceConfig.{name} must be a positive integer, got {v!r}")
         if isinstance(self.min_free_bytes, bool) or not isinstance(self.min_free_bytes, int) \
                 or self.min_free_bytes < 0:
-            raise ValueError(f"ServiceConfig.min_free_bytes must be an integer >= 0, got {self.min_free_bytes!r}")
+            raise ValueError("ServiceConfig.min_free_bytes must be an integer >= 0, got "
+                             f"{self.min_free_bytes!r}")
         for name in ("simulate_deadline_s", "inverse_deadline_s", "retention_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 < v < float("inf")):
@@ -478,6 +478,11 @@ def _body(model: type[BaseModel]):
     return Depends(parse)
 
 
+_SIMULATE_BODY = _body(SimulateRequest)
+_INVERSE_BODY = _body(InverseRequest)
+_DATASET_BODY = _body(DatasetRequest)
+
+
 def _body_doc(model: type[BaseModel]) -> dict:
     return {"requestBody": {"required": True, "content": {"application/json": {
         "schema": {"$ref": f"#/components/schemas/{model.__name__}"}}}}}
@@ -565,7 +570,8 @@ def create_app(config: ServiceConfig) -> FastAPI:
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException):
         msg = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
-        return JSONResponse(_error_doc(msg), status_code=exc.status_code, headers=getattr(exc, "headers", None))
+        return JSONResponse(_error_doc(msg), status_code=exc.status_code,
+                            headers=getattr(exc, "headers", None))
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError):
@@ -604,7 +610,7 @@ def create_app(config: ServiceConfig) -> FastAPI:
                                + inv_pool.stopped_by_disconnect})
 
     @app.post("/simulate", response_model=SimulateResponse, openapi_extra=_body_doc(SimulateRequest))
-    async def simulate(request: Request, req: SimulateRequest = _body(SimulateRequest)):
+    async def simulate(request: Request, req: SimulateRequest = _SIMULATE_BODY):
         cap = config.max_simulate_rows if req.method == "fast" else config.max_reference_rows
         x0 = _as_array("x0", req.x0, STATE_LIMITS, cap=cap, cap_hint=f" with method {req.method!r}")
         u = _as_array("u", req.u, CONTROL_LIMITS, n=len(x0))
@@ -634,7 +640,7 @@ def create_app(config: ServiceConfig) -> FastAPI:
 
     @app.post("/inverse", response_model=InverseResponse, response_model_exclude_none=True,
               openapi_extra=_body_doc(InverseRequest))
-    async def inverse(request: Request, req: InverseRequest = _body(InverseRequest)):
+    async def inverse(request: Request, req: InverseRequest = _INVERSE_BODY):
         network = req.solver == "network"
         cap = config.max_network_rows if network else config.max_inverse_rows
         x0 = _as_array("x0", req.x0, STATE_LIMITS, cap=cap, cap_hint=f" with solver {req.solver!r}")
@@ -690,8 +696,9 @@ def create_app(config: ServiceConfig) -> FastAPI:
                                 f"free), {free / 2**30:.2f} GiB are free; DELETE finished jobs or ask for "
                                 "fewer rows", headers={"Retry-After": "300"})
 
-    @app.post("/datasets", response_model=JobResponse, status_code=202, openapi_extra=_body_doc(DatasetRequest))
-    async def submit(req: DatasetRequest = _body(DatasetRequest)):
+    @app.post("/datasets", response_model=JobResponse, status_code=202,
+              openapi_extra=_body_doc(DatasetRequest))
+    async def submit(req: DatasetRequest = _DATASET_BODY):
         from ..data import DatasetSpec
         from ..model import MothParams, SamplingRanges
 
@@ -734,8 +741,8 @@ def create_app(config: ServiceConfig) -> FastAPI:
 
     @app.get("/datasets")
     async def list_jobs(offset: int = Query(0, ge=0, description="jobs to skip (submission order)"),
-                        limit: int = Query(100, ge=1, description=f"jobs per page (at most {config.max_page})")
-                        ) -> dict:
+                        limit: int = Query(100, ge=1, description=f"jobs per page (at most "
+                                                                  f"{config.max_page})")) -> dict:
         if limit > config.max_page:
             raise EdgeError(f"limit: at most {config.max_page} jobs per page, got {limit}", ("limit",))
 

@@ -69,7 +69,8 @@ def test_foreign_journal_and_cache_refused(tmp_path, monkeypatch):
     # the compiled-kernel cache: copy this user's kernels into a fresh cache, hand one set to another
     # user; a process that would load them refuses (the kernel is found by its cached name)
     src = Path(os.environ.get("MOTH_OCP_CACHE", Path.home() / ".cache" / "moth_ocp"))
-    code = "from moth_ocp import simulate; import numpy as np; simulate(np.zeros((1, 8)), np.zeros((1, 3)), workers=1)"
+    code = ("from moth_ocp import simulate; import numpy as np; "
+            "simulate(np.zeros((1, 8)), np.zeros((1, 3)), workers=1)")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=300, cwd=ROOT)  # make sure it is built
     cache = tmp_path / "cache"
     cache.mkdir(mode=0o700)
@@ -118,8 +119,8 @@ def test_disk_full_in_final_write_is_clean_and_resumes(small_tmpfs, tmp_path):
     assert sorted(p.name for p in small_tmpfs.iterdir()) == ["f.h5.parts"]
     # the write itself hitting ENOSPC (the free-space check bypassed): still a clean error
     code = ("import moth_ocp.data as D\nD.generation.check_free_space = lambda *a, **k: None\n"
-            "try:\n    D.generate_dataset(%r, D.DatasetSpec(n=100000, seed=7), chunk_size=8192)\n"
-            "except OSError as e:\n    print('ENOSPC' if e.errno == 28 else e)\n" % str(out))
+            f"try:\n    D.generate_dataset({str(out)!r}, D.DatasetSpec(n=100000, seed=7), chunk_size=8192)\n"
+            "except OSError as e:\n    print('ENOSPC' if e.errno == 28 else e)\n")
     r2 = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert r2.returncode == 0 and "ENOSPC" in r2.stdout, (r2.returncode, r2.stdout, r2.stderr[-2000:])
     assert sorted(p.name for p in small_tmpfs.iterdir()) == ["f.h5.parts"]
