@@ -221,6 +221,10 @@ def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK
         try:
             _run_chunks(todo, identity, chunk_size, workers, threads, journal, mhash, spec.n, bar,
                         scheduler)
+        except OSError as e:
+            if e.errno == 28:
+                raise OSError(28, disk_full_message(journal, "writing the journal")) from None
+            raise
         finally:
             if bar is not None:
                 bar.close()
