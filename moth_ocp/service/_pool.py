@@ -204,7 +204,11 @@ class WorkerPool:
 
     async def _exchange(self, w: _Worker, fn, args, is_disconnected, poll_s):
         loop = asyncio.get_running_loop()
-        w.conn.send((fn, args))
+        try:
+            w.conn.send((fn, args))
+        except OSError:  # the idle worker had died (killed, out of memory)
+            raise PoolWorkerDied(f"a {self.name} worker had died (killed, or out of memory?); it is being "
+                                 "restarted, retry the request") from None
         fut = loop.create_future()
         fd = w.conn.fileno()
 

@@ -573,6 +573,11 @@ def create_app(config: ServiceConfig) -> FastAPI:
         return JSONResponse(_error_doc(msg), status_code=exc.status_code,
                             headers=getattr(exc, "headers", None))
 
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception):  # still the one error shape
+        return JSONResponse(_error_doc(f"internal error ({type(exc).__name__}); see the server log"),
+                            status_code=500)
+
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError):
         detail, msgs = [], []
@@ -598,6 +603,8 @@ def create_app(config: ServiceConfig) -> FastAPI:
             raise HTTPException(503, str(e)) from None
         except ValueError as e:  # input the model code refused: still the client's fault
             raise EdgeError(str(e)) from None
+        except RuntimeError as e:
+            raise HTTPException(500, f"the computation failed: {e}") from None
 
     @app.get("/health", response_model=Health)
     async def health():
