@@ -100,6 +100,9 @@ class InverseSettings:
     starts: how many initial guesses to try at most (the user's guess first, then built-in ones).
     rank_tol: relative singular-value threshold of the scaled 4x3 sensitivity for uniqueness.
     F_zero_tol: F / F_max below which alpha is undetermined (solution reported non-unique).
+    max_wall_time: None, or a time budget in s per problem for the Ipopt stage: Ipopt's
+        ``max_wall_time`` per start, and no further start once the budget is spent (the best
+        point so far is reported, typically ``unreachable``).  Bounds the time of a far target.
     """
 
     method: str = "shooting"
@@ -116,8 +119,13 @@ class InverseSettings:
     starts: int = 6
     rank_tol: float = 1e-7
     F_zero_tol: float = 1e-9
+    max_wall_time: float | None = None
 
     def __post_init__(self) -> None:
+        v = self.max_wall_time
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
+                              or not math.isfinite(v) or v <= 0):
+            raise ValueError(f"InverseSettings.max_wall_time must be None or a positive number, got {v!r}")
         if self.method not in ("shooting", "collocation"):
             raise ValueError("InverseSettings.method must be 'shooting' or 'collocation', "
                              f"got {self.method!r}")
@@ -225,6 +233,8 @@ class _InverseSolver:
                 "ipopt.acceptable_iter": 3, "ipopt.max_iter": s.max_iter,
                 "ipopt.mu_init": s.mu_init, "ipopt.mu_strategy": "adaptive",
                 "calc_lam_p": False, "error_on_fail": False}
+        if s.max_wall_time is not None:
+            opts["ipopt.max_wall_time"] = float(s.max_wall_time)
         self.nlp = ca.nlpsol("moth_inverse", "ipopt", nlp, opts)
         self.final = ca.Function("moth_inverse_final", [nlp["x"], x0], [xk], ["w", "x0"], ["xf"])
         self.ng = 24 * n + 1
@@ -314,6 +324,8 @@ class _InverseSolver:
                 best = cand
             if converged and resid <= s.residual_tol:
                 break
+            if s.max_wall_time is not None and time.perf_counter() - t0 > s.max_wall_time:
+                break  # the time budget is spent: report the best point found
         converged, feasible, _, wsol, xf, resid, status = best
         if not (converged or feasible) and np.all(np.isfinite(wsol[:3])):
             # Ipopt stopped (iteration limit) short of a feasible point, as for a target far out of

@@ -38,6 +38,7 @@ import os
 import re
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import partial
 from typing import Literal
 
 import numpy as np
@@ -292,10 +293,22 @@ def _pool_init() -> None:
     simulate(np.zeros((1, 8)), np.zeros((1, 3)), workers=1)
 
 
-def _inverse_init() -> None:
-    """Warm-up of an /inverse worker: the integrator and the optimizer's libraries."""
+def _inverse_init(budget_s: float) -> None:
+    """Warm-up of an /inverse worker: the integrator, and the Ipopt collocation solver with the
+    server's settings (building it takes seconds; a worker must not spend its first request's
+    deadline on it): one far target, solved within ``budget_s``."""
     _pool_init()
-    from .. import ocp  # noqa: F401  (CasADi, Ipopt)
+    from ..integrate import simulate
+    from ..model import VELOCITY_INDEX
+    from ..ocp import InverseSettings, solve_inverse
+
+    # an exactly reachable target with a velocity term: the collocation solver runs (no shooting)
+    # and converges in a few iterations; the solver object is then cached for this worker
+    x0, u = np.array([[0, 0, 0, 0, 1, 0, 4.14, 0]], float), np.array([[3000.0, 1.5, 0.0]])
+    xf = np.asarray(simulate(x0, u, workers=1).xf)
+    solve_inverse(x0, xf[:, list(POSITION_INDEX)], velocity_target=xf[:, list(VELOCITY_INDEX)],
+                  velocity_weights=np.full(4, 1e-6), settings=InverseSettings(max_wall_time=budget_s),
+                  workers=1)
 
 
 def _do_simulate(x0: np.ndarray, u: np.ndarray, method: str) -> tuple[np.ndarray, np.ndarray]:
@@ -312,10 +325,12 @@ def _positions(x0: np.ndarray, u: np.ndarray) -> np.ndarray:
     return np.asarray(r.xf)[:, list(POSITION_INDEX)]
 
 
-def _do_inverse_optimizer(x0: np.ndarray, target: np.ndarray, guess: np.ndarray | None) -> dict:
-    from ..ocp import solve_inverse
+def _do_inverse_optimizer(x0: np.ndarray, target: np.ndarray, guess: np.ndarray | None,
+                          budget_s: float | None = None) -> dict:
+    from ..ocp import InverseSettings, solve_inverse
 
-    r = solve_inverse(x0, target, initial_guess=guess, workers=1)
+    settings = InverseSettings(max_wall_time=budget_s) if budget_s else None
+    r = solve_inverse(x0, target, initial_guess=guess, workers=1, settings=settings)
     return {"controls": np.asarray(r.controls, dtype=np.float64),
             "residual": np.asarray(r.residual, dtype=np.float64),
             "success": [bool(v) for v in r.success], "outcome": [str(v) for v in r.outcome],
@@ -511,8 +526,9 @@ def create_app(config: ServiceConfig) -> FastAPI:
     state: dict = {}
     sim_pool = WorkerPool("simulate", config.compute_workers, config.max_pending, config.simulate_deadline_s,
                           warm=_pool_init)
+    budget = config.inverse_deadline_s / 4  # soft time budget per problem, see /inverse
     inv_pool = WorkerPool("inverse", config.inverse_workers, config.max_inverse_pending,
-                          config.inverse_deadline_s, nice=10, warm=_inverse_init)
+                          config.inverse_deadline_s, nice=19, warm=partial(_inverse_init, budget))
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -666,7 +682,9 @@ def create_app(config: ServiceConfig) -> FastAPI:
                 raise EdgeError("network: only used with solver 'network'", ("network",))
             guess = None if req.initial_guess is None else _as_array("initial_guess", req.initial_guess,
                                                                      CONTROL_LIMITS, n=len(x0))
-            r = await compute(inv_pool, request, _do_inverse_optimizer, x0, target, guess)
+            # a soft budget per problem (Ipopt max_wall_time, fewer starts) so that a 1-row far
+            # target comes back 'unreachable' well before the hard deadline kills the worker
+            r = await compute(inv_pool, request, _do_inverse_optimizer, x0, target, guess, budget)
         return InverseResponse(controls=_nulls(r["controls"]), residual=_nulls(r["residual"]),
                                success=r.get("success"), outcome=r.get("outcome"),
                                iterations=r.get("iterations"), solve_time=r.get("solve_time"),
