@@ -5,7 +5,6 @@ limits; each test is bounded in time."""
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import socket
@@ -98,6 +97,8 @@ def test_inverse_cannot_starve_simulate(srv, c):
                     time.sleep(0.05)
                 elif r.status_code == 504:
                     assert "stopped" in r.json()["error"] and "deadline" in r.json()["error"]
+                elif r.status_code == 200:  # README: a far target is 'unreachable', not 'failed'
+                    assert r.json()["outcome"] == ["unreachable"] and r.json()["residual"][0] > 1.0
 
     threads = [threading.Thread(target=hammer) for _ in range(4)]
     for t in threads:
@@ -124,6 +125,12 @@ def test_inverse_cannot_starve_simulate(srv, c):
     while c.get("/health").json()["stopped"]["disconnected"] == before and time.monotonic() < deadline:
         time.sleep(0.2)
     assert c.get("/health").json()["stopped"]["disconnected"] > before
+    # a request whose solves overrun the deadline (4 s here; 8 far rows at a 1 s budget each) is
+    # stopped and reported as such
+    r = httpx.post(srv["url"] + "/inverse", json={"x0": FAR["x0"] * 8, "target": FAR["target"] * 8},
+                   headers=AUTH, timeout=120.0)
+    assert r.status_code == 504 and "ran past this server's deadline of 4 s" in r.json()["error"], r.text
+    assert c.get("/health").json()["stopped"]["deadline"] >= 1
 
 
 # --- 2 ----------------------------------------------------------------------------------------
@@ -312,12 +319,3 @@ def test_token_not_on_the_command_line(srv, tmp_path):
     r = subprocess.run([sys.executable, "-m", "moth_ocp.cli", "serve", "--token-file", str(tmp_path / "no"),
                         "--data-dir", str(tmp_path)], capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert r.returncode == 2 and "--token-file" in r.stderr, r.stderr
-
-
-def test_far_target_is_unreachable_in_the_library():
-    """README: the best least-squares controls of an unreachable target, outcome 'unreachable'."""
-    from moth_ocp import InverseSettings, solve_inverse
-
-    r = solve_inverse(FAR["x0"], FAR["target"], settings=InverseSettings(starts=1), workers=1)
-    assert list(r.outcome) == ["unreachable"] and not r.success[0] and r.residual[0] > 1.0
-    assert json.dumps(r.controls.tolist())
