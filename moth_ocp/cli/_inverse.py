@@ -161,12 +161,15 @@ def run(args: argparse.Namespace) -> int:
     import h5py
     import numpy as np
 
-    from .._util import FileLock, atomic_write, commit_file
+    from .._util import FileLock, atomic_write, check_output_path, commit_file
     from .._version import __version__
     from ..ocp import InverseBounds, InverseSettings, solve_inverse
 
+    check_output_path(args.output, "output")  # before any work: a read-only target fails now
     x0, target, u, made_by = _read(args.input, args.limit)
     n = len(x0)
+    if n == 0:
+        raise ValueError(f"{args.input}: no problems to solve (0 rows after filtering)")
     bounds = InverseBounds(F=(0.0, args.F_max), tau=(-args.tau_max, args.tau_max))
     tol = args.residual_tol
     if tol is None:

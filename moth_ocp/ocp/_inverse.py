@@ -43,7 +43,7 @@ from typing import NamedTuple
 import casadi as ca
 import numpy as np
 
-from .._util import per_thread
+from .._util import as_rectangular, per_thread
 from ..integrate import check_batch, fast_integrate, simulate
 from ..model import NU, NX, POSITION_INDEX, STATE_NAMES, VELOCITY_INDEX, MothParams
 from ._collocation import NLP_STATE_SCALE, RADAU_C, force_vector_rhs, radau_equations, radau_mesh
@@ -119,7 +119,7 @@ class InverseSettings:
     F_zero_tol: F / F_max below which alpha is undetermined (solution reported non-unique).
     time_budget: wall-clock seconds the Ipopt fallback may spend on one problem over all its starts
         (Ipopt's ``max_wall_time`` per start, and no further start once spent); the best point so
-        far is returned (outcome "failed" or "unreachable" when not solved).
+        far is returned (typically ``unreachable`` for a far target).  ``None``: no budget.
     """
 
     method: str = "shooting"
@@ -136,9 +136,13 @@ class InverseSettings:
     starts: int = 6
     rank_tol: float = 1e-7
     F_zero_tol: float = 1e-9
-    time_budget: float = 1.0
+    time_budget: float | None = 1.0
 
     def __post_init__(self) -> None:
+        v = self.time_budget
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
+                              or not math.isfinite(v) or v <= 0):
+            raise ValueError(f"InverseSettings.time_budget must be None or a positive number, got {v!r}")
         if self.method not in ("shooting", "collocation"):
             raise ValueError("InverseSettings.method must be 'shooting' or 'collocation', "
                              f"got {self.method!r}")
@@ -169,8 +173,9 @@ class InverseResult:
     status: (N,) "Shooting_Converged" for problems the shooting solver solved, else the Ipopt
         return status string of the accepted collocation start.
     success: (N,) converged and residual <= residual_tol.
-    outcome: (N,) "solved", "unreachable" (converged, residual above tolerance: best
-        least-squares controls) or "failed" (no start converged).
+    outcome: (N,) "solved", "unreachable" (residual above tolerance: the best least-squares
+        controls found, from a feasible point of the NLP, e.g. a target too far to reach in one
+        stroke) or "failed" (no start gave a feasible point).
     iterations: (N,) shooting iterations (kernel calls) plus Ipopt iterations over the starts tried.
     starts: (N,) number of starts tried.
     solve_time: (N,) wall time per problem, s.
@@ -234,8 +239,9 @@ class _InverseSolver:
                 "ipopt.tol": s.tol, "ipopt.acceptable_tol": s.acceptable_tol,
                 "ipopt.acceptable_iter": 3, "ipopt.max_iter": s.max_iter,
                 "ipopt.mu_init": s.mu_init, "ipopt.mu_strategy": "adaptive",
-                "ipopt.max_wall_time": s.time_budget,
                 "calc_lam_p": False, "error_on_fail": False}
+        if s.time_budget is not None:
+            opts["ipopt.max_wall_time"] = float(s.time_budget)
         self.nlp = ca.nlpsol("moth_inverse", "ipopt", nlp, opts)
         self.final = ca.Function("moth_inverse_final", [nlp["x"], x0], [xk], ["w", "x0"], ["xf"])
         self.ng = 24 * n + 1
@@ -312,23 +318,39 @@ class _InverseSolver:
             xf = np.array(self.final(wsol, x0)).ravel()
             resid = float(np.max(np.abs(xf[list(POS_IDX)] - target)))
             status = st.get("return_status", "unknown")
-            converged = status in SUCCESS_STATUSES and bool(np.all(np.isfinite(wsol)))
+            finite = bool(np.all(np.isfinite(wsol))) and bool(np.all(np.isfinite(xf)))
+            converged = status in SUCCESS_STATUSES and finite
             obj = float(res["f"]) if np.isfinite(float(res["f"])) else np.inf
-            feas = float(np.max(np.abs(np.array(res["g"]).ravel()[:-1]))) if converged else np.inf
-            cand = (converged and feas < 1e-6, -obj, wsol, xf, resid, status)
-            if best is None or (cand[0], cand[1]) > (best[0], best[1]):
+            g = np.array(res["g"]).ravel()
+            feas = float(np.max(np.abs(g[:-1]))) if finite and np.all(np.isfinite(g)) else np.inf
+            # a feasible point (the dynamics hold) is a valid least-squares answer even when Ipopt
+            # stopped at its iteration limit: a far target is "unreachable", not "failed"
+            feasible = finite and feas < 1e-6 and self.lbg[-1] - 1e-9 <= g[-1] <= self.ubg[-1] + 1e-9
+            cand = (converged and feasible, feasible, -obj, wsol, xf, resid, status)
+            if best is None or cand[:3] > best[:3]:
                 best = cand
             if converged and resid <= s.residual_tol:
                 break
-            if time.perf_counter() - t0 >= s.time_budget:
-                break
-        converged, _, wsol, xf, resid, status = best
+            if s.time_budget is not None and time.perf_counter() - t0 >= s.time_budget:
+                break  # the time budget is spent: report the best point found
+        converged, feasible, _, wsol, xf, resid, status = best
+        if not (converged or feasible) and np.all(np.isfinite(wsol[:3])):
+            # Ipopt stopped (iteration limit) short of a feasible point, as for a target far out of
+            # reach: the best controls found are the answer; their residual is measured by the
+            # integrator, so it is the residual they actually achieve
+            v = wsol[:3] * self.vscale
+            u = np.array([[math.hypot(v[0], v[1]), math.atan2(v[1], v[0]), v[2]]])
+            sim = simulate(x0[None, :], u, params=self.params, horizon=float(self.t_mesh[-1]), workers=1)
+            if bool(np.all(sim.ok)) and np.all(np.isfinite(sim.xf)):
+                xf = np.asarray(sim.xf[0], dtype=np.float64)
+                resid = float(np.max(np.abs(xf[list(POS_IDX)] - target)))
+                feasible = True
         wv = wsol[:3]
         v = wv * self.vscale
         F = math.hypot(v[0], v[1])
         alpha = math.atan2(v[1], v[0]) % (2.0 * math.pi)
         success = bool(converged and resid <= s.residual_tol)
-        outcome = "solved" if success else ("unreachable" if converged else "failed")
+        outcome = "solved" if success else ("unreachable" if converged or feasible else "failed")
         jac = self.sens(x0, wv)
         sv = np.linalg.svd(jac / np.array([1.0, 1.0, 1.0, 1.0])[:, None], compute_uv=False)
         cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else np.inf
@@ -342,7 +364,7 @@ def _solver_for(params, bounds, settings, horizon) -> _InverseSolver:
 
 
 def _as_batch(name: str, a, ncol: int, n: int | None, colnames) -> np.ndarray:
-    arr = np.asarray(a, dtype=np.float64) if not isinstance(a, np.ndarray) else a
+    arr = as_rectangular(name, a) if not isinstance(a, np.ndarray) else a
     if arr.ndim == 1:
         arr = arr[None, :]
     if arr.ndim != 2 or arr.shape[1] != ncol:
@@ -415,6 +437,8 @@ def solve_inverse(x0, target, *, params: MothParams | None = None,
         raise TypeError(f"solve_inverse: settings must be an InverseSettings, got {type(s).__name__}")
     X0 = _as_batch("x0", x0, NX, None, STATE_NAMES)
     n = X0.shape[0]
+    if n == 0:
+        raise ValueError("x0: empty batch (0 rows); give at least one problem (x0 (N, 8), target (N, 4))")
     TG = _as_batch("target", target, 4, n, TARGET_NAMES)
     VT = np.zeros((n, 4)) if velocity_target is None else _as_batch(
         "velocity_target", velocity_target, 4, n, ("xdot_f", "ydot_f", "thetadot_f", "phidot_f"))
