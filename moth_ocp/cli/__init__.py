@@ -7,6 +7,10 @@ import argparse
 import importlib
 import sys
 
+from ._stages import StageLedger, StaleStageError
+
+__all__ = ["main", "StageLedger", "StaleStageError"]
+
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("moth_ocp.cli._demo", "run the main pipeline on a small embedded default"),

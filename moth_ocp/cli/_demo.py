@@ -7,7 +7,9 @@ Stages (each writes under --out and records its command in OUT/commands.json):
   4. compare     OUT/compare.json                    (network vs optimizer: accuracy, latency, warm start)
   5. closed loop OUT/closed_loop.json, .npz          (network vs MPC vs sampler, flower and hover)
   6. report      OUT/report/index.md, index.html     (`moth-ocp report OUT`)
-A rerun skips the stages whose outputs exist (delete a file to redo its stage).
+OUT/stages.json records the settings behind each stage's outputs.  A rerun reuses a stage only when
+its outputs exist and its settings (and those of the stages it reads) are unchanged; otherwise it
+says what differs and reruns the stage (with --no-rerun: stops instead).
 """
 
 from __future__ import annotations
@@ -37,6 +39,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--flower-duration", type=float, default=1.0, help="closed-loop flower run, s")
     p.add_argument("--hover-duration", type=float, default=0.4, help="closed-loop hover run, s")
     p.add_argument("--sampler-samples", type=int, default=1000, help="sampler draws per decision")
+    p.add_argument("--no-rerun", action="store_true",
+                   help="stop, instead of rerunning, when a stage's outputs come from other settings")
+    p.add_argument("--quiet", action="store_true", help="no progress bars or periodic progress lines")
 
 
 def _record(out: Path, key: str, argv: list[str]) -> None:
@@ -50,10 +55,29 @@ def _write_json(path: Path, doc: dict) -> None:
     write_text_atomic(path, json.dumps(doc, indent=1, default=float))
 
 
-def run(args: argparse.Namespace) -> int:
-    import numpy as np
+def stage_settings(args: argparse.Namespace) -> dict[str, dict]:
+    """The settings each stage's outputs depend on (--workers and --out do not change results)."""
+    from .._version import __version__
 
+    return {
+        "generate": {"n": args.n, "seed": args.seed, "version": __version__},
+        "montecarlo": {"hidden": args.hidden, "networks": args.networks, "max_epochs": args.max_epochs,
+                       "seed": args.seed},
+        "analyze": {},
+        "compare": {"n_physical": args.n_physical, "n_optimizer": args.n_optimizer,
+                    "max_batch": args.max_batch},
+        "closed_loop": {"flower_duration": args.flower_duration, "hover_duration": args.hover_duration,
+                        "sampler_samples": args.sampler_samples},
+    }
+
+
+UPSTREAM = {"generate": (), "montecarlo": ("generate",), "analyze": ("montecarlo",),
+            "compare": ("generate", "montecarlo", "analyze"), "closed_loop": ("compare",)}
+
+
+def run(args: argparse.Namespace) -> int:
     from . import main as cli
+    from ._stages import StageLedger, StaleStageError
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -61,67 +85,78 @@ def run(args: argparse.Namespace) -> int:
     times: dict[str, float] = {}
     ds = out / "dataset.h5"
     mc = out / "montecarlo"
+    cpath = out / "compare.json"
+    lpath = out / "closed_loop.json"
     workers = str(args.workers or os.cpu_count() or 1)
-
-    def stage(name, argv, done):
-        t0 = time.perf_counter()
-        if done():
-            print(f"[{name}] exists, skipped")
-        else:
-            print(f"[{name}] moth-ocp {' '.join(argv)}", flush=True)
-            rc = cli(argv)
-            if rc:
-                raise RuntimeError(f"stage {name} failed (exit {rc})")
-        _record(out, name, ["moth-ocp", *argv])
-        times[name] = time.perf_counter() - t0
-
-    stage("generate", ["generate", "--out", str(ds), "--n", str(args.n), "--seed", str(args.seed),
-                       "--workers", workers], lambda: ds.exists())
-    stage("montecarlo", ["montecarlo", "--data", str(ds), "--hidden", args.hidden, "--networks",
-                         str(args.networks), "--parallel", str(args.networks), "--max-epochs",
-                         str(args.max_epochs), "--seed", str(args.seed), "--out", str(mc)],
-          lambda: (mc / "batch_00000.h5").exists())
-    stage("analyze", ["analyze", str(mc), "--out", str(mc / "analysis.json")],
-          lambda: (mc / "analysis.json").exists())
-
+    ledger = StageLedger(out, rerun=not args.no_rerun)
+    settings = stage_settings(args)
+    outputs = {"generate": [ds], "montecarlo": [mc], "analyze": [mc / "analysis.json"],
+               "compare": [cpath, out / "predictions.npz"],
+               "closed_loop": [lpath, out / "closed_loop.npz"]}
+    quiet = ["--quiet"] if args.quiet else []
     demo_cmd = "moth-ocp demo " + " ".join(sys.argv[2:]) if len(sys.argv) > 1 and sys.argv[1] == "demo" \
         else f"moth-ocp demo --out {args.out}"
-    cpath = out / "compare.json"
-    t0 = time.perf_counter()
-    if cpath.exists():
-        print("[compare] exists, skipped")
-    else:
+
+    def stage(name, what, runner):
+        t0 = time.perf_counter()
+        try:
+            reuse = ledger.check(name, settings[name], outputs[name], UPSTREAM[name])
+        except StaleStageError as e:
+            raise SystemExit(f"moth-ocp demo: {e}") from None
+        if reuse:
+            print(f"[{name}] reused: outputs exist from the same settings")
+        else:
+            print(f"[{name}] {what}", flush=True)
+            runner()
+        ledger.record(name, settings[name], UPSTREAM[name], ran=not reuse, command=what)
+        _record(out, name, [what] if what.startswith("moth-ocp") else [f"{demo_cmd}  (stage {name}: {what})"])
+        times[name] = time.perf_counter() - t0
+
+    def cli_stage(name, argv):
+        def go():
+            extra = ["--overwrite"] if name == "generate" and name in ledger.stale else []
+            rc = cli([*argv, *extra])
+            if rc:
+                raise RuntimeError(f"stage {name} failed (exit {rc})")
+
+        stage(name, "moth-ocp " + " ".join(argv), go)
+
+    cli_stage("generate", ["generate", "--out", str(ds), "--n", str(args.n), "--seed", str(args.seed),
+                           "--workers", workers, *quiet])
+    cli_stage("montecarlo", ["montecarlo", "--data", str(ds), "--hidden", args.hidden, "--networks",
+                             str(args.networks), "--parallel", str(args.networks), "--max-epochs",
+                             str(args.max_epochs), "--seed", str(args.seed), "--out", str(mc), *quiet])
+    cli_stage("analyze", ["analyze", str(mc), "--out", str(mc / "analysis.json")])
+
+    def do_compare():
         from ..study import CompareConfig, compare
 
-        print("[compare] network vs optimizer", flush=True)
         cfg = CompareConfig(n_physical=args.n_physical, n_optimizer=args.n_optimizer,
                             batch_sizes=tuple(sorted({1, 128, 10_000, args.max_batch})),
                             montecarlo=str(mc), min_time=0.2)
         res = compare(ds, mc / "batch_00000.h5", cfg, command=f"{demo_cmd}  (stage compare)",
                       predictions_path=out / "predictions.npz", log=print)
         _write_json(cpath, res)
-    _record(out, "compare", [f"{demo_cmd}  (stage compare: moth_ocp.study.compare)"])
-    times["compare"] = time.perf_counter() - t0
 
-    lpath = out / "closed_loop.json"
-    t0 = time.perf_counter()
-    if lpath.exists():
-        print("[closed loop] exists, skipped")
-    else:
+    stage("compare", "network vs optimizer: moth_ocp.study.compare", do_compare)
+
+    def do_closed_loop():
+        import numpy as np
+
         from ..study import ClosedLoopConfig, run_closed_loop_study, sparse_predictor
 
         res = json.loads(cpath.read_text())
         level = res["chosen_level"]["level"]
         predict, x_range, label = sparse_predictor(mc / "batch_00000.h5", level, 0)
-        print(f"[closed loop] {label} vs MPC vs sampler", flush=True)
+        print(f"[closed_loop] {label} vs MPC vs sampler", flush=True)
         cl = ClosedLoopConfig(flower_duration=args.flower_duration, hover_duration=args.hover_duration,
                               sampler_samples=args.sampler_samples)
         summary, arrays = run_closed_loop_study(predict, cl, x_range=x_range, label=label, log=print)
         summary["command"] = f"{demo_cmd}  (stage closed loop: moth_ocp.study.run_closed_loop_study)"
         np.savez_compressed(out / "closed_loop.npz", **arrays)
         _write_json(lpath, summary)
-    _record(out, "closed_loop", [f"{demo_cmd}  (stage closed loop)"])
-    times["closed_loop"] = time.perf_counter() - t0
+
+    stage("closed_loop", "network vs MPC vs sampler: moth_ocp.study.run_closed_loop_study", do_closed_loop)
 
     t0 = time.perf_counter()
     rep = out / "report"
@@ -130,6 +165,9 @@ def run(args: argparse.Namespace) -> int:
     _record(out, "report", ["moth-ocp", "report", str(out), "--out", str(rep)])
     times["total"] = time.perf_counter() - t_all
     _write_json(out / "timings.json", times)
+    ran = [k for k, v in ledger.ran.items() if v]
+    reused = [k for k, v in ledger.ran.items() if not v]
     print("stage times (s): " + ", ".join(f"{k} {v:.0f}" for k, v in times.items()))
+    print(f"ran: {', '.join(ran) or 'none'}; reused (same settings): {', '.join(reused) or 'none'}")
     print(f"report: {rep / 'index.html'} (and index.md)")
     return rc
