@@ -39,6 +39,7 @@ from ._mlp import (
 )
 from ._montecarlo import MonteCarloConfig, run_montecarlo
 from ._predict import PAPER_INPUT_NAMES, PAPER_OUTPUT_NAMES, Predictor, load_predictors, scalers_from
+from ._progress import Progress, progress_bar, step_budget
 from ._protocol import PROTOCOLS, Protocol, get_protocol
 from ._prune import DEFAULT_SCHEDULE, PruneConfig, apply_masks, magnitude_masks, mask_counts, prune_count
 from ._sequence import SequenceResult, Splits, run_sequence, train_dense
@@ -49,6 +50,9 @@ __all__ = [
     "DEFAULT_SCHEDULE",
     "PAPER",
     "MLPConfig",
+    "Progress",
+    "progress_bar",
+    "step_budget",
     "MLPParams",
     "MonteCarloConfig",
     "PAPER_INPUT_NAMES",

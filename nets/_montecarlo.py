@@ -144,14 +144,10 @@ def run_montecarlo(
         params = init_stacked(network_keys(mc.seed, ids), mlp)
         bar = None
         if progress:
-            from tqdm import tqdm
+            from ._progress import progress_bar, step_budget
 
-            bar = tqdm(
-                desc=f"batch {b + 1}/{mc.n_batches} ({len(ids)} nets)",
-                unit="batch",
-                file=sys.stderr,
-                leave=False,
-            )
+            bar = progress_bar(step_budget(len(splits.X_train), tc, pc),
+                               f"run file {b + 1}/{mc.n_batches} ({len(ids)} nets)", "step", leave=False)
         try:
             res = run_sequence_to_file(
                 path, params, ids, splits, mlp, tc, pc,

@@ -49,7 +49,8 @@ def add_arguments_generate(p: argparse.ArgumentParser) -> None:
                    help="override a sampling range (SamplingRanges field), e.g. --range tau=-1e5,1e5")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing output / discard an unfinished job with other settings")
-    p.add_argument("--quiet", action="store_true", help="no progress bar or messages")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress (a bar on a terminal, a line every 10 s or 10%% otherwise) or messages")
 
 
 def _parse_params(items: list[str], scale: float | None):
@@ -119,7 +120,7 @@ def run_generate(args: argparse.Namespace) -> int:
                        ranges=_parse_ranges(args.range), method=args.method, rtol=args.rtol, atol=args.atol)
     quiet = args.quiet
     log = (lambda msg: None) if quiet else (lambda msg: print(f"moth-ocp generate: {msg}", file=sys.stderr))
-    progress = not quiet and sys.stderr.isatty()
+    progress = not quiet
     res = generate_dataset(args.out, spec, chunk_size=chunk, workers=workers, threads=args.threads,
                            overwrite=args.overwrite, progress=progress, log=log, scheduler=args.scheduler)
     if not quiet:

@@ -148,15 +148,22 @@ def _load(args):
     return splits, info
 
 
-def _bar(desc):
-    from tqdm import tqdm
+def _bar(desc, total, args):
+    """Progress in optimizer steps (one step = one minibatch); the early stop may end sooner."""
+    from nets import progress_bar
 
-    return tqdm(desc=desc, unit="batch", file=sys.stderr, leave=False)
+    return progress_bar(total, desc, "step", quiet=args.quiet)
+
+
+def _add_quiet(p):
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress (a bar on a terminal, a line every 10 s or 10%% otherwise)")
 
 
 # ---------------------------------------------------------------- train
 def add_arguments_train(p):
     _add_data(p)
+    _add_quiet(p)
     _add_net(p)
     p.add_argument("--networks", type=int, default=1, help="networks trained at once (P)")
     p.add_argument("--seed", type=int, default=0, help="network i starts from fold_in(PRNGKey(seed), i)")
@@ -179,7 +186,9 @@ def run_train(args) -> int:
     ids = np.arange(args.networks)
     params = init_stacked(network_keys(args.seed, ids), mlp)
     t = time.time()
-    bar = _bar(f"train {args.networks} nets")
+    from nets import step_budget
+
+    bar = _bar(f"train {args.networks} nets", step_budget(len(splits.X_train), tc), args)
     try:
         state, log = train_dense(params, splits, mlp, tc, progress=bar.update)
     finally:
@@ -208,6 +217,7 @@ def run_train(args) -> int:
 # ---------------------------------------------------------------- prune
 def add_arguments_prune(p):
     _add_data(p)
+    _add_quiet(p)
     _add_net(p)
     _add_prune(p)
     p.add_argument(
@@ -254,7 +264,10 @@ def run_prune(args) -> int:
     check_xy(splits.X_train, splits.Y_train, mlp, "training split")
     sparsity = np.array((0.0,) + pc.schedule)
     t = time.time()
-    bar = _bar(f"prune {len(ids)} nets")
+    from nets import step_budget
+
+    bar = _bar(f"prune {len(ids)} nets", step_budget(len(splits.X_train), tc, pc, dense=not dense_trained),
+               args)
     meta = {
         "config": {
             "mlp": dataclasses.asdict(mlp),
@@ -282,6 +295,7 @@ def run_prune(args) -> int:
 # ---------------------------------------------------------------- montecarlo
 def add_arguments_montecarlo(p):
     _add_data(p)
+    _add_quiet(p)
     _add_net(p)
     _add_prune(p)
     p.add_argument("--networks", type=int, default=1320, help="networks in the study (paper 1320)")
@@ -323,7 +337,7 @@ def run_montecarlo(args) -> int:
         paths = montecarlo_dask(args.scheduler, data_args, args.out, mlp, tc, pc, mc, splits=splits,
                                 data_info=info)
     else:
-        paths = run(splits, args.out, mlp, tc, pc, mc, data_info=info)
+        paths = run(splits, args.out, mlp, tc, pc, mc, data_info=info, progress=not args.quiet)
     print(
         f"{len(paths)} batch file(s) in {args.out} ({time.time() - t:.1f} s); "
         f"`moth-ocp analyze {args.out}` summarises them"

@@ -40,7 +40,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -48,7 +47,7 @@ from dataclasses import dataclass
 import h5py
 import numpy as np
 
-from .._util import atomic_write, commit_file
+from .._util import atomic_write, commit_file, progress_bar
 from ..integrate import Status
 from ..model import CONTROL_NAMES, CONTROL_UNITS, STATE_NAMES, STATE_UNITS
 from ._hdf5 import open_dataset
@@ -100,7 +99,8 @@ def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK
     scheduler: a Dask scheduler address (``tcp://HOST:8786``) or Client: chunks run on that cluster
     instead (``workers`` is then unused; see ``_dask``); the file is the same.
     overwrite: replace an existing output and discard a journal of a different job.
-    progress: show a tqdm bar on stderr.  log: callable for one-line messages.
+    progress: show progress on stderr (a tqdm bar on a terminal, periodic lines otherwise).
+    log: callable for one-line messages.
 
     Raises FileNotFoundError (missing directory), FileExistsError (complete output without
     overwrite), ValueError/TypeError (bad arguments, a journal of a different job).
@@ -194,11 +194,8 @@ def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK
 
         bar = None
         if progress and todo:
-            from tqdm import tqdm
-
             done_rows = sum(b - a for a, b in (_chunk_rows(i, chunk_size, spec.n) for i in done))
-            bar = tqdm(total=spec.n, initial=int(done_rows), unit="traj", unit_scale=True, file=sys.stderr,
-                       desc="integrating", dynamic_ncols=True)
+            bar = progress_bar(spec.n, "integrating", "traj", initial=int(done_rows))
         try:
             _run_chunks(todo, identity, chunk_size, workers, threads, journal, mhash, spec.n, bar,
                         scheduler)
@@ -280,9 +277,7 @@ def _assemble(path, journal, spec, identity, chunk_size, nchunks, mhash, progres
     counts = np.zeros(3, dtype=np.int64)
     bar = None
     if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n, unit="row", unit_scale=True, file=sys.stderr, desc="writing", dynamic_ncols=True)
+        bar = progress_bar(n, "writing", "row")
     try:
         with h5py.File(tmp, "w") as f:
             kw = dict(compression="gzip", compression_opts=1, shuffle=True, track_times=False)

@@ -29,6 +29,8 @@ def test_train_prune_montecarlo_analyze(dataset, tmp_path, capsys):
     assert main(["train", "--data", str(dataset), "--networks", "2", "--out", str(nets), *NET]) == 0
     with h5py.File(nets) as f:
         assert f["W0"].shape == (2, 10, 8) and f.attrs["format"] == "nets.networks"
+    err = capsys.readouterr().err  # not a terminal: plain lines with a total, one unit
+    assert "\r" not in err and "train 2 nets: 11/11 step (100%)" in err and "done in" in err
     run = tmp_path / "run.h5"
     assert (
         main(
