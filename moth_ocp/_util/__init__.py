@@ -6,13 +6,14 @@ watch-parent thread of worker processes, and the per-thread cache of CasADi inst
 Semi-public: for moth_ocp's own subpackages and tests; not part of the user API.
 """
 
-from ._cbuild import build_shared_library, cache_dir
+from ._cbuild import build_shared_library, cache_dir, cache_info, clear_cache, prune_cache
 from ._files import FileLock, atomic_write, commit_file, fsync_dir, write_text_atomic
 from ._process import watch_parent
 from ._progress import Progress, progress_bar
 from ._threads import per_thread
 from ._validate import check_batch, check_finite, int_field
 
-__all__ = ["FileLock", "atomic_write", "build_shared_library", "cache_dir", "check_batch", "check_finite",
+__all__ = ["FileLock", "atomic_write", "build_shared_library", "cache_dir", "cache_info", "clear_cache",
+           "prune_cache", "check_batch", "check_finite",
            "commit_file", "fsync_dir", "int_field", "per_thread", "Progress", "progress_bar", "watch_parent",
            "write_text_atomic"]

@@ -1,7 +1,12 @@
 """Compile generated C source to a shared library, cached on disk by a hash of everything that
 determines the binary (source, compiler, flags, machine).  glibc's libmvec is linked when it links
 (SIMD sin/cos/tanh), otherwise the scalar libm.  The library appears under its final name by an
-atomic ``os.replace``, so concurrent processes never load a half-written file."""
+atomic ``os.replace``, so concurrent processes never load a half-written file.
+
+The cache is bounded: after each build the least recently used libraries (by mtime, refreshed on
+every use) are removed beyond ``$MOTH_OCP_CACHE_MAX_FILES`` files (default 200) or
+``$MOTH_OCP_CACHE_MAX_MB`` megabytes (default 500).  ``moth-ocp cache --info / --clear``.
+A one-line note goes to stderr before each compile (``$MOTH_OCP_QUIET=1`` silences it)."""
 
 from __future__ import annotations
 
@@ -10,10 +15,14 @@ import os
 import platform
 import shutil
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["cache_dir", "build_shared_library"]
+__all__ = ["cache_dir", "build_shared_library", "cache_limits", "cache_info", "clear_cache", "prune_cache"]
+
+DEFAULT_MAX_FILES = 200
+DEFAULT_MAX_MB = 500.0
 
 
 def cache_dir() -> Path:
@@ -23,14 +32,86 @@ def cache_dir() -> Path:
     return d
 
 
+def cache_limits() -> tuple[int, int]:
+    """(max files, max bytes) of the compiled-library cache, from the environment."""
+    try:
+        files = int(os.environ.get("MOTH_OCP_CACHE_MAX_FILES", DEFAULT_MAX_FILES))
+        mb = float(os.environ.get("MOTH_OCP_CACHE_MAX_MB", DEFAULT_MAX_MB))
+    except ValueError as e:
+        raise ValueError(f"MOTH_OCP_CACHE_MAX_FILES / MOTH_OCP_CACHE_MAX_MB: not a number ({e})") from None
+    return max(1, files), max(1, int(mb * 1e6))
+
+
+def _libraries(d: Path) -> list[tuple[float, int, Path]]:
+    out = []
+    for p in d.glob("*.so"):
+        try:
+            st = p.stat()
+        except OSError:
+            continue
+        out.append((st.st_mtime, st.st_size, p))
+    return sorted(out)  # oldest first
+
+
+def prune_cache(max_files: int | None = None, max_bytes: int | None = None, *, keep: Path | None = None,
+                directory: Path | None = None) -> list[Path]:
+    """Remove the least recently used libraries beyond the limits (never ``keep``); returns them."""
+    d = cache_dir() if directory is None else Path(directory)
+    lim_files, lim_bytes = cache_limits()
+    max_files = lim_files if max_files is None else max_files
+    max_bytes = lim_bytes if max_bytes is None else max_bytes
+    libs = _libraries(d)
+    total = sum(s for _, s, _ in libs)
+    removed = []
+    for _, size, p in libs:
+        if len(libs) - len(removed) <= max_files and total <= max_bytes:
+            break
+        if keep is not None and p == keep:
+            continue
+        try:
+            p.unlink()  # a process that already loaded it keeps its mapping
+        except OSError:
+            continue
+        removed.append(p)
+        total -= size
+    return removed
+
+
+def cache_info(directory: Path | None = None) -> dict:
+    """Directory, number of libraries, bytes, the limits, and the oldest/newest use."""
+    d = cache_dir() if directory is None else Path(directory)
+    libs = _libraries(d)
+    max_files, max_bytes = cache_limits()
+    return {"directory": str(d), "files": len(libs), "bytes": sum(s for _, s, _ in libs),
+            "max_files": max_files, "max_bytes": max_bytes,
+            "oldest_use": libs[0][0] if libs else None, "newest_use": libs[-1][0] if libs else None}
+
+
+def clear_cache(directory: Path | None = None) -> int:
+    """Remove every cached library (and leftovers of interrupted builds); returns the count removed."""
+    d = cache_dir() if directory is None else Path(directory)
+    n = 0
+    for p in d.glob("*.so"):
+        try:
+            p.unlink()
+            n += 1
+        except OSError:
+            pass
+    for p in d.iterdir():
+        if p.is_dir() and p.name.startswith("tmp"):
+            shutil.rmtree(p, ignore_errors=True)
+    return n
+
+
 def build_shared_library(src: str, stem: str, flags: list[str], *, link_flags: tuple[str, ...] = (),
                          no_compiler: str = "this needs a C compiler (gcc or cc on PATH, or $CC)",
-                         what: str | None = None) -> Path:
+                         what: str | None = None, note: str | None = None) -> Path:
     """Path of the cached shared library built from ``src`` (``STEM_HASH.so`` in :func:`cache_dir`).
 
     flags: compiler flags (part of the cache key); link_flags: further flags, not in the key.
     no_compiler: the RuntimeError message when no compiler is found; what: names the build in the
-    error raised when compiling fails (default: the stem).
+    error raised when compiling fails (default: the stem); note: the line printed on stderr before
+    compiling (default "compiling WHAT (once; cached) ...").
     """
     cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
     if cc is None:
@@ -38,7 +119,14 @@ def build_shared_library(src: str, stem: str, flags: list[str], *, link_flags: t
     key = hashlib.sha256("\0".join([src, cc, *flags, platform.machine(), platform.node()]).encode())
     lib = cache_dir() / f"{stem}_{key.hexdigest()[:20]}.so"
     if lib.exists():
+        try:
+            os.utime(lib)  # least-recently-used order for prune_cache
+        except OSError:
+            pass
         return lib
+    if os.environ.get("MOTH_OCP_QUIET", "") in ("", "0"):
+        print(f"moth-ocp: {note or f'compiling {what or stem} (once; cached) ...'}", file=sys.stderr,
+              flush=True)
     with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:
         c_file = Path(tmp) / "k.c"
         c_file.write_text(src)
@@ -50,4 +138,5 @@ def build_shared_library(src: str, stem: str, flags: list[str], *, link_flags: t
         if r.returncode != 0:
             raise RuntimeError(f"compiling {what or stem} failed ({cc}):\n{r.stderr[-2000:]}")
         os.replace(out, lib)  # atomic: concurrent processes never load a half-written library
+    prune_cache(keep=lib)
     return lib

@@ -24,6 +24,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "montecarlo": ("moth_ocp.cli._nets", "Monte Carlo study over random initialisations"),
     "analyze": ("moth_ocp.cli._nets", "optimal sparsity and layer analysis of a Monte Carlo run"),
     "serve": ("moth_ocp.cli._serve", "HTTP API: simulate, inverse and dataset jobs"),
+    "cache": ("moth_ocp.cli._cache", "the compiled-kernel cache: --info (location, size, limits), --clear"),
 }
 
 

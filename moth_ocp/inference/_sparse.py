@@ -48,6 +48,7 @@ def _compile(src: str, stem: str, flags: list[str]) -> ctypes.CDLL:
     with _LOCK:
         lib = build_shared_library(
             src, stem, flags, link_flags=("-fPIC", "-shared"),
+            note="compiling a sparse network kernel (once, ~1 s; then cached) ...",
             no_compiler="sparse inference needs a C compiler (gcc or cc on PATH, or $CC)")
         if str(lib) not in _LIBS:
             _LIBS[str(lib)] = ctypes.CDLL(str(lib))

@@ -84,6 +84,7 @@ def compile_kernel(params: MothParams | None = None) -> Path:
     src = _source(p)
     return build_shared_library(
         src, "moth_rodas4", _CFLAGS, what="the fast integrator",
+        note="compiling the Rodas4 kernel for these parameters (once, ~4 s; then cached) ...",
         no_compiler="method='fast' needs a C compiler (gcc or cc on PATH, or $CC); "
                     "install one or use method='reference'")
 
