@@ -3,19 +3,25 @@
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
+# `make run` installs the default dependencies only; `make test` (and bench, lint) install every extra.
+BASE := $(VENV)/.installed-base
 STAMP := $(VENV)/.installed
 
 .PHONY: setup run test bench lint clean
 
-$(STAMP): pyproject.toml
+$(BASE): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e ".[dev,torch,service,dask]"
+	$(BIN)/pip install -q -e .
+	touch $(BASE)
+
+$(STAMP): $(BASE)
+	$(BIN)/pip install -q -e ".[all]"
 	touch $(STAMP)
 
 setup: $(STAMP)
 
-run: $(STAMP)
+run: $(BASE)
 	$(BIN)/moth-ocp demo --out demo_output
 
 test: $(STAMP)

@@ -129,7 +129,13 @@ def run(args: argparse.Namespace) -> int:
     cli_stage("analyze", ["analyze", str(mc), "--out", str(mc / "analysis.json")])
 
     def do_compare():
+        import importlib.util
+
         from ..study import CompareConfig, compare
+
+        if importlib.util.find_spec("torch") is None:
+            print("[compare] torch is not installed: the torch latency columns are skipped "
+                  "(pip install 'moth-ocp[torch]' adds them)", flush=True)
 
         cfg = CompareConfig(n_physical=args.n_physical, n_optimizer=args.n_optimizer,
                             batch_sizes=tuple(sorted({1, 128, 10_000, args.max_batch})),
