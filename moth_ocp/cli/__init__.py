@@ -7,9 +7,10 @@ import argparse
 import importlib
 import sys
 
+from ._formats import EPILOGS, HelpFormatter, normalise_flags
 from ._stages import StageLedger, StaleStageError
 
-__all__ = ["main", "StageLedger", "StaleStageError"]
+__all__ = ["main", "build_parser", "SUBCOMMANDS", "StageLedger", "StaleStageError"]
 
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -28,14 +29,15 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def _build_parser() -> argparse.ArgumentParser:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="moth-ocp", description="Optimal control of hawkmoth flight and sparse neural controllers "
         "learnt from it.  `moth-ocp COMMAND --help` describes each command.")
     parser.add_argument("--version", action="store_true", help="print the version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (modname, helptext) in SUBCOMMANDS.items():
-        p = sub.add_parser(name, help=helptext, description=helptext)
+        p = sub.add_parser(name, help=helptext, description=helptext, formatter_class=HelpFormatter,
+                           epilog=EPILOGS.get(name))
         p.set_defaults(_module=modname, _name=name)
         try:
             mod = importlib.import_module(modname)
@@ -43,11 +45,13 @@ def _build_parser() -> argparse.ArgumentParser:
             p.set_defaults(_import_error=f"{name} is unavailable: {e}")
             continue
         getattr(mod, f"add_arguments_{name}", getattr(mod, "add_arguments", None))(p)
+        p.formatter_class = HelpFormatter
+        normalise_flags(p)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = _build_parser()
+    parser = build_parser()
     args = parser.parse_args(argv)
     if args.version:
         from .._version import __version__

@@ -44,7 +44,7 @@ def add_arguments_generate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="override a model parameter (MothParams field), e.g. --param K=23000; repeatable")
     p.add_argument("--scale", type=float, default=None,
-                   help="body-size scale factor s for every length (applied before --param)")
+                   help="body-size scale factor s for every length (before --param; default: 1, none)")
     p.add_argument("--range", action="append", default=[], metavar="NAME=LOW,HIGH",
                    help="override a sampling range (SamplingRanges field), e.g. --range tau=-1e5,1e5")
     p.add_argument("--overwrite", action="store_true",

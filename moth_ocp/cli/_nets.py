@@ -224,7 +224,8 @@ def add_arguments_prune(p):
         "--trained",
         dest="init_file",
         default=None,
-        help="networks file from `moth-ocp train` (dense, trained); its architecture is used",
+        help="networks file from `moth-ocp train` (dense, trained); its architecture is used "
+        "(default: none, train from scratch)",
     )
     p.add_argument(
         "--networks", type=int, default=1, help="without --trained: networks to train from scratch"
@@ -351,7 +352,8 @@ def add_arguments_analyze(p):
     p.add_argument("--threshold", type=float, default=1e-3, help="loss threshold for optimal sparsity (1e-3)")
     p.add_argument("--split", choices=("val", "test", "train"), default="val")
     p.add_argument("--level", type=int, default=None, help="level index for the layer table (default: mode)")
-    p.add_argument("--out", default=None, help="JSON output path")
+    p.add_argument("--out", default=None,
+                   help="JSON output path (default: SOURCE/analysis.json, or RUN.analysis.json for a file)")
 
 
 def run_analyze(args) -> int:

@@ -593,6 +593,16 @@ def build_report(results_dir, out_dir=None) -> Path:
     res = Path(results_dir)
     if not res.is_dir():
         raise FileNotFoundError(f"no such results folder: {res}")
+    expected = ("montecarlo/analysis.json", "compare.json", "closed_loop.json")
+    usable = [p for p in expected if (res / p).exists()]
+    if not usable:
+        hint = ""
+        if list(res.glob("batch_*.h5")):
+            hint = (f"  {res} looks like a `moth-ocp montecarlo --out` folder: run `moth-ocp analyze {res}` "
+                    "for its summary, or pass the folder that holds it as montecarlo/.")
+        raise FileNotFoundError(
+            f"{res} is not a results folder: expected montecarlo/analysis.json (with montecarlo/batch_*.h5), "
+            f"compare.json or closed_loop.json, as `moth-ocp demo --out DIR` writes them; found none.{hint}")
     out = Path(out_dir) if out_dir else res / "report"
     fig = out / "figures"
     fig.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,52 @@
+"""Every subcommand's help shows its defaults; one spelling for output paths; lower-case flags."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from moth_ocp.cli import SUBCOMMANDS, build_parser, main
+
+
+def _subparsers():
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices
+
+
+@pytest.mark.parametrize("name", sorted(SUBCOMMANDS))
+def test_help_shows_defaults(name):
+    p = _subparsers()[name]
+    text = p.format_help()
+    missing = []
+    for a in p._actions:
+        if not a.option_strings or a.help == argparse.SUPPRESS or a.required or a.nargs == 0:
+            continue
+        if isinstance(a, argparse._HelpAction):
+            continue
+        line = p._get_formatter()._get_help_string(a) or ""
+        if "default" not in line.lower():
+            missing.append(a.option_strings[-1])
+    assert not missing, f"{name}: options whose help does not state a default: {missing}"
+    assert "--output" not in text, f"{name}: output paths are spelled -o/--out"
+    flags = [s for a in p._actions for s in a.option_strings]
+    assert all(s == s.lower() for s in flags if s.startswith("--")), f"{name}: upper-case flag"
+    if any(s == "--out" for s in flags):
+        assert "-o" in flags
+
+
+def test_old_spellings_still_parse():
+    ps = _subparsers()
+    a = ps["inverse"].parse_args(["in.h5", "--output", "o.h5", "--F-max", "1"])
+    b = ps["inverse"].parse_args(["in.h5", "-o", "o.h5", "--f-max", "1"])
+    assert a.output == b.output == "o.h5" and a.F_max == b.F_max == 1.0
+    assert ps["mpc"].parse_args(["--output", "x.h5"]).output == "x.h5"
+    assert ps["generate"].parse_args(["--n", "1", "-o", "d.h5"]).out == "d.h5"
+
+
+def test_report_on_an_unusable_folder(tmp_path, capsys):
+    (tmp_path / "batch_00000.h5").write_text("")
+    assert main(["report", str(tmp_path)]) != 0
+    err = capsys.readouterr().err
+    assert "expected" in err and "compare.json" in err
