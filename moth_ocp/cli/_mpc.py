@@ -13,28 +13,45 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", choices=("flower", "hover"), default="flower")
     parser.add_argument("--controller", choices=("mpc", "sampling"), default="mpc")
     parser.add_argument("--strokes", type=int, default=None, help="wing strokes (default: whole task)")
-    parser.add_argument("--duration", type=float, default=10.0, help="task length, s (flower)")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="task length, s (default: the task's, flower 10 s, hover 0.5 s)")
+    parser.add_argument("--point", default="0,0", metavar="X,Y",
+                        help="hover target, cm (the demo's closed-loop study uses the same)")
     parser.add_argument("--horizon", type=int, default=4, help="MPC horizon, strokes")
     parser.add_argument("--samples", type=int, default=2500, help="samples per decision (sampling)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="sampler and plant-noise seed")
     parser.add_argument("--mass-factor", type=float, default=1.0,
                         help="plant densities times this factor (model mismatch: a heavier moth)")
     parser.add_argument("--noise", type=float, default=0.0,
                         help="state noise std per period, times (1e-3 cm, 1e-1 cm/s, 1e-3 rad, 1e-1 rad/s)")
-    parser.add_argument("-o", "--output", default="mpc.h5", help="output HDF5 (the PNG goes next to it)")
+    parser.add_argument("-o", "--out", "--output", dest="output", default="mpc.h5",
+                        help="output HDF5 (the PNG goes next to it)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    parser.add_argument("--quiet", action="store_true",
+                        help="no progress (a bar on a terminal, a line every 10 s or 10%% otherwise)")
 
 
 def run(args: argparse.Namespace) -> int:
-    import h5py
-    import numpy as np
+    import os
 
     from .. import control as mpc
+    from .._util import progress_bar
     from ..model import MothParams
+    from ._closed_loop_file import write_closed_loop
 
+    if os.path.exists(args.output) and not args.overwrite:  # before the run, not after it
+        raise FileExistsError(f"output {args.output} already exists; pass --overwrite to replace it")
+    try:
+        point = tuple(float(v) for v in args.point.split(","))
+    except ValueError:
+        raise ValueError(f"--point: expected X,Y in cm, got {args.point!r}") from None
+    if len(point) != 2:
+        raise ValueError(f"--point: expected X,Y in cm, got {args.point!r}")
+    dur = {} if args.duration is None else {"duration": args.duration}
     if args.task == "flower":
-        task = mpc.flower_task(duration=args.duration)
+        task = mpc.flower_task(**dur)
     else:
-        task = mpc.hover_task(point=(1.0, 1.0), duration=args.duration)
+        task = mpc.hover_task(point=point, **dur)
     model = mpc.PredictionModel()
     if args.controller == "mpc":
         ctrl = mpc.MPCController(model, mpc.MPCSettings(horizon=args.horizon))
@@ -46,26 +63,40 @@ def run(args: argparse.Namespace) -> int:
                                             rho_butt=plant_params.rho_butt * args.mass_factor)
     noise = tuple(args.noise * s for s in (1e-3, 1e-1, 1e-3, 1e-1, 1e-3, 1e-1, 1e-3, 1e-1))
     sim = mpc.PlantSimulator(mpc.SimulatorSettings(params=plant_params, noise_std=noise, seed=args.seed))
-    res = mpc.run_closed_loop(task, ctrl, sim, strokes=args.strokes)
-    with h5py.File(args.output, "w") as f:
-        for name in ("t", "x", "u", "goal", "solve_time", "stroke_time"):
-            f[name] = getattr(res, name)
-        f["tracking_error"] = res.x - res.goal
-        f["status"] = np.array([s.encode() for s in res.status], dtype="S40")
-        for k, v in res.summary().items():
-            f.attrs[k] = v
-        f.attrs["task"] = args.task
+    bar = None
+
+    def progress(k, K):
+        nonlocal bar
+        if bar is None:
+            bar = progress_bar(K, f"{args.controller} on {args.task}", "decision", quiet=args.quiet)
+        bar.update(1)
+
+    try:
+        res = mpc.run_closed_loop(task, ctrl, sim, strokes=args.strokes, progress=progress)
+    finally:
+        if bar is not None:
+            bar.close()
+    settings = {"task": args.task, "controller": args.controller, "strokes": args.strokes,
+                "duration_s": task.duration, "point_cm": list(point) if args.task == "hover" else None,
+                "horizon_strokes": args.horizon, "samples": args.samples, "seed": args.seed,
+                "mass_factor": args.mass_factor, "noise": args.noise, "noise_std": list(noise)}
+    write_closed_loop(args.output, res, params=plant_params, settings=settings, overwrite=args.overwrite)
     png = args.output.rsplit(".", 1)[0] + ".png"
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-    for a, (i, name, unit) in zip(ax, ((2, "y", "cm"), (0, "x", "cm"), (4, "theta", "rad")), strict=True):
+    from ..model import CONTROL_NAMES, CONTROL_UNITS
+
+    fig, ax = plt.subplots(6, 1, figsize=(8, 11), sharex=True)
+    for a, (i, name, unit) in zip(ax, ((2, "y", "cm"), (0, "x", "cm"), (4, "theta", "rad")), strict=False):
         a.plot(res.t, res.goal[:, i], "k--", label="target")
         a.plot(res.t, res.x[:, i], label="moth")
         a.set_ylabel(f"{name} [{unit}]")
+    for j, a in enumerate(ax[3:]):
+        a.step(res.t[:-1], res.u[:, j], where="post", color="C2")
+        a.set_ylabel(f"{CONTROL_NAMES[j]} [{CONTROL_UNITS[j]}]")
     ax[0].legend()
     ax[-1].set_xlabel("t [s]")
     ax[0].set_title(f"{args.task}: {res.controller}")

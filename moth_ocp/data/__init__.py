@@ -16,6 +16,7 @@ Semi-public, for :mod:`moth_ocp.distributed`, the service and tests: ``chunk_tas
 from . import _generate as generation
 from . import _journal as journal
 from ._cluster import check_version, chunk_task, connect, run_chunks_dask
+from ._convention import add_dimensions, attach, file_identity, refuse_overwrite, write_array, write_header
 from ._features import (
     INPUT_NAMES,
     INPUT_UNITS,
@@ -49,4 +50,5 @@ __all__ = ["DEFAULT_CHUNK_SIZE", "FORMAT", "FORMAT_VERSION", "H5_CHUNK_ROWS", "I
            "check_version", "chunk_task", "connect", "controls_from_outputs", "generate_dataset",
            "generation", "journal", "load_network_data", "load_scalers", "network_inputs",
            "network_outputs", "open_dataset", "output_matches", "run_chunks_dask", "sample_inputs",
-           "save_scalers", "take_rows", "validate_dataset"]
+           "save_scalers", "take_rows", "validate_dataset", "add_dimensions", "attach", "file_identity",
+           "refuse_overwrite", "write_array", "write_header"]

@@ -50,6 +50,7 @@ import numpy as np
 from .._util import atomic_write, commit_file, progress_bar
 from ..integrate import Status
 from ..model import CONTROL_NAMES, CONTROL_UNITS, STATE_NAMES, STATE_UNITS
+from ._convention import add_dimensions, attach
 from ._hdf5 import open_dataset
 from ._journal import _diff, _Lock, _manifest_hash, _part_path, _read_part, _write_part
 from ._spec import (
@@ -289,6 +290,11 @@ def _assemble(path, journal, spec, identity, chunk_size, nchunks, mhash, progres
                 dsets[k].attrs["columns"] = list(names)
                 dsets[k].attrs["units"] = list(units)
             dsets["status"].attrs["codes"] = json.dumps({v: k for k, v in _STATUS_NAMES.items()})
+            # dimension scales: xarray (h5netcdf) sees row, state and control (moth_ocp.data._convention)
+            add_dimensions(f, {"row": n, "state": STATE_NAMES, "control": CONTROL_NAMES})
+            for k, dims in (("x0", ("row", "state")), ("xf", ("row", "state")), ("u", ("row", "control")),
+                            ("status", ("row",))):
+                attach(dsets[k], dims)
             buf: dict[str, list] = {k: [] for k in dsets}
             written = 0
             buffered = 0

@@ -64,7 +64,10 @@ def base(tmp_path_factory) -> Path:
 # ----------------------------------------------------------------------------- layout
 def test_layout_and_attrs(base):
     with h5py.File(base, "r") as f:
-        assert set(f) == {"x0", "u", "xf", "status"}
+        assert set(f) == {"x0", "u", "xf", "status", "row", "state", "control"}  # + dimension scales
+        assert [d[0].name for d in f["x0"].dims] == ["/row", "/state"]
+        assert [d[0].name for d in f["u"].dims] == ["/row", "/control"]
+        assert list(f["state"].asstr()[:]) == list(f["x0"].attrs["columns"])
         for k, shape in (("x0", (N, 8)), ("u", (N, 3)), ("xf", (N, 8))):
             assert f[k].shape == shape and f[k].dtype == np.float64
             assert f[k].chunks is not None and f[k].compression == "gzip"
