@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import html
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -61,8 +62,8 @@ class _Doc:
     def table(self, header, rows):
         self.blocks.append(("t", [str(h) for h in header], [[_fmt(c) for c in r] for r in rows]))
 
-    def img(self, name: str, alt: str):
-        self.blocks.append(("i", name, alt))
+    def img(self, name: str, alt: str, caption: str = ""):
+        self.blocks.append(("i", name, alt, caption))
 
     def markdown(self) -> str:
         out = []
@@ -72,21 +73,28 @@ class _Doc:
             elif b[0] == "p":
                 out.append(b[1])
             elif b[0] == "t":
-                out.append("| " + " | ".join(b[1]) + " |")
+                cell = (lambda c: c.replace("|", "\\|"))  # a literal | would end the cell
+                out.append("| " + " | ".join(map(cell, b[1])) + " |")
                 out.append("|" + "---|" * len(b[1]))
-                out += ["| " + " | ".join(r) + " |" for r in b[2]]
+                out += ["| " + " | ".join(map(cell, r)) + " |" for r in b[2]]
             else:
                 out.append(f"![{b[2]}]({b[1]})")
+                if b[3]:
+                    out.append("")
+                    out.append(f"*{b[3]}*")
             out.append("")
         return "\n".join(out)
 
     def html(self, title: str) -> str:
-        e = html.escape
+        def e(text) -> str:  # escape, then `code` spans (as in the Markdown) become <code>
+            return re.sub(r"`([^`]+)`", r"<code>\1</code>", html.escape(str(text)))
+
         out = [
             f"<!doctype html><html><head><meta charset='utf-8'><title>{e(title)}</title>",
             "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:"
             "collapse;margin:8px 0}td,th{border:1px solid #bbb;padding:2px 6px;font-size:13px}"
-            "img{max-width:100%}code{background:#eee}</style></head><body>",
+            "img{max-width:100%}code{background:#eee}figure{margin:12px 0}"
+            "figcaption{font-size:13px;color:#333}</style></head><body>",
         ]
         for b in self.blocks:
             if b[0] == "h":
@@ -98,7 +106,9 @@ class _Doc:
                 out += ["<tr>" + "".join(f"<td>{e(c)}</td>" for c in r) + "</tr>" for r in b[2]]
                 out.append("</table>")
             else:
-                out.append(f"<img src='{e(b[1])}' alt='{e(b[2])}'>")
+                a = html.escape
+                out.append(f"<figure><img src='{a(b[1])}' alt='{a(b[2])}'>"
+                           + (f"<figcaption>{e(b[3])}</figcaption>" if b[3] else "") + "</figure>")
         out.append("</body></html>")
         return "\n".join(out)
 
@@ -159,7 +169,10 @@ def _montecarlo_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
     f.tight_layout()
     f.savefig(fig / "fig2_learning_curve.png", dpi=110)
     plt.close(f)
-    doc.img("figures/fig2_learning_curve.png", "learning curve")
+    doc.img("figures/fig2_learning_curve.png", "learning curve",
+            "Fig 2. Batch loss (scaled MSE, log scale) of one network through dense training and the "
+            "retraining after each pruning step; dotted lines: a new sparsity level, solid black: the "
+            "optimally sparse level; red dashed: the threshold; orange dots: validation loss per level.")
     k = min(9, len(r0["network_id"]))
     f, axs = plt.subplots(3, 3, figsize=(11, 7.5), sharey=True)
     for j, ax in enumerate(np.ravel(axs)):
@@ -173,25 +186,38 @@ def _montecarlo_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
             )
         else:
             ax.axis("off")
-    f.suptitle("9 networks (red: threshold; black: optimally sparse level)")
+    f.suptitle(f"{k} networks (red: threshold; black: optimally sparse level)")
+    f.supxlabel("training batches (dense, then one retraining phase per sparsity level)")
+    f.supylabel("batch loss (scaled MSE)")
     f.tight_layout()
     f.savefig(fig / "fig3_grid.png", dpi=100)
     plt.close(f)
-    doc.img("figures/fig3_grid.png", "9-network grid")
+    doc.img("figures/fig3_grid.png", f"{k}-network grid",
+            f"Fig 3. Learning curves of the first {k} networks, as in Fig 2; the title gives each "
+            "network's optimally sparse level (the last level under the threshold).")
     counts = np.bincount(opt[opt >= 0], minlength=len(sp))[: len(sp)]
     f, (a1, a2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
     a1.boxplot([val[:, i][np.isfinite(val[:, i])] for i in range(len(sp))], positions=np.arange(len(sp)))
     a1.axhline(THRESHOLD, ls="--", color="r")
     a1.set_yscale("log")
     a1.set_ylabel(f"{a['split']} loss")
+    a1.set_title(f"{a['split']} loss per sparsity level ({a['n_networks']} networks) and where each "
+                 "network is optimally sparse")
     a2.bar(np.arange(len(sp)), counts)
-    a2.set_ylabel("optimally sparse")
+    a2.set_ylabel("networks")
+    if counts.sum() == 0:
+        a2.set_ylim(0, 1)
+        a2.text(0.5, 0.5, f"no network is under the threshold {THRESHOLD:g} at any pruned level",
+                transform=a2.transAxes, ha="center", va="center", fontsize=9)
     a2.set_xticks(np.arange(len(sp)), [f"{s:.2f}" for s in sp], rotation=60)
     a2.set_xlabel("sparsity")
     f.tight_layout()
     f.savefig(fig / "fig4_loss_per_sparsity.png", dpi=100)
     plt.close(f)
-    doc.img("figures/fig4_loss_per_sparsity.png", "loss per sparsity")
+    doc.img("figures/fig4_loss_per_sparsity.png", "loss per sparsity",
+            f"Fig 4. Top: {a['split']} loss (scaled MSE, log scale) of every network at each sparsity "
+            "(boxes: quartiles; red dashed: the threshold).  Bottom: the number of networks whose "
+            "optimally sparse level is that sparsity.")
     doc.table(
         ["sparsity", "median loss", "q25", "q75", "optimally sparse"],
         [
@@ -235,7 +261,9 @@ def _montecarlo_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
     f.tight_layout()
     f.savefig(fig / "fig5_input_connections.png", dpi=110)
     plt.close(f)
-    doc.img("figures/fig5_input_connections.png", "input connections")
+    doc.img("figures/fig5_input_connections.png", "input connections",
+            f"Fig 5. Connections that remain from each network input to the first hidden layer, over "
+            f"{rows_note}; an input at zero is pruned away completely.")
     nl = len(layer_masks[0])
     per = [np.concatenate([lm[i] for lm in layer_masks]) for i in range(nl)]
     table = [
@@ -466,7 +494,7 @@ def _compare_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
 
 
 def _prediction_figures(doc: _Doc, pred: Path, fig: Path) -> None:
-    from ..data import OUTPUT_NAMES
+    from ..data import OUTPUT_NAMES, OUTPUT_UNITS
 
     plt = _plt()
     z = np.load(pred, allow_pickle=False)
@@ -478,19 +506,23 @@ def _prediction_figures(doc: _Doc, pred: Path, fig: Path) -> None:
         yp = z[key]
         f, axs = plt.subplots(2, 7, figsize=(17, 5))
         for j in range(7):
-            axs[0, j].plot(yt[:, j], yp[:, j], ".", ms=2)
+            axs[0, j].plot(yt[:, j], yp[:, j], ".", ms=2, alpha=0.3)
             lo, hi = yt[:, j].min(), yt[:, j].max()
             axs[0, j].plot([lo, hi], [lo, hi], "k-", lw=0.6)
-            axs[0, j].set_title(OUTPUT_NAMES[j], fontsize=9)
-            axs[1, j].plot(yt[:, j], yt[:, j] - yp[:, j], ".", ms=2)
+            axs[0, j].set_title(f"{OUTPUT_NAMES[j]} [{OUTPUT_UNITS[j]}]", fontsize=9)
+            axs[1, j].plot(yt[:, j], yt[:, j] - yp[:, j], ".", ms=2, alpha=0.3)
             axs[1, j].axhline(0, color="k", lw=0.6)
+            axs[1, j].set_xlabel(f"actual [{OUTPUT_UNITS[j]}]", fontsize=8)
         axs[0, 0].set_ylabel("predicted")
         axs[1, 0].set_ylabel("actual - predicted")
         f.suptitle(f"predicted vs actual, {title}, test split (physical units)")
         f.tight_layout()
         f.savefig(fig / name, dpi=90)
         plt.close(f)
-        doc.img(f"figures/{name}", f"predicted vs actual {title}")
+        doc.img(f"figures/{name}", f"predicted vs actual {title}",
+                f"Fig {name[3:5]}. The {title} network's outputs on the test split against the actual "
+                "values (top; black: equality) and the error against the actual value (bottom), in the "
+                "units of each output.")
     f, axs = plt.subplots(1, len(z["traj_true"]), figsize=(3 * len(z["traj_true"]), 3.2))
     for k, ax in enumerate(np.atleast_1d(axs)):
         a, b = z["traj_true"][k], z["traj_net"][k]
@@ -505,7 +537,9 @@ def _prediction_figures(doc: _Doc, pred: Path, fig: Path) -> None:
     f.tight_layout()
     f.savefig(fig / "fig_example_trajectories.png", dpi=100)
     plt.close(f)
-    doc.img("figures/fig_example_trajectories.png", "example trajectories")
+    doc.img("figures/fig_example_trajectories.png", "example trajectories",
+            "Example test rows: the 20 ms trajectory (y against x, cm) under the generating controls "
+            "(black) and under the network's controls (red dashed), both by the reference integrator.")
 
 
 def _closed_loop_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> None:
@@ -555,6 +589,7 @@ def _closed_loop_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> None:
         z = np.load(zp, allow_pickle=False)
         tasks = sorted({k.split("/")[0] for k in z.files})
         f, axs = plt.subplots(len(tasks), 2, figsize=(12, 3.4 * len(tasks)), squeeze=False)
+        clipped: set[str] = set()
         for i, t in enumerate(tasks):
             ctls = sorted({k.split("/")[1] for k in z.files if k.startswith(t + "/")})
             for c in ctls:
@@ -566,18 +601,28 @@ def _closed_loop_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> None:
             axs[i, 1].plot(z[f"{t}/{ctls[0]}/t"], g[:, 4], "k--", label="goal")
             axs[i, 0].set_ylabel(f"{t}: y [cm]")
             axs[i, 1].set_ylabel("theta [rad]")
-            for ax in axs[i]:
-                ax.set_ylim(
-                    np.min(g[:, 2 if ax is axs[i, 0] else 4]) - 3,
-                    np.max(g[:, 2 if ax is axs[i, 0] else 4]) + 3,
-                )
+            for ax, col in ((axs[i, 0], 2), (axs[i, 1], 4)):
+                lo, hi = np.min(g[:, col]) - 3, np.max(g[:, col]) + 3
+                ax.set_ylim(lo, hi)
+                for c in ctls:
+                    xc = z[f"{t}/{c}/x"][:, col]
+                    out = ~((xc >= lo) & (xc <= hi))
+                    if out.any():
+                        clipped.add(f"{t}/{c}")
+                        t_out = z[f"{t}/{c}/t"][np.argmax(out)]
+                        ax.annotate(f"{c} leaves the plot at t = {t_out:.2f} s", (0.01, 0.03),
+                                    xycoords="axes fraction", fontsize=7, color="C3")
             axs[i, 0].legend(fontsize=7)
         axs[-1, 0].set_xlabel("t [s]")
         axs[-1, 1].set_xlabel("t [s]")
         f.tight_layout()
         f.savefig(fig / "closed_loop.png", dpi=100)
         plt.close(f)
-        doc.img("figures/closed_loop.png", "closed loop")
+        note = (f"  The axes are clipped to the goal +- 3 units: {', '.join(sorted(clipped))} diverge(s) "
+                "beyond them (see the table for the RMS errors)." if clipped else "")
+        doc.img("figures/closed_loop.png", "closed loop",
+                "Closed loop: the moth's height y (cm, left) and head-thorax angle theta (rad, right) "
+                "under each controller, against the goal (black dashed)." + note)
     bad = [k for k, r in s["runs"].items() if "network" in k and ("error" in r or r["rms_y_cm"] > 1.0)]
     if bad:
         doc.p(

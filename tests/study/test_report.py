@@ -86,3 +86,12 @@ def test_report_builds(results, tmp_path):
     paper = table_after("| quantity | ours")
     assert any("median dense loss" in r for r in paper) and any("7.90e-04" in r for r in paper)
     assert re.search(r"optimally sparse at 0.90 \| \d+ / 4", md)
+    # every Markdown table row has as many cells as its header (a literal | is escaped)
+    for block in re.split(r"\n\s*\n", md):
+        rows = [ln for ln in block.splitlines() if ln.startswith("|")]
+        if rows:
+            n = len(re.split(r"(?<!\\)\|", rows[0]))
+            assert all(len(re.split(r"(?<!\\)\|", r)) == n for r in rows), rows[0]
+    page = (rep / "index.html").read_text()
+    assert "`" not in page and "<code>moth-ocp" in page  # code spans, not literal backticks
+    assert page.count("<figcaption>") == 8 and md.count("\n*Fig") >= 6
