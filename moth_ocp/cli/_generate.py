@@ -122,7 +122,8 @@ def run_generate(args: argparse.Namespace) -> int:
     log = (lambda msg: None) if quiet else (lambda msg: print(f"moth-ocp generate: {msg}", file=sys.stderr))
     progress = not quiet
     res = generate_dataset(args.out, spec, chunk_size=chunk, workers=workers, threads=args.threads,
-                           overwrite=args.overwrite, progress=progress, log=log, scheduler=args.scheduler)
+                           overwrite=args.overwrite, progress=progress, log=log, scheduler=args.scheduler,
+                           remedy="--overwrite")
     if not quiet:
         counts = ", ".join(f"{k} {v}" for k, v in res.counts.items())
         if res.already_complete:

@@ -92,7 +92,8 @@ class GenerateResult:
 
 def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK_SIZE, workers: int = 1,
                      threads: int = 1, overwrite: bool = False, progress: bool = False,
-                     log: Callable[[str], None] | None = None, scheduler=None) -> GenerateResult:
+                     log: Callable[[str], None] | None = None, scheduler=None,
+                     remedy: str = "overwrite=True") -> GenerateResult:
     """Sample, integrate and write (or resume writing) the dataset ``spec`` to ``path`` (HDF5).
 
     chunk_size: rows per work chunk (journal granularity; does not change the file).
@@ -100,6 +101,7 @@ def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK
     scheduler: a Dask scheduler address (``tcp://HOST:8786``) or Client: chunks run on that cluster
     instead (``workers`` is then unused; see ``_dask``); the file is the same.
     overwrite: replace an existing output and discard a journal of a different job.
+    remedy: how the caller spells "overwrite" in the error messages (the CLI: "--overwrite").
     progress: show progress on stderr (a tqdm bar on a terminal, periodic lines otherwise).
     log: callable for one-line messages.
 
@@ -134,8 +136,7 @@ def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK
             return GenerateResult(path, spec.n, counts, nchunks, nchunks, 0,
                                   time.perf_counter() - t_start, already_complete=True)
         if not overwrite:
-            raise FileExistsError(f"output {path} already exists; pass --overwrite (overwrite=True) "
-                                  "to replace it")
+            raise FileExistsError(f"output {path} already exists; pass {remedy} to replace it")
 
     if os.path.exists(journal) and not os.path.isdir(journal):
         raise ValueError(f"journal path {journal} exists and is not a directory")
@@ -158,7 +159,7 @@ def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK
                             and len(diffs) == 1 else "")
                     raise ValueError(f"{journal} holds an unfinished job with other settings ("
                                      + "; ".join(diffs) + f"){hint}; rerun with the original settings, "
-                                     "or pass --overwrite to discard it")
+                                     f"or pass {remedy} to discard it")
                 log(f"discarding the unfinished job in {journal} (settings differ)")
                 for f in os.listdir(journal):
                     os.remove(os.path.join(journal, f))

@@ -127,6 +127,13 @@ class MothModel:
         """One wing stroke, s."""
         return self.params.dt
 
+    def __repr__(self) -> str:  # short: the SX expressions run to kilobytes
+        base = MothParams().to_dict()
+        diff = {k: v for k, v in self.params.to_dict().items() if base.get(k) != v}
+        ps = ", ".join(f"{k}={v!r}" for k, v in diff.items()) if diff else "defaults"
+        return (f"MothModel(nx={self.nx}, nu={self.nu}, params: {ps}, "
+                f"rhs={self.rhs.name()}: {self.rhs.n_instructions()} SX instructions)")
+
 
 @functools.lru_cache(maxsize=32)
 def build_model(params: MothParams | None = None) -> MothModel:

@@ -307,6 +307,9 @@ def test_existing_output_needs_overwrite(tmp_path, capsys):
     assert main(cli_args(out, n=50)) == 2
     assert "already exists" in capsys.readouterr().err and sha(out) == before
     assert main(cli_args(out, n=60, extra=["--overwrite"])) == 0
+    with pytest.raises(FileExistsError, match=r"pass overwrite=True to replace") as e:  # library wording
+        generate_dataset(out, spec(n=60))
+    assert "--overwrite" not in str(e.value)
     with open_dataset(out) as ds:
         assert ds.n_rows == 60
 

@@ -111,3 +111,11 @@ def test_translation_invariance():
     x2 = x.copy()
     x2[[0, 2]] = [12.0, -7.0]
     assert np.array_equal(np.array(m.rhs(x, u)), np.array(m.rhs(x2, u)))
+
+
+def test_model_repr_is_short():
+    from moth_ocp.model import MothParams, build_model
+
+    r = repr(build_model())
+    assert len(r) < 200 and "defaults" in r
+    assert "K=1.0" in repr(build_model(MothParams().replace(K=1.0)))
