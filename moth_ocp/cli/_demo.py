@@ -166,7 +166,7 @@ def run(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     rep = out / "report"
-    rc = cli(["report", str(out), "--out", str(rep)])
+    rc = cli(["report", str(out), "--out", str(rep), *quiet])
     times["report"] = time.perf_counter() - t0
     _record(out, "report", ["moth-ocp", "report", str(out), "--out", str(rep)])
     times["total"] = time.perf_counter() - t_all

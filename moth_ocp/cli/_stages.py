@@ -87,10 +87,16 @@ class StageLedger:
 
     def record(self, name: str, settings: dict, upstream: Iterable[str] = (), *, ran: bool,
                command: str = "") -> None:
+        import time
+
         ups = list(upstream)
         up_digests = [self.digest(u) for u in ups]
+        old = self.doc.get(name, {})
+        run_at = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()) if ran or "run_at" not in old \
+            else old["run_at"]
         self.doc[name] = {"digest": settings_digest(settings, up_digests), "settings": settings,
-                          "upstream": up_digests, "upstream_stages": ups, "command": command}
+                          "upstream": up_digests, "upstream_stages": ups, "command": command,
+                          "run_at": run_at}
         self.ran[name] = ran
         self.out.mkdir(parents=True, exist_ok=True)
         write_text_atomic(self.path, json.dumps(self.doc, indent=1, default=str))

@@ -633,8 +633,25 @@ def _closed_loop_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> None:
         )
 
 
-def build_report(results_dir, out_dir=None) -> Path:
-    """Write OUT/index.md, OUT/index.html and OUT/figures/*.png from RESULTS_DIR; returns index.html."""
+def _stages_section(doc: _Doc, res: Path) -> None:
+    """What was actually run: the settings recorded with each stage's outputs (demo's stages.json)."""
+    sp = res / "stages.json"
+    if not sp.exists():
+        return
+    st = json.loads(sp.read_text())
+    doc.h(2, "How these results were made")
+    doc.p(f"From {sp}: the settings each stage's outputs were made with, and when it last ran "
+          "(a stage is reused only while its settings and those of the stages it reads are unchanged).")
+    doc.table(["stage", "settings", "last run (UTC)"],
+              [[k, ", ".join(f"{a}={b}" for a, b in v.get("settings", {}).items()) or "-",
+                v.get("run_at", "-")] for k, v in st.items()])
+
+
+def build_report(results_dir, out_dir=None, *, progress: bool = False) -> Path:
+    """Write OUT/index.md, OUT/index.html and OUT/figures/*.png from RESULTS_DIR; returns index.html.
+
+    progress: show progress on stderr (a bar on a terminal, plain lines otherwise), one unit per
+    section."""
     res = Path(results_dir)
     if not res.is_dir():
         raise FileNotFoundError(f"no such results folder: {res}")
@@ -656,9 +673,16 @@ def build_report(results_dir, out_dir=None) -> Path:
     doc = _Doc()
     doc.h(1, "moth_ocp: sparse networks versus the optimizer")
     doc.p(f"Built by `moth-ocp report {res}` from the results files in {res}.")
-    m = _montecarlo_section(doc, res, fig, cmds)
-    c = _compare_section(doc, res, fig, cmds)
-    _closed_loop_section(doc, res, fig, cmds)
+    from .._util import progress_bar
+
+    _stages_section(doc, res)
+    with progress_bar(3, "report", "section", quiet=not progress) as bar:
+        m = _montecarlo_section(doc, res, fig, cmds)
+        bar.update(1)
+        c = _compare_section(doc, res, fig, cmds)
+        bar.update(1)
+        _closed_loop_section(doc, res, fig, cmds)
+        bar.update(1)
     doc.h(2, "Our numbers beside the paper's")
     rows = [["median dense loss", m.get("median_dense_loss"), PAPER_NUMBERS["median_dense_loss"]]]
     if m:
