@@ -48,3 +48,22 @@ def test_xarray_sees_named_dimensions(tmp_path):
     assert ds["x"].dims == ("step", "state") and ds["u"].dims == ("decision", "control")
     assert list(ds["state"].values[:2]) == ["x", "xdot"]
     ds.close()
+
+
+def test_dataset_named_dimensions(tmp_path):
+    out = tmp_path / "d.h5"
+    assert main(["generate", "--n", "20", "-o", str(out), "--workers", "1", "--method", "reference",
+                 "--quiet"]) == 0
+    with h5py.File(out) as f:
+        assert f.attrs["format"] == "moth_ocp.dataset" and f.attrs["format_version"] >= 1
+        assert [d[0].name for d in f["xf"].dims] == ["/row", "/state"]
+        assert list(f["u"].attrs["units"]) and list(f["u"].attrs["columns"]) == ["F", "alpha", "tau"]
+    assert main(["generate", "--n", "20", "-o", str(out), "--workers", "1", "--quiet"]) == 2  # refused
+    try:
+        import h5netcdf  # noqa: F401
+        import xarray as xr
+    except ImportError:  # the dev extra installs both; the h5py checks above hold regardless
+        return
+    with xr.open_dataset(out, engine="h5netcdf", phony_dims="access") as ds:
+        assert ds["x0"].dims == ("row", "state") and ds["u"].dims == ("row", "control")
+        assert ds.sizes["row"] == 20 and list(ds["control"].values) == ["F", "alpha", "tau"]
