@@ -27,7 +27,7 @@ from .._util import write_text_atomic
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="demo_output", help="output folder (default demo_output)")
     p.add_argument("--n", type=int, default=40000, help="trajectories to generate (default 40000)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the dataset and of the networks")
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     p.add_argument("--networks", type=int, default=9, help="Monte Carlo networks (default 9, the grid)")
     p.add_argument("--hidden", default="64,64,64,16",

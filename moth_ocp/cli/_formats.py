@@ -60,7 +60,8 @@ def normalise_flags(p: argparse.ArgumentParser) -> None:
         if (a.default is None and a.help and "default" not in a.help.lower()
                 and any(o in NONE_DEFAULTS for o in shown)):
             a.help += f" (default: {next(NONE_DEFAULTS[o] for o in shown if o in NONE_DEFAULTS)})"
-        if a.help is None and a.option_strings and a.default not in (None, False, argparse.SUPPRESS):
+        if a.help is None and a.option_strings and not any(a.default is v for v in (None, False,
+                                                                                  argparse.SUPPRESS)):
             a.help = "(default: %(default)s)"
 
 

@@ -25,10 +25,13 @@ def test_help_shows_defaults(name):
             continue
         if isinstance(a, argparse._HelpAction):
             continue
-        line = p._get_formatter()._get_help_string(a) or ""
+        line = p._get_formatter()._get_help_string(a) if a.help else ""  # argparse prints no empty help
         if "default" not in line.lower():
             missing.append(a.option_strings[-1])
     assert not missing, f"{name}: options whose help does not state a default: {missing}"
+    for a in p._actions:  # and the rendered help really shows it
+        if a.option_strings and a.default == 0 and a.default is not False and a.help != argparse.SUPPRESS:
+            assert "(default: 0)" in text or "default" in (a.help or ""), a.option_strings
     assert "--output" not in text, f"{name}: output paths are spelled -o/--out"
     flags = [s for a in p._actions for s in a.option_strings]
     assert all(s == s.lower() for s in flags if s.startswith("--")), f"{name}: upper-case flag"
