@@ -54,6 +54,8 @@ class Progress:
         self.n += int(k)
         now = time.monotonic()
         dec = self._decile()
+        if self.total and self.n >= self.total:
+            return  # the final line comes from close()
         if now - self._last_t >= self.interval or dec > self._last_decile:
             self._last_t, self._last_decile = now, dec
             print(self._line(), file=self.file, flush=True)

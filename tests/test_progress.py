@@ -18,7 +18,7 @@ def test_plain_lines_off_a_terminal():
     text = buf.getvalue()
     lines = text.splitlines()
     assert "\r" not in text
-    assert 10 <= len(lines) <= 11  # one per 10 %, plus the final line
+    assert len(lines) == 10  # one per 10 % up to 90 %, then the final line
     assert lines[0].startswith("train 2 nets: 100/1000 step (10%)") and "ETA" in lines[0]
     assert lines[-1].startswith("train 2 nets: 1000/1000 step (100%)") and "done in" in lines[-1]
 
