@@ -200,7 +200,7 @@ def _montecarlo_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
     a1.boxplot([val[:, i][np.isfinite(val[:, i])] for i in range(len(sp))], positions=np.arange(len(sp)))
     a1.axhline(THRESHOLD, ls="--", color="r")
     a1.set_yscale("log")
-    a1.set_ylabel(f"{a['split']} loss")
+    a1.set_ylabel(f"{a['split']} loss (scaled MSE)")
     a1.set_title(f"{a['split']} loss per sparsity level ({a['n_networks']} networks) and where each "
                  "network is optimally sparse")
     a2.bar(np.arange(len(sp)), counts)

@@ -95,3 +95,20 @@ def test_report_builds(results, tmp_path):
     page = (rep / "index.html").read_text()
     assert "`" not in page and "<code>moth-ocp" in page  # code spans, not literal backticks
     assert page.count("<figcaption>") == 8 and md.count("\n*Fig") >= 6
+
+
+def test_closed_loop_plot_says_when_it_clips(tmp_path):
+    t = np.linspace(0, 0.1, 6)
+    goal = np.zeros((6, 8))
+    good, bad = np.zeros((6, 8)), np.zeros((6, 8))
+    bad[:, 2] = np.linspace(0, 50, 6)  # diverges far beyond goal +- 3 cm
+    arrays = {}
+    for c, x in (("mpc", good), ("network_state", bad)):
+        arrays.update({f"hover/{c}/x": x, f"hover/{c}/t": t, f"hover/{c}/goal": goal})
+    np.savez(tmp_path / "closed_loop.npz", **arrays)
+    run = {"rms_y_cm": 0.0, "rms_x_cm": 0.0, "rms_theta_rad": 0.0, "stroke_time_mean_s": 1e-3, "strokes": 5}
+    (tmp_path / "closed_loop.json").write_text(json.dumps(
+        {"network": "net", "runs": {"hover/mpc": run, "hover/network_state": dict(run, rms_y_cm=30.0)}}))
+    assert cli(["report", str(tmp_path), "--quiet"]) == 0
+    md = (tmp_path / "report" / "index.md").read_text()
+    assert "hover/network_state diverge(s)" in md and "hover/mpc diverge" not in md
