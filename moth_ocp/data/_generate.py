@@ -56,10 +56,12 @@ from .._util import (
     commit_file,
     disk_full_message,
     make_temp,
+    progress_bar,
     remove_quietly,
 )
 from ..integrate import Status
 from ..model import CONTROL_NAMES, CONTROL_UNITS, STATE_NAMES, STATE_UNITS
+from ._convention import add_dimensions, attach
 from ._hdf5 import open_dataset
 from ._journal import _diff, _Lock, _manifest_hash, _part_path, _read_part, _write_part
 from ._spec import (
@@ -103,7 +105,8 @@ class GenerateResult:
 
 def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK_SIZE, workers: int = 1,
                      threads: int = 1, overwrite: bool = False, progress: bool = False,
-                     log: Callable[[str], None] | None = None, scheduler=None) -> GenerateResult:
+                     log: Callable[[str], None] | None = None, scheduler=None,
+                     remedy: str = "overwrite=True") -> GenerateResult:
     """Sample, integrate and write (or resume writing) the dataset ``spec`` to ``path`` (HDF5).
 
     chunk_size: rows per work chunk (journal granularity; does not change the file).
@@ -111,7 +114,9 @@ def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK
     scheduler: a Dask scheduler address (``tcp://HOST:8786``) or Client: chunks run on that cluster
     instead (``workers`` is then unused; see ``_dask``); the file is the same.
     overwrite: replace an existing output and discard a journal of a different job.
-    progress: show a tqdm bar on stderr.  log: callable for one-line messages.
+    remedy: how the caller spells "overwrite" in the error messages (the CLI: "--overwrite").
+    progress: show progress on stderr (a tqdm bar on a terminal, periodic lines otherwise).
+    log: callable for one-line messages.
 
     Raises FileNotFoundError (missing directory), FileExistsError (complete output without
     overwrite), ValueError/TypeError (bad arguments, a journal of a different job).
@@ -144,8 +149,7 @@ def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK
             return GenerateResult(path, spec.n, counts, nchunks, nchunks, 0,
                                   time.perf_counter() - t_start, already_complete=True)
         if not overwrite:
-            raise FileExistsError(f"output {path} already exists; pass --overwrite (overwrite=True) "
-                                  "to replace it")
+            raise FileExistsError(f"output {path} already exists; pass {remedy} to replace it")
 
     if os.path.lexists(journal) and (os.path.islink(journal) or not os.path.isdir(journal)):
         raise ValueError(f"journal path {journal} exists and is not a directory")
@@ -173,7 +177,7 @@ def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK
                             and len(diffs) == 1 else "")
                     raise ValueError(f"{journal} holds an unfinished job with other settings ("
                                      + "; ".join(diffs) + f"){hint}; rerun with the original settings, "
-                                     "or pass --overwrite to discard it")
+                                     f"or pass {remedy} to discard it")
                 log(f"discarding the unfinished job in {journal} (settings differ)")
                 for f in os.listdir(journal):
                     os.remove(os.path.join(journal, f))
@@ -213,11 +217,8 @@ def generate_dataset(path, spec: DatasetSpec, *, chunk_size: int = DEFAULT_CHUNK
 
         bar = None
         if progress and todo:
-            from tqdm import tqdm
-
             done_rows = sum(b - a for a, b in (_chunk_rows(i, chunk_size, spec.n) for i in done))
-            bar = tqdm(total=spec.n, initial=int(done_rows), unit="traj", unit_scale=True, file=sys.stderr,
-                       desc="integrating", dynamic_ncols=True)
+            bar = progress_bar(spec.n, "integrating", "traj", initial=int(done_rows))
         try:
             _run_chunks(todo, identity, chunk_size, workers, threads, journal, mhash, spec.n, bar,
                         scheduler)
@@ -354,10 +355,7 @@ def _write_isolated(tmp, journal, spec, identity, chunk_size, nchunks, mhash, pr
     args = (tmp, journal, spec, identity, chunk_size, nchunks, mhash)
     bar = None
     if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=spec.n, unit="row", unit_scale=True, file=sys.stderr, desc="writing",
-                   dynamic_ncols=True)
+        bar = progress_bar(spec.n, "writing", "row")
     threaded = any(m in sys.modules for m in ("jax", "torch"))  # forking them can deadlock
     try:
         ctx = mp.get_context("spawn" if threaded else "fork")
@@ -439,6 +437,11 @@ def _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash, report
                 dsets[k].attrs["columns"] = list(names)
                 dsets[k].attrs["units"] = list(units)
             dsets["status"].attrs["codes"] = json.dumps({v: k for k, v in _STATUS_NAMES.items()})
+            # dimension scales: xarray (h5netcdf) sees row, state and control (moth_ocp.data._convention)
+            add_dimensions(f, {"row": n, "state": STATE_NAMES, "control": CONTROL_NAMES})
+            for k, dims in (("x0", ("row", "state")), ("xf", ("row", "state")), ("u", ("row", "control")),
+                            ("status", ("row",))):
+                attach(dsets[k], dims)
             buf: dict[str, list] = {k: [] for k in dsets}
             written = 0
             buffered = 0
