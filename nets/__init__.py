@@ -40,16 +40,30 @@ from ._mlp import (
 )
 from ._montecarlo import MonteCarloConfig, run_montecarlo
 from ._predict import PAPER_INPUT_NAMES, PAPER_OUTPUT_NAMES, Predictor, load_predictors, scalers_from
+from ._progress import Progress, progress_bar, step_budget
 from ._protocol import PROTOCOLS, Protocol, get_protocol
 from ._prune import DEFAULT_SCHEDULE, PruneConfig, apply_masks, magnitude_masks, mask_counts, prune_count
-from ._sequence import SequenceResult, Splits, run_sequence, train_dense
+from ._sequence import SequenceResult, Splits, run_sequence, train_dense, train_eval_rows
 from ._sequence import _eval_all as eval_all
-from ._train import PhaseLog, TrainConfig, TrainState, check_xy, evaluate, init_state, restart, train_phase
+from ._train import (
+    PhaseLog,
+    TrainConfig,
+    TrainState,
+    check_xy,
+    evaluate,
+    init_state,
+    lr_factor,
+    restart,
+    train_phase,
+)
 
 __all__ = [
     "DEFAULT_SCHEDULE",
     "PAPER",
     "MLPConfig",
+    "Progress",
+    "progress_bar",
+    "step_budget",
     "MLPParams",
     "MonteCarloConfig",
     "PAPER_INPUT_NAMES",
@@ -99,5 +113,7 @@ __all__ = [
     "run_sequence_to_file",
     "save_networks",
     "train_dense",
+    "train_eval_rows",
+    "lr_factor",
     "train_phase",
 ]

@@ -27,7 +27,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from ._io import read_run, run_sequence_to_file
+from ._io import _temp_for, read_run, run_sequence_to_file
 from ._mlp import MLPConfig, init_stacked, network_keys
 from ._prune import PruneConfig
 from ._sequence import Splits
@@ -123,9 +123,13 @@ def run_montecarlo(
                 "use another --out or the same settings"
             )
     else:
-        tmp = mpath.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(manifest, indent=1))
-        tmp.replace(mpath)
+        tmp = _temp_for(mpath)
+        try:
+            tmp.write_text(json.dumps(manifest, indent=1))
+            tmp.replace(mpath)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
     L = 1 + len(pc.schedule)
     paths = []
     for b in range(mc.n_batches):
@@ -147,14 +151,10 @@ def run_montecarlo(
         params = init_stacked(network_keys(mc.seed, ids), mlp)
         bar = None
         if progress:
-            from tqdm import tqdm
+            from ._progress import progress_bar, step_budget
 
-            bar = tqdm(
-                desc=f"batch {b + 1}/{mc.n_batches} ({len(ids)} nets)",
-                unit="batch",
-                file=sys.stderr,
-                leave=False,
-            )
+            bar = progress_bar(step_budget(len(splits.X_train), tc, pc),
+                               f"run file {b + 1}/{mc.n_batches} ({len(ids)} nets)", "step", leave=False)
         try:
             res = run_sequence_to_file(
                 path, params, ids, splits, mlp, tc, pc,

@@ -6,12 +6,26 @@ watch-parent thread of worker processes, and the per-thread cache of CasADi inst
 Semi-public: for moth_ocp's own subpackages and tests; not part of the user API.
 """
 
-from ._cbuild import build_shared_library, cache_dir
-from ._files import FileLock, atomic_write, commit_file, fsync_dir, write_text_atomic
+from ._cbuild import build_shared_library, cache_dir, cache_info, clear_cache, prune_cache
+from ._files import (
+    FileLock,
+    atomic_write,
+    check_free_space,
+    check_output_path,
+    check_owned,
+    commit_file,
+    disk_full_message,
+    fsync_dir,
+    make_temp,
+    remove_quietly,
+    write_text_atomic,
+)
 from ._process import watch_parent
+from ._progress import Progress, progress_bar
 from ._threads import per_thread
 from ._validate import (
     as_batch,
+    as_rectangular,
     check_batch,
     check_finite,
     check_positive,
@@ -21,6 +35,8 @@ from ._validate import (
     int_field,
 )
 
-__all__ = ["FileLock", "as_batch", "atomic_write", "build_shared_library", "cache_dir", "check_batch",
-           "check_finite", "check_positive", "check_range", "check_vector", "commit_file", "first_bad",
-           "fsync_dir", "int_field", "per_thread", "watch_parent", "write_text_atomic"]
+__all__ = ["FileLock", "as_batch", "as_rectangular", "atomic_write", "build_shared_library", "cache_dir",
+           "cache_info", "clear_cache", "prune_cache", "check_batch", "check_finite", "check_positive",
+           "check_range", "check_vector", "check_free_space", "check_output_path", "check_owned",
+           "commit_file", "disk_full_message", "first_bad", "fsync_dir", "int_field", "make_temp",
+           "per_thread", "Progress", "progress_bar", "remove_quietly", "watch_parent", "write_text_atomic"]

@@ -8,8 +8,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["check_finite", "int_field", "as_batch", "check_batch", "first_bad", "check_positive",
-           "check_vector", "check_range"]
+__all__ = ["check_finite", "int_field", "as_batch", "as_rectangular", "check_batch", "first_bad",
+           "check_positive", "check_vector", "check_range"]
 
 
 def check_finite(owner: str, name: str, value: object) -> float:
@@ -42,6 +42,26 @@ def first_bad(bad: np.ndarray) -> tuple[int, int] | None:
     return int(r), int(c)
 
 
+def as_rectangular(name: str, a: object) -> np.ndarray:
+    """``np.asarray(a)``; a ragged nested list (rows of different lengths) is a ValueError that
+    names the argument and the first row whose length differs."""
+    try:
+        return np.asarray(a)
+    except ValueError as e:
+        where = ""
+        if isinstance(a, (list, tuple)) and a:
+            try:
+                lens = [len(r) for r in a]
+                bad = next(i for i, k in enumerate(lens) if k != lens[0])
+                where = f": row {bad} has {lens[bad]} values, row 0 has {lens[0]}"
+            except (TypeError, StopIteration):
+                pass
+        raise ValueError(f"{name}: not a rectangular array{where} (every row needs the same number of "
+                         f"values; numpy: {e})") from None
+    except Exception as e:  # pragma: no cover - numpy raises many types
+        raise TypeError(f"{name}: cannot be read as an array ({e})") from None
+
+
 def as_batch(value: object, name: str, width: int, *, columns: Sequence[str] | None = None,
              allow_1d: bool = False, n_rows: int | None = None, n_rows_of: str = "x0",
              finite: bool = True) -> np.ndarray:
@@ -52,10 +72,7 @@ def as_batch(value: object, name: str, width: int, *, columns: Sequence[str] | N
     non-finite entry, named by row and column (and by the column's name when ``columns`` is given).
     allow_1d: a single row (width,) is accepted as (1, width).
     """
-    try:
-        arr = np.asarray(value)
-    except Exception as e:  # pragma: no cover - numpy raises many types
-        raise TypeError(f"{name}: cannot be read as an array ({e})") from None
+    arr = as_rectangular(name, value)
     if arr.dtype.kind not in "fiu" or arr.dtype == np.bool_:
         raise TypeError(f"{name}: expected real numbers, got dtype {arr.dtype}")
     arr = arr.astype(np.float64, copy=False)

@@ -148,15 +148,22 @@ def _load(args):
     return splits, info
 
 
-def _bar(desc):
-    from tqdm import tqdm
+def _bar(desc, total, args):
+    """Progress in optimizer steps (one step = one minibatch); the early stop may end sooner."""
+    from nets import progress_bar
 
-    return tqdm(desc=desc, unit="batch", file=sys.stderr, leave=False)
+    return progress_bar(total, desc, "step", quiet=args.quiet)
+
+
+def _add_quiet(p):
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress (a bar on a terminal, a line every 10 s or 10%% otherwise)")
 
 
 # ---------------------------------------------------------------- train
 def add_arguments_train(p: argparse.ArgumentParser) -> None:
     _add_data(p)
+    _add_quiet(p)
     _add_net(p)
     p.add_argument("--networks", type=int, default=1, help="networks trained at once (P)")
     p.add_argument("--seed", type=int, default=0, help="network i starts from fold_in(PRNGKey(seed), i)")
@@ -171,6 +178,9 @@ def run_train(args: argparse.Namespace) -> int:
     from nets import check_xy, init_stacked, network_keys, save_networks, train_dense
     from nets import eval_all as _eval_all
 
+    from .._util import check_output_path
+
+    check_output_path(args.out, "--out")  # before any training: a read-only target fails now
     if args.networks < 1:
         raise ValueError(f"--networks must be >= 1, got {args.networks}")
     splits, info = _load(args)
@@ -179,7 +189,9 @@ def run_train(args: argparse.Namespace) -> int:
     ids = np.arange(args.networks)
     params = init_stacked(network_keys(args.seed, ids), mlp)
     t = time.time()
-    bar = _bar(f"train {args.networks} nets")
+    from nets import step_budget
+
+    bar = _bar(f"train {args.networks} nets", step_budget(len(splits.X_train), tc), args)
     try:
         state, log = train_dense(params, splits, mlp, tc, progress=bar.update)
     finally:
@@ -208,13 +220,15 @@ def run_train(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------- prune
 def add_arguments_prune(p: argparse.ArgumentParser) -> None:
     _add_data(p)
+    _add_quiet(p)
     _add_net(p)
     _add_prune(p)
     p.add_argument(
         "--trained",
         dest="init_file",
         default=None,
-        help="networks file from `moth-ocp train` (dense, trained); its architecture is used",
+        help="networks file from `moth-ocp train` (dense, trained); its architecture is used "
+        "(default: none, train from scratch)",
     )
     p.add_argument(
         "--networks", type=int, default=1, help="without --trained: networks to train from scratch"
@@ -254,7 +268,10 @@ def run_prune(args: argparse.Namespace) -> int:
     check_xy(splits.X_train, splits.Y_train, mlp, "training split")
     sparsity = np.array((0.0,) + pc.schedule)
     t = time.time()
-    bar = _bar(f"prune {len(ids)} nets")
+    from nets import step_budget
+
+    bar = _bar(f"prune {len(ids)} nets", step_budget(len(splits.X_train), tc, pc, dense=not dense_trained),
+               args)
     meta = {
         "config": {
             "mlp": dataclasses.asdict(mlp),
@@ -282,6 +299,7 @@ def run_prune(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------- montecarlo
 def add_arguments_montecarlo(p: argparse.ArgumentParser) -> None:
     _add_data(p)
+    _add_quiet(p)
     _add_net(p)
     _add_prune(p)
     p.add_argument("--networks", type=int, default=1320, help="networks in the study (paper 1320)")
@@ -293,6 +311,28 @@ def add_arguments_montecarlo(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--out", required=True, help="output directory (rerun to resume)")
     p.add_argument(
+        "--protocol",
+        choices=("paper", "improved"),
+        default=None,
+        help="a named procedure (nets.Protocol): 'paper' = the authors' published procedure (joint "
+        "early stop, one Adam for the whole sequence, int(cN)+1 counts with masks rebuilt each level, "
+        "optimality on the training split); 'improved' = this project's recipe (fixed budgets, cosine "
+        "learning rate, monotone masks, gradual pruning, validation split).  Network, training and "
+        "pruning flags that differ from their defaults override the protocol's values.  Without "
+        "--protocol the flags alone define the study (default: none)",
+    )
+    p.add_argument("--dense-batches", type=int, default=None,
+                   help="batch budget of the dense phase (default: the protocol's; none without --protocol)")
+    p.add_argument("--level-batches", type=int, default=None,
+                   help="batch budget of each pruning level (default: the protocol's; none without it)")
+    p.add_argument(
+        "--eval-train-rows",
+        type=int,
+        default=None,
+        help="evaluate the training split on this many fixed random rows (default: the protocol's; all rows "
+        "without --protocol)",
+    )
+    p.add_argument(
         "--scheduler",
         default=None,
         metavar="tcp://HOST:8786",
@@ -300,20 +340,74 @@ def add_arguments_montecarlo(p: argparse.ArgumentParser) -> None:
     )
 
 
+# montecarlo flag -> (config, field) it overrides under --protocol
+_PROTOCOL_OVERRIDES = {
+    "lr": ("train", "learning_rate"), "batch_size": ("train", "batch_size"),
+    "max_epochs": ("train", "max_epochs"), "data_seed": ("train", "data_seed"), "block": ("train", "block"),
+    "schedule": ("prune", "schedule"), "mode": ("prune", "mode"), "scope": ("prune", "scope"),
+    "prune_biases": ("prune", "prune_biases"), "level_epochs": ("prune", "level_epochs"),
+    "dense_batches": ("train", "dense_batches"), "level_batches": ("prune", "level_batches"),
+}
+
+
+def _protocol_configs(args, n_in: int, n_out: int):
+    """(mlp, train, prune, montecarlo) configs of ``--protocol`` with the explicitly changed flags applied."""
+    import dataclasses
+
+    from nets import get_protocol
+
+    defaults = argparse.ArgumentParser()
+    add_arguments_montecarlo(defaults)
+    default = vars(defaults.parse_args(["--data", "-", "--out", "-"]))
+    over: dict[str, dict] = {"train": {}, "prune": {}}
+    for flag, (cfg, name) in _PROTOCOL_OVERRIDES.items():
+        if getattr(args, flag) != default[flag]:
+            over[cfg][name] = getattr(args, flag)
+    if args.no_early_stop:
+        over["train"]["early_stopping"] = False
+    if args.no_shuffle:
+        over["train"]["shuffle"] = False
+    if args.keep_optimizer:
+        over["prune"]["reset_optimizer"] = False
+    kw = {} if args.eval_train_rows is None else {"eval_train_rows": args.eval_train_rows}
+    pr = get_protocol(args.protocol, train=over["train"], prune=over["prune"], **kw)
+    mlp = pr.mlp
+    changed = {f: getattr(args, f) for f in ("hidden", "activation", "init", "init_scale")
+               if getattr(args, f) != default[f]}
+    if changed or mlp.sizes[0] != n_in or mlp.sizes[-1] != n_out:
+        sizes = (n_in, *changed.pop("hidden", mlp.sizes[1:-1]), n_out)
+        mlp = dataclasses.replace(mlp, sizes=sizes, **changed)
+    mc = pr.montecarlo(args.networks, args.parallel, args.seed, store_weights=not args.no_weights)
+    if args.no_train_eval:
+        mc = dataclasses.replace(mc, eval_train=False)
+    return pr, mlp, pr.train, pr.prune, mc
+
+
 def run_montecarlo(args: argparse.Namespace) -> int:
     from nets import MonteCarloConfig
     from nets import run_montecarlo as run
 
-    mc = MonteCarloConfig(
-        n_networks=args.networks,
-        parallel=args.parallel,
-        seed=args.seed,
-        store_weights=not args.no_weights,
-        eval_train=not args.no_train_eval,
-    )
     splits, info = _load(args)
-    mlp, tc = _configs(args, splits.X_train.shape[1], splits.Y_train.shape[1])
-    pc = _prune_config(args)
+    if args.protocol:
+        pr, mlp, tc, pc, mc = _protocol_configs(args, splits.X_train.shape[1], splits.Y_train.shape[1])
+        info = {**info, "protocol": pr.name, "optimality_split": pr.split, "threshold": pr.threshold}
+        print(f"protocol {pr.name}: optimality on the {pr.split} split at {pr.threshold:g}", file=sys.stderr)
+    else:
+        mc = MonteCarloConfig(
+            n_networks=args.networks,
+            parallel=args.parallel,
+            seed=args.seed,
+            store_weights=not args.no_weights,
+            eval_train=not args.no_train_eval,
+            eval_train_rows=args.eval_train_rows,
+        )
+        mlp, tc = _configs(args, splits.X_train.shape[1], splits.Y_train.shape[1])
+        pc = _prune_config(args)
+        if args.dense_batches is not None or args.level_batches is not None:
+            import dataclasses
+
+            tc = dataclasses.replace(tc, dense_batches=args.dense_batches)
+            pc = dataclasses.replace(pc, level_batches=args.level_batches)
     t = time.time()
     if getattr(args, "scheduler", None):
         from ..distributed import montecarlo_dask
@@ -323,7 +417,7 @@ def run_montecarlo(args: argparse.Namespace) -> int:
         paths = montecarlo_dask(args.scheduler, data_args, args.out, mlp, tc, pc, mc, splits=splits,
                                 data_info=info)
     else:
-        paths = run(splits, args.out, mlp, tc, pc, mc, data_info=info)
+        paths = run(splits, args.out, mlp, tc, pc, mc, data_info=info, progress=not args.quiet)
     print(
         f"{len(paths)} batch file(s) in {args.out} ({time.time() - t:.1f} s); "
         f"`moth-ocp analyze {args.out}` summarises them"
@@ -335,16 +429,27 @@ def run_montecarlo(args: argparse.Namespace) -> int:
 def add_arguments_analyze(p: argparse.ArgumentParser) -> None:
     p.add_argument("source", help="montecarlo output directory or one run file")
     p.add_argument("--threshold", type=float, default=1e-3, help="loss threshold for optimal sparsity (1e-3)")
-    p.add_argument("--split", choices=("val", "test", "train"), default="val")
+    p.add_argument(
+        "--split",
+        choices=("val", "test", "train"),
+        default=None,
+        help="split whose loss decides optimality (default: the run's --protocol split, else val)",
+    )
     p.add_argument("--level", type=int, default=None, help="level index for the layer table (default: mode)")
-    p.add_argument("--out", default=None, help="JSON output path")
+    p.add_argument("--out", default=None,
+                   help="JSON output path (default: SOURCE/analysis.json, or RUN.analysis.json for a file)")
 
 
 def run_analyze(args: argparse.Namespace) -> int:
     from nets import analyze, format_report
 
-    a = analyze(args.source, threshold=args.threshold, split=args.split, level=args.level)
     src = Path(args.source)
+    split = args.split
+    if split is None:  # a montecarlo run made with --protocol records the split that decides optimality
+        manifest = src / "manifest.json"
+        data = json.loads(manifest.read_text()).get("data", {}) if manifest.is_file() else {}
+        split = data.get("optimality_split", "val")
+    a = analyze(args.source, threshold=args.threshold, split=split, level=args.level)
     out = (
         Path(args.out)
         if args.out

@@ -16,6 +16,7 @@ Semi-public, for :mod:`moth_ocp.distributed`, the service and tests: ``chunk_tas
 from . import _generate as generation
 from . import _journal as journal
 from ._cluster import check_version, chunk_task, connect, run_chunks_dask
+from ._convention import add_dimensions, attach, file_identity, refuse_overwrite, write_array, write_header
 from ._features import (
     INPUT_NAMES,
     INPUT_UNITS,
@@ -31,10 +32,13 @@ from ._hdf5 import Dataset, ValidationReport, _take_rows, open_dataset, validate
 from ._network import SPLITS, NetworkData, load_network_data, load_scalers, save_scalers
 from ._spec import (
     DEFAULT_CHUNK_SIZE,
+    FILE_BYTES_PER_ROW,
     FORMAT,
     FORMAT_VERSION,
     H5_CHUNK_ROWS,
+    JOURNAL_BYTES_PER_ROW,
     JOURNAL_SUFFIX,
+    MAX_ROWS,
     SAMPLING_BLOCK,
     DatasetSpec,
     sample_inputs,
@@ -43,10 +47,12 @@ from ._spec import (
 output_matches = _output_matches
 take_rows = _take_rows
 
-__all__ = ["DEFAULT_CHUNK_SIZE", "FORMAT", "FORMAT_VERSION", "H5_CHUNK_ROWS", "INPUT_NAMES", "INPUT_UNITS",
+__all__ = ["DEFAULT_CHUNK_SIZE", "FILE_BYTES_PER_ROW", "JOURNAL_BYTES_PER_ROW", "MAX_ROWS",
+           "FORMAT", "FORMAT_VERSION", "H5_CHUNK_ROWS", "INPUT_NAMES", "INPUT_UNITS",
            "JOURNAL_SUFFIX", "OUTPUT_NAMES", "OUTPUT_UNITS", "SAMPLING_BLOCK", "SPLITS", "Dataset",
            "DatasetSpec", "GenerateResult", "MinMaxScaler", "NetworkData", "ValidationReport",
            "check_version", "chunk_task", "connect", "controls_from_outputs", "generate_dataset",
            "generation", "journal", "load_network_data", "load_scalers", "network_inputs",
            "network_outputs", "open_dataset", "output_matches", "run_chunks_dask", "sample_inputs",
-           "save_scalers", "take_rows", "validate_dataset"]
+           "save_scalers", "take_rows", "validate_dataset", "add_dimensions", "attach", "file_identity",
+           "refuse_overwrite", "write_array", "write_header"]

@@ -27,7 +27,8 @@ Generation is split into work chunks of ``chunk_size`` rows.  Each finished chun
 atomically (temp file, fsync, ``os.replace``) into a journal directory ``FILE.h5.parts/`` next to
 the output, beside a manifest of the job's settings.  Run again after an interruption (Ctrl-C,
 SIGKILL, power loss), the job checks the manifest, skips finished chunks, and once all are done
-assembles ``FILE.h5.tmp`` slab by slab, fsyncs it, renames it to ``FILE.h5`` and removes the
+assembles a fresh temp file ``.FILE.h5.XXXXXXXX.tmp`` (mkstemp: never a planted symlink) slab by
+slab, fsyncs it, renames it to ``FILE.h5`` and removes the
 journal.  The file never exists half-written under its final name.  Peak memory is a few work
 chunks, whatever N is.
 
@@ -48,18 +49,30 @@ from dataclasses import dataclass
 import h5py
 import numpy as np
 
-from .._util import atomic_write, commit_file
+from .._util import (
+    atomic_write,
+    check_free_space,
+    check_owned,
+    commit_file,
+    disk_full_message,
+    make_temp,
+    progress_bar,
+    remove_quietly,
+)
 from ..integrate import Status
 from ..model import CONTROL_NAMES, CONTROL_UNITS, STATE_NAMES, STATE_UNITS
+from ._convention import add_dimensions, attach
 from ._hdf5 import open_dataset
 from ._journal import _diff, _Lock, _manifest_hash, _part_path, _read_part, _write_part
 from ._spec import (
     _DATASETS,
     _STATUS_NAMES,
     DEFAULT_CHUNK_SIZE,
+    FILE_BYTES_PER_ROW,
     FORMAT,
     FORMAT_VERSION,
     H5_CHUNK_ROWS,
+    JOURNAL_BYTES_PER_ROW,
     JOURNAL_SUFFIX,
     SAMPLER,
     SAMPLING_BLOCK,
@@ -93,7 +106,8 @@ class GenerateResult:
 def generate_dataset(path: str | os.PathLike[str], spec: DatasetSpec, *,
                      chunk_size: int = DEFAULT_CHUNK_SIZE, workers: int = 1, threads: int = 1,
                      overwrite: bool = False, progress: bool = False,
-                     log: Callable[[str], None] | None = None, scheduler=None) -> GenerateResult:
+                     log: Callable[[str], None] | None = None, scheduler=None,
+                     remedy: str = "overwrite=True") -> GenerateResult:
     """Sample, integrate and write (or resume writing) the dataset ``spec`` to ``path`` (HDF5).
 
     chunk_size: rows per work chunk (journal granularity; does not change the file).
@@ -101,7 +115,9 @@ def generate_dataset(path: str | os.PathLike[str], spec: DatasetSpec, *,
     scheduler: a Dask scheduler address (``tcp://HOST:8786``) or Client: chunks run on that cluster
     instead (``workers`` is then unused; see ``_dask``); the file is the same.
     overwrite: replace an existing output and discard a journal of a different job.
-    progress: show a tqdm bar on stderr.  log: callable for one-line messages.
+    remedy: how the caller spells "overwrite" in the error messages (the CLI: "--overwrite").
+    progress: show progress on stderr (a tqdm bar on a terminal, periodic lines otherwise).
+    log: callable for one-line messages.
 
     Raises FileNotFoundError (missing directory), FileExistsError (complete output without
     overwrite), ValueError/TypeError (bad arguments, a journal of a different job).
@@ -134,12 +150,13 @@ def generate_dataset(path: str | os.PathLike[str], spec: DatasetSpec, *,
             return GenerateResult(path, spec.n, counts, nchunks, nchunks, 0,
                                   time.perf_counter() - t_start, already_complete=True)
         if not overwrite:
-            raise FileExistsError(f"output {path} already exists; pass --overwrite (overwrite=True) "
-                                  "to replace it")
+            raise FileExistsError(f"output {path} already exists; pass {remedy} to replace it")
 
-    if os.path.exists(journal) and not os.path.isdir(journal):
+    if os.path.lexists(journal) and (os.path.islink(journal) or not os.path.isdir(journal)):
         raise ValueError(f"journal path {journal} exists and is not a directory")
-    os.makedirs(journal, exist_ok=True)
+    check_owned(journal, "journal directory")  # another user's journal is never trusted
+    os.makedirs(journal, mode=0o755, exist_ok=True)
+    check_owned(journal, "journal directory")
     lock = _Lock(journal)
     try:
         mpath = os.path.join(journal, "manifest.json")
@@ -150,7 +167,10 @@ def generate_dataset(path: str | os.PathLike[str], spec: DatasetSpec, *,
                     old = json.load(fh)
             except (OSError, json.JSONDecodeError) as e:
                 raise ValueError(f"journal manifest {mpath} is unreadable ({e}); remove {journal}") from None
-            if old != manifest:
+            if old != manifest and not parts:  # nothing computed under the old settings: start afresh
+                log(f"replacing the empty journal {journal} (it holds no finished chunk)")
+                old = None
+            elif old != manifest:
                 diffs = _diff(old, manifest)
                 if not overwrite:
                     hint = ("; rerun with the original --chunk-size" if [d for d in diffs if
@@ -158,7 +178,7 @@ def generate_dataset(path: str | os.PathLike[str], spec: DatasetSpec, *,
                             and len(diffs) == 1 else "")
                     raise ValueError(f"{journal} holds an unfinished job with other settings ("
                                      + "; ".join(diffs) + f"){hint}; rerun with the original settings, "
-                                     "or pass --overwrite to discard it")
+                                     f"or pass {remedy} to discard it")
                 log(f"discarding the unfinished job in {journal} (settings differ)")
                 for f in os.listdir(journal):
                     os.remove(os.path.join(journal, f))
@@ -173,6 +193,7 @@ def generate_dataset(path: str | os.PathLike[str], spec: DatasetSpec, *,
         for f in os.listdir(journal):
             if f.endswith(".tmp"):
                 os.remove(os.path.join(journal, f))
+        _remove_stale_temps(path)
 
         done: set[int] = set()
         for f in parts:
@@ -192,17 +213,20 @@ def generate_dataset(path: str | os.PathLike[str], spec: DatasetSpec, *,
         todo = [i for i in range(nchunks) if i not in done]
         if done:
             log(f"resuming {path}: {len(done)} of {nchunks} chunks already done")
+        rows_todo = sum(b - a for a, b in (_chunk_rows(i, chunk_size, spec.n) for i in todo))
+        check_free_space(journal, rows_todo * JOURNAL_BYTES_PER_ROW + 2**20, f"the journal of {path}")
 
         bar = None
         if progress and todo:
-            from tqdm import tqdm
-
             done_rows = sum(b - a for a, b in (_chunk_rows(i, chunk_size, spec.n) for i in done))
-            bar = tqdm(total=spec.n, initial=int(done_rows), unit="traj", unit_scale=True, file=sys.stderr,
-                       desc="integrating", dynamic_ncols=True)
+            bar = progress_bar(spec.n, "integrating", "traj", initial=int(done_rows))
         try:
             _run_chunks(todo, identity, chunk_size, workers, threads, journal, mhash, spec.n, bar,
                         scheduler)
+        except OSError as e:
+            if e.errno == 28:
+                raise OSError(28, disk_full_message(journal, "writing the journal")) from None
+            raise
         finally:
             if bar is not None:
                 bar.close()
@@ -274,19 +298,138 @@ def _root_attrs(spec: DatasetSpec, identity: dict) -> dict:
     }
 
 
+def _remove_stale_temps(path: str) -> None:
+    """Remove this output's temp files left by a killed run (ours only: regular files, our uid)."""
+    d, base = os.path.split(path)
+    for f in os.listdir(d):
+        if (f.startswith(f".{base}.") and f.endswith(".tmp")) or f == base + ".tmp":  # (older name)
+            p = os.path.join(d, f)
+            try:
+                st = os.lstat(p)
+            except OSError:
+                continue
+            if os.path.isfile(p) and not os.path.islink(p) and st.st_uid == os.getuid():
+                remove_quietly(p)
+
+
 def _assemble(path, journal, spec, identity, chunk_size, nchunks, mhash, progress) -> dict:
-    """Stream the journal into ``path + '.tmp'`` in whole HDF5 chunks, fsync, rename.  Returns counts."""
-    tmp = path + ".tmp"
+    """Stream the journal into a fresh temp file in whole HDF5 chunks, fsync, rename.  Returns counts.
+
+    The free space is checked first (uncompressed size: an upper bound); any failure while writing
+    (ENOSPC included) closes and removes the temp file and keeps the journal, so the same command
+    resumes once space is freed."""
+    n = spec.n
+    check_free_space(os.path.dirname(path), n * FILE_BYTES_PER_ROW + 2**20, f"the final file {path}")
+    tmp = make_temp(path)
+    try:
+        counts = _write_isolated(tmp, journal, spec, identity, chunk_size, nchunks, mhash, progress)
+        commit_file(tmp, path)
+    except BaseException as e:
+        remove_quietly(tmp)
+        if _is_disk_full(e):
+            raise OSError(28, disk_full_message(path, "writing the final file")) from None
+        raise
+    return counts
+
+
+def _write_child(conn, *args) -> None:
+    try:
+        conn.send(("ok", _write_file(*args, lambda m: conn.send(("progress", m)))))
+    except BaseException as e:  # noqa: BLE001 - reported to the parent
+        errno_ = getattr(e, "errno", None)
+        kind = "disk" if _is_disk_full(e) else type(e).__name__
+        try:
+            conn.send((kind, errno_, str(e)))
+        except BaseException:  # noqa: BLE001
+            pass
+    finally:
+        conn.close()
+        os._exit(0)  # skip interpreter teardown: h5py objects of a file whose flush failed crash it
+
+
+def _write_isolated(tmp, journal, spec, identity, chunk_size, nchunks, mhash, progress) -> dict:
+    """:func:`_write_file` in a child process (forked; spawned when JAX or torch threads run here):
+    an HDF5 write that fails (a full disk) can
+    leave h5py in a state that crashes the interpreter (SIGSEGV) when its objects are freed; in a
+    child, that cannot take this process down, and the error comes back as an exception."""
+    import multiprocessing as mp
+
+    args = (tmp, journal, spec, identity, chunk_size, nchunks, mhash)
+    bar = None
+    if progress:
+        bar = progress_bar(spec.n, "writing", "row")
+    threaded = any(m in sys.modules for m in ("jax", "torch"))  # forking them can deadlock
+    try:
+        ctx = mp.get_context("spawn" if threaded else "fork")
+    except ValueError:  # pragma: no cover - no fork (not POSIX): write here
+        try:
+            return _write_file(*args, None if bar is None else bar.update)
+        finally:
+            if bar is not None:
+                bar.close()
+    r, w = ctx.Pipe(duplex=False)
+    p = ctx.Process(target=_write_child, args=(w, *args), name="moth-ocp-write")
+    p.start()
+    w.close()
+    try:
+        msg = None
+        while True:
+            try:
+                msg = r.recv()
+            except EOFError:
+                msg = None
+                break
+            if msg[0] != "progress":
+                break
+            if bar is not None:
+                bar.update(msg[1])
+        p.join()
+    except BaseException:
+        p.kill()
+        p.join()
+        raise
+    finally:
+        r.close()
+        if bar is not None:
+            bar.close()
+    if msg is not None and msg[0] == "ok":
+        return msg[1]
+    if msg is None:
+        raise RuntimeError(f"writing {tmp} failed: the writer process ended with status {p.exitcode}")
+    kind, errno_, text = msg
+    if kind == "disk":
+        raise OSError(28, text)
+    if kind == "KeyboardInterrupt":
+        raise KeyboardInterrupt
+    exc = {"ValueError": ValueError, "TypeError": TypeError, "FileNotFoundError": FileNotFoundError,
+           "OSError": OSError}.get(kind, RuntimeError)
+    if exc is OSError or exc is FileNotFoundError:
+        raise exc(errno_, text) if errno_ is not None else exc(text)
+    raise exc(text)
+
+
+def _is_disk_full(e: BaseException) -> bool:
+    if isinstance(e, OSError) and e.errno == 28:
+        return True
+    text = str(e).lower()
+    return isinstance(e, (OSError, RuntimeError)) and ("no space" in text or "errno = 28" in text
+                                                       or "file write failed" in text)
+
+
+def _release_space(f) -> None:
+    try:
+        os.ftruncate(f.id.get_vfd_handle(), 0)
+    except Exception:  # noqa: BLE001 - best effort, the error being handled is re-raised
+        pass
+
+
+def _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash, report=None) -> dict:
+    """Write the dataset file ``tmp`` from the journal; ``report(rows)`` after each slab."""
     n = spec.n
     H = min(n, H5_CHUNK_ROWS)
     counts = np.zeros(3, dtype=np.int64)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n, unit="row", unit_scale=True, file=sys.stderr, desc="writing", dynamic_ncols=True)
-    try:
-        with h5py.File(tmp, "w") as f:
+    with h5py.File(tmp, "w") as f:
+        try:
             kw = dict(compression="gzip", compression_opts=1, shuffle=True, track_times=False)
             dsets = {k: f.create_dataset(k, shape=(n, c), dtype=np.float64, chunks=(H, c), **kw)
                      for k, c in _DATASETS.items()}
@@ -296,6 +439,11 @@ def _assemble(path, journal, spec, identity, chunk_size, nchunks, mhash, progres
                 dsets[k].attrs["columns"] = list(names)
                 dsets[k].attrs["units"] = list(units)
             dsets["status"].attrs["codes"] = json.dumps({v: k for k, v in _STATUS_NAMES.items()})
+            # dimension scales: xarray (h5netcdf) sees row, state and control (moth_ocp.data._convention)
+            add_dimensions(f, {"row": n, "state": STATE_NAMES, "control": CONTROL_NAMES})
+            for k, dims in (("x0", ("row", "state")), ("xf", ("row", "state")), ("u", ("row", "control")),
+                            ("status", ("row",))):
+                attach(dsets[k], dims)
             buf: dict[str, list] = {k: [] for k in dsets}
             written = 0
             buffered = 0
@@ -310,8 +458,8 @@ def _assemble(path, journal, spec, identity, chunk_size, nchunks, mhash, progres
                         buf[k] = [a[m:]]
                     written += m
                     buffered -= m
-                    if bar is not None:
-                        bar.update(m)
+                    if report is not None:
+                        report(m)
 
             for i in range(nchunks):
                 rows = _chunk_rows(i, chunk_size, n)
@@ -342,10 +490,12 @@ def _assemble(path, journal, spec, identity, chunk_size, nchunks, mhash, progres
             attrs["status_counts"] = json.dumps({_STATUS_NAMES[c]: int(counts[c]) for c in range(3)})
             for k, v in attrs.items():
                 f.attrs[k] = v
-        commit_file(tmp, path)
-    finally:
-        if bar is not None:
-            bar.close()
+            f.flush()  # a full disk fails here, inside the try, not in close()
+        except BaseException:
+            # free the space first (the file is discarded): HDF5 can then close the file
+            # cleanly; a file left open after a failed flush crashes the interpreter at exit
+            _release_space(f)
+            raise
     return {_STATUS_NAMES[c]: int(counts[c]) for c in range(3)}
 
 

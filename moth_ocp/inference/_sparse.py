@@ -3,7 +3,15 @@
 A pruned network (per-layer weights ``W_i`` (n_in, n_out) with zeros where pruned, biases ``b_i``)
 is first simplified exactly (:func:`compact_layers`): a hidden neuron without incoming weights
 outputs the constant act(b) and is folded into the next layer's bias; a hidden neuron without
-outgoing weights is removed.  Then three compiled paths are offered:
+outgoing weights is removed.  Then the compiled paths (the default ones first):
+
+* ``blocked`` (batches; ``_blocked.py`` + ``_kernels.c``): batch as the inner, contiguous
+  dimension, blocks of queries in vector registers, one broadcast-FMA per nonzero and vector, the
+  tanh applied to the registers, per layer the sparse or the dense kernel (timed at load), blocks
+  split over pthreads.
+* ``c`` (single query): one C call for the whole network (SELL-C-sigma layout: neurons sorted by
+  their nonzeros, one vector of neurons per group, gathered inputs), called through a tiny CPython
+  extension (ctypes where Python's headers are missing).
 
 * ``sx``: the network as a CasADi SX expression (:func:`network_function`): pruned weights are
   structural zeros of the weight matrices, so they never enter the graph.  CasADi's own code
@@ -37,6 +45,7 @@ from numpy.typing import ArrayLike
 
 from .._util import as_batch, build_shared_library
 from ..integrate import sx_to_lane_c
+from ._blocked import BlockedKernel
 
 if TYPE_CHECKING:
     from ..data import MinMaxScaler
@@ -54,6 +63,7 @@ def _compile(src: str, stem: str, flags: list[str]) -> ctypes.CDLL:
     with _LOCK:
         lib = build_shared_library(
             src, stem, flags, link_flags=("-fPIC", "-shared"),
+            note="compiling a sparse network kernel (once, ~1 s; then cached) ...",
             no_compiler="sparse inference needs a C compiler (gcc or cc on PATH, or $CC)")
         if str(lib) not in _LIBS:
             _LIBS[str(lib)] = ctypes.CDLL(str(lib))
@@ -288,17 +298,25 @@ def _csr_lib(real: str, lanes: int) -> ctypes.CDLL:
 
 @dataclass(frozen=True)
 class SparseConfig:
-    """dtype: "float64" or "float32" (the CSR kernel's arithmetic); lanes: queries per block of the
-    batched kernel (>= 1); threads: batch threads (None: all cores); compact: apply
-    :func:`compact_layers`; single_query: "sx" (CasADi codegen, compiled -O2) or "csr" (the
-    kernel with one lane); min_rows_per_thread: smaller batches run on one thread."""
+    """dtype: "float64" or "float32" (the batched kernels' arithmetic); threads: batch threads
+    (None: all cores); compact: apply :func:`compact_layers`; min_rows_per_thread: smaller batches
+    run on one thread.
+
+    kernel: "blocked" (``_kernels.c``: batch as the inner dimension, blocks of ``vectors`` 64-byte
+    vectors of queries, per layer sparse or dense as ``layer_modes`` says: "auto" times both at
+    load time, or "sparse"/"dense") or "csr" (the earlier kernel, ``lanes`` queries per block).
+    single_query: "c" (one C call for the whole network, in ``dtype``), "sx" (CasADi codegen,
+    compiled -O2) or "csr" (the CSR kernel with one lane)."""
 
     dtype: str = "float64"
     lanes: int = 16
     threads: int | None = None
     compact: bool = True
-    single_query: str = "sx"
+    single_query: str = "c"
     min_rows_per_thread: int = 4096
+    kernel: str = "blocked"
+    vectors: int = 4
+    layer_modes: str = "auto"
 
     def __post_init__(self) -> None:
         if self.dtype not in ("float64", "float32"):
@@ -307,8 +325,16 @@ class SparseConfig:
             raise ValueError(f"SparseConfig.lanes must be an integer in [1, 256], got {self.lanes!r}")
         if self.threads is not None and (not isinstance(self.threads, int) or self.threads < 1):
             raise ValueError(f"SparseConfig.threads must be None or an integer >= 1, got {self.threads!r}")
-        if self.single_query not in ("sx", "csr"):
-            raise ValueError(f"SparseConfig.single_query must be 'sx' or 'csr', got {self.single_query!r}")
+        if self.single_query not in ("c", "sx", "csr"):
+            raise ValueError("SparseConfig.single_query must be 'c', 'sx' or 'csr', "
+                             f"got {self.single_query!r}")
+        if self.kernel not in ("blocked", "csr"):
+            raise ValueError(f"SparseConfig.kernel must be 'blocked' or 'csr', got {self.kernel!r}")
+        if not isinstance(self.vectors, int) or not 1 <= self.vectors <= 8:
+            raise ValueError(f"SparseConfig.vectors must be an integer in [1, 8], got {self.vectors!r}")
+        if self.layer_modes not in ("auto", "sparse", "dense"):
+            raise ValueError("SparseConfig.layer_modes must be 'auto', 'sparse' or 'dense', "
+                             f"got {self.layer_modes!r}")
         if not isinstance(self.min_rows_per_thread, int) or self.min_rows_per_thread < 1:
             raise ValueError("SparseConfig.min_rows_per_thread must be an integer >= 1, "
                              f"got {self.min_rows_per_thread!r}")
@@ -364,6 +390,11 @@ class SparseNetwork:
         self._dt = np.float64 if self.config.dtype == "float64" else np.float32
         self._pack()
         self._lib = _csr_lib("double" if self._dt == np.float64 else "float", self.config.lanes)
+        self._blk = None
+        if self.config.kernel == "blocked":
+            self._blk = BlockedKernel(self.weights, self.biases, activation, self._xs, self._ys, self._dt,
+                                      self.config.vectors, self.config.layer_modes)
+        self._one = None
         self._sx_lib: ctypes.CDLL | None = None
         self.compile_seconds: dict[str, float] = {}
 
@@ -410,6 +441,11 @@ class SparseNetwork:
         return (len(self.weights), self._meta, self._rowptr, self._col, self._val, self._bias,
                 self._xs, self._ys, self._maxw, work)
 
+    @property
+    def layer_modes(self) -> list[str]:
+        """The batched kernel's choice per layer ("sparse"/"dense"; all "csr" for kernel="csr")."""
+        return list(self._blk.modes) if self._blk is not None else ["csr"] * len(self.weights)
+
     def _check(self, X: ArrayLike) -> np.ndarray:
         X = np.asarray(X)
         if X.ndim != 2 or X.shape[1] != self.d_in or not np.all(np.isfinite(X)):
@@ -425,6 +461,8 @@ class SparseNetwork:
             return Y
         t = threads or self.config.threads or os.cpu_count() or 1
         t = max(1, min(t, n // self.config.min_rows_per_thread))
+        if self._blk is not None:
+            return self._blk(X, t)
         if t == 1:
             self._lib.csr_forward(n, X, Y, *self._args(self.config.lanes))
             return Y
@@ -477,8 +515,18 @@ void net_serial(long n, const double *x, double *y) {{
             self._sx_lib = lib
         return self._sx_lib
 
+    def raw_single_query(self):
+        """The compiled SX single query as a ctypes function ``fn(x_ptr, y_ptr) -> int`` of two raw
+        float64 pointers (d_in and d_out values, physical units when scalers were given), for
+        callers that keep their own buffers (no per-call array checks: the caller owns them)."""
+        lib = self._sx()
+        proto = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p)
+        return proto(ctypes.cast(lib.net_one, ctypes.c_void_p).value)
+
     def predict_one(self, x: ArrayLike) -> np.ndarray:
         """One query x (d_in,) -> (d_out,) float64 with the configured single-query path."""
+        if self.config.single_query == "c":
+            return self._one_kernel().one(x)
         x = np.asarray(x, np.float64).ravel()
         if x.shape != (self.d_in,):
             raise ValueError(f"a single query has {self.d_in} values, got {x.shape}")
@@ -488,9 +536,30 @@ void net_serial(long n, const double *x, double *y) {{
             return y
         return self.predict_serial(x[None], path="csr")[0].astype(np.float64)
 
+    def _one_kernel(self) -> BlockedKernel:
+        """The single-query kernel (``one_forward``: one C call per query, SELL layout) in the
+        configured dtype (float64 in and out either way)."""
+        if self._one is None:
+            if self._blk is not None:
+                self._one = self._blk
+            else:
+                self._one = BlockedKernel(self.weights, self.biases, self.activation, self._xs, self._ys,
+                                          self._dt, 1, "sparse")
+        return self._one
+
+    def predict_fast_one(self):
+        """A bare function x (d_in,) -> y (d_out,) float64: the "c" single-query path without the
+        dispatch of :meth:`predict_one` (for the tightest Python loop)."""
+        return self._one_kernel().one
+
     def predict_serial(self, X: ArrayLike, path: str | None = None) -> np.ndarray:
         """Rows evaluated one query at a time inside C (for single-query latency): X (n, d_in)."""
         path = path or self.config.single_query
+        if path == "c":
+            X = np.asarray(X, np.float64)
+            if X.ndim != 2 or X.shape[1] != self.d_in:
+                raise ValueError(f"inputs must have shape (n, {self.d_in}), got {X.shape}")
+            return self._one_kernel().serial(X)
         if path == "sx":
             X = np.ascontiguousarray(np.asarray(X, np.float64))
             if X.ndim != 2 or X.shape[1] != self.d_in:
@@ -499,7 +568,7 @@ void net_serial(long n, const double *x, double *y) {{
             self._sx().net_serial(len(X), X, Y)
             return Y
         if path != "csr":
-            raise ValueError(f"path must be 'sx' or 'csr', got {path!r}")
+            raise ValueError(f"path must be 'c', 'sx' or 'csr', got {path!r}")
         X = self._check(X)
         Y = np.empty((len(X), self.d_out), self._dt)
         self._lib.csr_serial(len(X), X, Y, *self._args(1))

@@ -4,6 +4,7 @@ Inputs found in RESULTS_DIR (each optional; a missing one leaves its section out
     montecarlo/batch_*.h5, montecarlo/analysis.json   `moth-ocp montecarlo`, `moth-ocp analyze`
     compare.json, predictions.npz                     :func:`moth_ocp.study.compare`
     closed_loop.json, closed_loop.npz                 :func:`moth_ocp.study.run_closed_loop_study`
+    policy.json                                       `python -m benchmarks.policy` (issue 11)
     commands.json                                     the command that produced each file
 Every number in the report is read from these files; each section names its file and command.
 """
@@ -13,6 +14,7 @@ from __future__ import annotations
 import html
 import json
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -62,8 +64,8 @@ class _Doc:
     def table(self, header, rows):
         self.blocks.append(("t", [str(h) for h in header], [[_fmt(c) for c in r] for r in rows]))
 
-    def img(self, name: str, alt: str):
-        self.blocks.append(("i", name, alt))
+    def img(self, name: str, alt: str, caption: str = ""):
+        self.blocks.append(("i", name, alt, caption))
 
     def markdown(self) -> str:
         out = []
@@ -73,21 +75,28 @@ class _Doc:
             elif b[0] == "p":
                 out.append(b[1])
             elif b[0] == "t":
-                out.append("| " + " | ".join(b[1]) + " |")
+                cell = (lambda c: c.replace("|", "\\|"))  # a literal | would end the cell
+                out.append("| " + " | ".join(map(cell, b[1])) + " |")
                 out.append("|" + "---|" * len(b[1]))
-                out += ["| " + " | ".join(r) + " |" for r in b[2]]
+                out += ["| " + " | ".join(map(cell, r)) + " |" for r in b[2]]
             else:
                 out.append(f"![{b[2]}]({b[1]})")
+                if b[3]:
+                    out.append("")
+                    out.append(f"*{b[3]}*")
             out.append("")
         return "\n".join(out)
 
     def html(self, title: str) -> str:
-        e = html.escape
+        def e(text) -> str:  # escape, then `code` spans (as in the Markdown) become <code>
+            return re.sub(r"`([^`]+)`", r"<code>\1</code>", html.escape(str(text)))
+
         out = [
             f"<!doctype html><html><head><meta charset='utf-8'><title>{e(title)}</title>",
             "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:"
             "collapse;margin:8px 0}td,th{border:1px solid #bbb;padding:2px 6px;font-size:13px}"
-            "img{max-width:100%}code{background:#eee}</style></head><body>",
+            "img{max-width:100%}code{background:#eee}figure{margin:12px 0}"
+            "figcaption{font-size:13px;color:#333}</style></head><body>",
         ]
         for b in self.blocks:
             if b[0] == "h":
@@ -99,7 +108,9 @@ class _Doc:
                 out += ["<tr>" + "".join(f"<td>{e(c)}</td>" for c in r) + "</tr>" for r in b[2]]
                 out.append("</table>")
             else:
-                out.append(f"<img src='{e(b[1])}' alt='{e(b[2])}'>")
+                a = html.escape
+                out.append(f"<figure><img src='{a(b[1])}' alt='{a(b[2])}'>"
+                           + (f"<figcaption>{e(b[3])}</figcaption>" if b[3] else "") + "</figure>")
         out.append("</body></html>")
         return "\n".join(out)
 
@@ -160,7 +171,10 @@ def _montecarlo_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
     f.tight_layout()
     f.savefig(fig / "fig2_learning_curve.png", dpi=110)
     plt.close(f)
-    doc.img("figures/fig2_learning_curve.png", "learning curve")
+    doc.img("figures/fig2_learning_curve.png", "learning curve",
+            "Fig 2. Batch loss (scaled MSE, log scale) of one network through dense training and the "
+            "retraining after each pruning step; dotted lines: a new sparsity level, solid black: the "
+            "optimally sparse level; red dashed: the threshold; orange dots: validation loss per level.")
     k = min(9, len(r0.network_id))
     f, axs = plt.subplots(3, 3, figsize=(11, 7.5), sharey=True)
     for j, ax in enumerate(np.ravel(axs)):
@@ -174,25 +188,38 @@ def _montecarlo_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
             )
         else:
             ax.axis("off")
-    f.suptitle("9 networks (red: threshold; black: optimally sparse level)")
+    f.suptitle(f"{k} networks (red: threshold; black: optimally sparse level)")
+    f.supxlabel("training batches (dense, then one retraining phase per sparsity level)")
+    f.supylabel("batch loss (scaled MSE)")
     f.tight_layout()
     f.savefig(fig / "fig3_grid.png", dpi=100)
     plt.close(f)
-    doc.img("figures/fig3_grid.png", "9-network grid")
+    doc.img("figures/fig3_grid.png", f"{k}-network grid",
+            f"Fig 3. Learning curves of the first {k} networks, as in Fig 2; the title gives each "
+            "network's optimally sparse level (the last level under the threshold).")
     counts = np.bincount(opt[opt >= 0], minlength=len(sp))[: len(sp)]
     f, (a1, a2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
     a1.boxplot([val[:, i][np.isfinite(val[:, i])] for i in range(len(sp))], positions=np.arange(len(sp)))
     a1.axhline(THRESHOLD, ls="--", color="r")
     a1.set_yscale("log")
-    a1.set_ylabel(f"{a['split']} loss")
+    a1.set_ylabel(f"{a['split']} loss (scaled MSE)")
+    a1.set_title(f"{a['split']} loss per sparsity level ({a['n_networks']} networks) and where each "
+                 "network is optimally sparse")
     a2.bar(np.arange(len(sp)), counts)
-    a2.set_ylabel("optimally sparse")
+    a2.set_ylabel("networks")
+    if counts.sum() == 0:
+        a2.set_ylim(0, 1)
+        a2.text(0.5, 0.5, f"no network is under the threshold {THRESHOLD:g} at any pruned level",
+                transform=a2.transAxes, ha="center", va="center", fontsize=9)
     a2.set_xticks(np.arange(len(sp)), [f"{s:.2f}" for s in sp], rotation=60)
     a2.set_xlabel("sparsity")
     f.tight_layout()
     f.savefig(fig / "fig4_loss_per_sparsity.png", dpi=100)
     plt.close(f)
-    doc.img("figures/fig4_loss_per_sparsity.png", "loss per sparsity")
+    doc.img("figures/fig4_loss_per_sparsity.png", "loss per sparsity",
+            f"Fig 4. Top: {a['split']} loss (scaled MSE, log scale) of every network at each sparsity "
+            "(boxes: quartiles; red dashed: the threshold).  Bottom: the number of networks whose "
+            "optimally sparse level is that sparsity.")
     doc.table(
         ["sparsity", "median loss", "q25", "q75", "optimally sparse"],
         [
@@ -236,7 +263,9 @@ def _montecarlo_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
     f.tight_layout()
     f.savefig(fig / "fig5_input_connections.png", dpi=110)
     plt.close(f)
-    doc.img("figures/fig5_input_connections.png", "input connections")
+    doc.img("figures/fig5_input_connections.png", "input connections",
+            f"Fig 5. Connections that remain from each network input to the first hidden layer, over "
+            f"{rows_note}; an input at zero is pruned away completely.")
     nl = len(layer_masks[0])
     per = [np.concatenate([lm[i] for lm in layer_masks]) for i in range(nl)]
     table = [
@@ -467,7 +496,7 @@ def _compare_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
 
 
 def _prediction_figures(doc: _Doc, pred: Path, fig: Path) -> None:
-    from ..data import OUTPUT_NAMES
+    from ..data import OUTPUT_NAMES, OUTPUT_UNITS
 
     plt = _plt()
     z = np.load(pred, allow_pickle=False)
@@ -479,19 +508,23 @@ def _prediction_figures(doc: _Doc, pred: Path, fig: Path) -> None:
         yp = z[key]
         f, axs = plt.subplots(2, 7, figsize=(17, 5))
         for j in range(7):
-            axs[0, j].plot(yt[:, j], yp[:, j], ".", ms=2)
+            axs[0, j].plot(yt[:, j], yp[:, j], ".", ms=2, alpha=0.3)
             lo, hi = yt[:, j].min(), yt[:, j].max()
             axs[0, j].plot([lo, hi], [lo, hi], "k-", lw=0.6)
-            axs[0, j].set_title(OUTPUT_NAMES[j], fontsize=9)
-            axs[1, j].plot(yt[:, j], yt[:, j] - yp[:, j], ".", ms=2)
+            axs[0, j].set_title(f"{OUTPUT_NAMES[j]} [{OUTPUT_UNITS[j]}]", fontsize=9)
+            axs[1, j].plot(yt[:, j], yt[:, j] - yp[:, j], ".", ms=2, alpha=0.3)
             axs[1, j].axhline(0, color="k", lw=0.6)
+            axs[1, j].set_xlabel(f"actual [{OUTPUT_UNITS[j]}]", fontsize=8)
         axs[0, 0].set_ylabel("predicted")
         axs[1, 0].set_ylabel("actual - predicted")
         f.suptitle(f"predicted vs actual, {title}, test split (physical units)")
         f.tight_layout()
         f.savefig(fig / name, dpi=90)
         plt.close(f)
-        doc.img(f"figures/{name}", f"predicted vs actual {title}")
+        doc.img(f"figures/{name}", f"predicted vs actual {title}",
+                f"Fig {name[3:5]}. The {title} network's outputs on the test split against the actual "
+                "values (top; black: equality) and the error against the actual value (bottom), in the "
+                "units of each output.")
     f, axs = plt.subplots(1, len(z["traj_true"]), figsize=(3 * len(z["traj_true"]), 3.2))
     for k, ax in enumerate(np.atleast_1d(axs)):
         a, b = z["traj_true"][k], z["traj_net"][k]
@@ -506,7 +539,9 @@ def _prediction_figures(doc: _Doc, pred: Path, fig: Path) -> None:
     f.tight_layout()
     f.savefig(fig / "fig_example_trajectories.png", dpi=100)
     plt.close(f)
-    doc.img("figures/fig_example_trajectories.png", "example trajectories")
+    doc.img("figures/fig_example_trajectories.png", "example trajectories",
+            "Example test rows: the 20 ms trajectory (y against x, cm) under the generating controls "
+            "(black) and under the network's controls (red dashed), both by the reference integrator.")
 
 
 def _closed_loop_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> None:
@@ -556,6 +591,7 @@ def _closed_loop_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> None:
         z = np.load(zp, allow_pickle=False)
         tasks = sorted({k.split("/")[0] for k in z.files})
         f, axs = plt.subplots(len(tasks), 2, figsize=(12, 3.4 * len(tasks)), squeeze=False)
+        clipped: set[str] = set()
         for i, t in enumerate(tasks):
             ctls = sorted({k.split("/")[1] for k in z.files if k.startswith(t + "/")})
             for c in ctls:
@@ -567,18 +603,28 @@ def _closed_loop_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> None:
             axs[i, 1].plot(z[f"{t}/{ctls[0]}/t"], g[:, 4], "k--", label="goal")
             axs[i, 0].set_ylabel(f"{t}: y [cm]")
             axs[i, 1].set_ylabel("theta [rad]")
-            for ax in axs[i]:
-                ax.set_ylim(
-                    np.min(g[:, 2 if ax is axs[i, 0] else 4]) - 3,
-                    np.max(g[:, 2 if ax is axs[i, 0] else 4]) + 3,
-                )
+            for ax, col in ((axs[i, 0], 2), (axs[i, 1], 4)):
+                lo, hi = np.min(g[:, col]) - 3, np.max(g[:, col]) + 3
+                ax.set_ylim(lo, hi)
+                for c in ctls:
+                    xc = z[f"{t}/{c}/x"][:, col]
+                    out = ~((xc >= lo) & (xc <= hi))
+                    if out.any():
+                        clipped.add(f"{t}/{c}")
+                        t_out = z[f"{t}/{c}/t"][np.argmax(out)]
+                        ax.annotate(f"{c} leaves the plot at t = {t_out:.2f} s", (0.01, 0.03),
+                                    xycoords="axes fraction", fontsize=7, color="C3")
             axs[i, 0].legend(fontsize=7)
         axs[-1, 0].set_xlabel("t [s]")
         axs[-1, 1].set_xlabel("t [s]")
         f.tight_layout()
         f.savefig(fig / "closed_loop.png", dpi=100)
         plt.close(f)
-        doc.img("figures/closed_loop.png", "closed loop")
+        note = (f"  The axes are clipped to the goal +- 3 units: {', '.join(sorted(clipped))} diverge(s) "
+                "beyond them (see the table for the RMS errors)." if clipped else "")
+        doc.img("figures/closed_loop.png", "closed loop",
+                "Closed loop: the moth's height y (cm, left) and head-thorax angle theta (rad, right) "
+                "under each controller, against the goal (black dashed)." + note)
     bad = [k for k, r in s["runs"].items() if "network" in k and ("error" in r or r["rms_y_cm"] > 1.0)]
     if bad:
         doc.p(
@@ -589,11 +635,66 @@ def _closed_loop_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> None:
         )
 
 
-def build_report(results_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None = None) -> Path:
-    """Write OUT/index.md, OUT/index.html and OUT/figures/*.png from RESULTS_DIR; returns index.html."""
+def _policy_section(doc: _Doc, res: Path) -> None:
+    """The pruned policy network (issue 11) next to the MPC and the sampler, from policy.json
+    (``python -m benchmarks.policy``)."""
+    jp = res / "policy.json"
+    if not jp.exists():
+        return
+    s = json.loads(jp.read_text())
+    doc.h(2, "Closed loop: the pruned policy network vs MPC vs sampler")
+    doc.p(
+        f"Source: {jp}, from `{s.get('command', '?')}`; policy `{s.get('policy')}` made by "
+        f"`{s.get('policy_command', '?')}`: {s.get('sizes')}, sparsity {_fmt(s.get('sparsity'))} "
+        f"({s.get('nonzero_weights')} of {s.get('dense_weights')} weights).  Flower tasks of "
+        f"{s.get('duration_s')} s with held-out phase seeds (data: {s['seeds'].get('data_phase_seeds')}).  "
+        "Unlike the one-stroke inverse map above, the policy imitates what the MPC does over its horizon."
+    )
+    rows = []
+    for cond, R in s["results"].items():
+        for ctl, r in R.items():
+            if not r:
+                continue
+            rows.append([cond, ctl, f"{r['diverged']} / {r['runs']}", r.get("rms_y_cm_after_1s_median"),
+                         r.get("rms_x_cm_after_1s_median"), r.get("rms_theta_rad_after_1s_median"),
+                         r["stroke_time_median_s"]])
+    doc.table(["condition", "controller", "diverged / runs", "rms y from 1 s [cm] (median)",
+               "rms x from 1 s [cm]", "rms theta from 1 s [rad]", "compute per stroke [s]"], rows)
+
+
+def _stages_section(doc: _Doc, res: Path) -> None:
+    """What was actually run: the settings recorded with each stage's outputs (demo's stages.json)."""
+    sp = res / "stages.json"
+    if not sp.exists():
+        return
+    st = json.loads(sp.read_text())
+    doc.h(2, "How these results were made")
+    doc.p(f"From {sp}: the settings each stage's outputs were made with, and when it last ran "
+          "(a stage is reused only while its settings and those of the stages it reads are unchanged).")
+    doc.table(["stage", "settings", "last run (UTC)"],
+              [[k, ", ".join(f"{a}={b}" for a, b in v.get("settings", {}).items()) or "-",
+                v.get("run_at", "-")] for k, v in st.items()])
+
+
+def build_report(results_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None = None, *,
+                 progress: bool = False) -> Path:
+    """Write OUT/index.md, OUT/index.html and OUT/figures/*.png from RESULTS_DIR; returns index.html.
+
+    progress: show progress on stderr (a bar on a terminal, plain lines otherwise), one unit per
+    section."""
     res = Path(results_dir)
     if not res.is_dir():
         raise FileNotFoundError(f"no such results folder: {res}")
+    expected = ("montecarlo/analysis.json", "compare.json", "closed_loop.json")
+    usable = [p for p in expected if (res / p).exists()]
+    if not usable:
+        hint = ""
+        if list(res.glob("batch_*.h5")):
+            hint = (f"  {res} looks like a `moth-ocp montecarlo --out` folder: run `moth-ocp analyze {res}` "
+                    "for its summary, or pass the folder that holds it as montecarlo/.")
+        raise FileNotFoundError(
+            f"{res} is not a results folder: expected montecarlo/analysis.json (with montecarlo/batch_*.h5), "
+            f"compare.json or closed_loop.json, as `moth-ocp demo --out DIR` writes them; found none.{hint}")
     out = Path(out_dir) if out_dir else res / "report"
     fig = out / "figures"
     fig.mkdir(parents=True, exist_ok=True)
@@ -602,9 +703,18 @@ def build_report(results_dir: str | os.PathLike[str], out_dir: str | os.PathLike
     doc = _Doc()
     doc.h(1, "moth_ocp: sparse networks versus the optimizer")
     doc.p(f"Built by `moth-ocp report {res}` from the results files in {res}.")
-    m = _montecarlo_section(doc, res, fig, cmds)
-    c = _compare_section(doc, res, fig, cmds)
-    _closed_loop_section(doc, res, fig, cmds)
+    from .._util import progress_bar
+
+    _stages_section(doc, res)
+    with progress_bar(4, "report", "section", quiet=not progress) as bar:
+        m = _montecarlo_section(doc, res, fig, cmds)
+        bar.update(1)
+        c = _compare_section(doc, res, fig, cmds)
+        bar.update(1)
+        _closed_loop_section(doc, res, fig, cmds)
+        bar.update(1)
+        _policy_section(doc, res)
+        bar.update(1)
     doc.h(2, "Our numbers beside the paper's")
     rows = [["median dense loss", m.get("median_dense_loss"), PAPER_NUMBERS["median_dense_loss"]]]
     if m:

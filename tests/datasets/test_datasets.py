@@ -64,7 +64,10 @@ def base(tmp_path_factory) -> Path:
 # ----------------------------------------------------------------------------- layout
 def test_layout_and_attrs(base):
     with h5py.File(base, "r") as f:
-        assert set(f) == {"x0", "u", "xf", "status"}
+        assert set(f) == {"x0", "u", "xf", "status", "row", "state", "control"}  # + dimension scales
+        assert [d[0].name for d in f["x0"].dims] == ["/row", "/state"]
+        assert [d[0].name for d in f["u"].dims] == ["/row", "/control"]
+        assert list(f["state"].asstr()[:]) == list(f["x0"].attrs["columns"])
         for k, shape in (("x0", (N, 8)), ("u", (N, 3)), ("xf", (N, 8))):
             assert f[k].shape == shape and f[k].dtype == np.float64
             assert f[k].chunks is not None and f[k].compression == "gzip"
@@ -264,11 +267,13 @@ def test_resume_repairs_leftovers_and_kill_during_assembly(base, tmp_path, monke
     parts = sorted(journal.glob("part-*.npz"))
     parts[2].unlink()  # a chunk that was never finished
     (journal / "part-00000003.npz.tmp").write_bytes(b"half a file")  # killed mid-write
-    Path(str(out) + ".tmp").write_bytes(b"half an HDF5 file")  # killed mid-assembly
+    Path(str(out) + ".tmp").write_bytes(b"half an HDF5 file")  # killed mid-assembly (older name)
+    (tmp_path / ".out.h5.abcd1234.tmp").write_bytes(b"half an HDF5 file")  # killed mid-assembly
     res = generate_dataset(out, spec(), chunk_size=100)
     assert res.chunks_computed == 1 and res.chunks_resumed == len(parts) - 1
     assert sha(out) == sha(base)
     assert not journal.exists() and not Path(str(out) + ".tmp").exists()
+    assert not list(tmp_path.glob(".out.h5.*.tmp"))
 
 
 def test_killed_after_rename_before_cleanup(base, tmp_path, monkeypatch):
@@ -304,6 +309,9 @@ def test_existing_output_needs_overwrite(tmp_path, capsys):
     assert main(cli_args(out, n=50)) == 2
     assert "already exists" in capsys.readouterr().err and sha(out) == before
     assert main(cli_args(out, n=60, extra=["--overwrite"])) == 0
+    with pytest.raises(FileExistsError, match=r"pass overwrite=True to replace") as e:  # library wording
+        generate_dataset(out, spec(n=60))
+    assert "--overwrite" not in str(e.value)
     with open_dataset(out) as ds:
         assert ds.n_rows == 60
 

@@ -1,0 +1,286 @@
+"""Training and pruning the policy network with :mod:`nets` (dense training with the early stop,
+then sequential magnitude pruning with retraining), and the end-to-end build:
+MPC data -> train + prune -> DAgger rounds (learner rollouts relabelled by the MPC) -> policy file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from ..data import MinMaxScaler
+from ._controller import Policy, load_policy, save_policy
+from ._data import PolicyDataSpec, _sha256, generate_policy_data, read_policy_data
+from ._features import policy_input_names
+
+__all__ = ["PolicyTrainConfig", "train_policy", "BuildConfig", "build_policy"]
+
+
+@dataclass(frozen=True)
+class PolicyTrainConfig:
+    """hidden: hidden widths; activation; n_networks: networks trained at once (different seeds; the
+    one with the lowest validation loss at the final sparsity is kept); seed; schedule: pruning
+    levels (absolute sparsity, the last is the result's); level_epochs: retraining epochs per
+    level; learning_rate, batch_size, max_epochs (dense phase); val_fraction: rollouts held out for
+    validation (the choice of network); input_scaling: "spread" maps mean -/+ 2 std of each input
+    onto [-0.5, 0.5] (the closed loop lives in a small part of the data's range: the min-max scaling
+    of the inverse networks leaves it little resolution), "minmax" the training range."""
+
+    hidden: tuple[int, ...] = (128, 128)
+    activation: str = "tanh"
+    n_networks: int = 2
+    seed: int = 0
+    schedule: tuple[float, ...] = (0.5, 0.7, 0.8, 0.86, 0.9)
+    level_epochs: int = 10
+    learning_rate: float = 3e-3
+    batch_size: int = 256
+    max_epochs: int = 100
+    val_fraction: float = 0.1
+    input_scaling: str = "spread"
+
+    def __post_init__(self) -> None:
+        if not self.hidden or any(int(h) < 1 for h in self.hidden):
+            raise ValueError(f"PolicyTrainConfig.hidden must be positive widths, got {self.hidden!r}")
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        object.__setattr__(self, "schedule", tuple(float(s) for s in self.schedule))
+        if self.input_scaling not in ("spread", "minmax"):
+            raise ValueError("PolicyTrainConfig.input_scaling must be 'spread' or 'minmax', "
+                             f"got {self.input_scaling!r}")
+        if not 0.0 < self.val_fraction < 0.5:
+            raise ValueError(f"PolicyTrainConfig.val_fraction must be in (0, 0.5), got {self.val_fraction!r}")
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["hidden"], d["schedule"] = list(self.hidden), list(self.schedule)
+        return d
+
+
+def _load_rows(data_paths) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    Xs, Ys, groups = [], [], []
+    horizon = None
+    for j, p in enumerate(data_paths):
+        d = read_policy_data(p)
+        h = int(d["attrs"]["horizon"])
+        if horizon is not None and h != horizon:
+            raise ValueError(f"{p}: horizon {h} differs from the other datasets' {horizon}")
+        horizon = h
+        ok = d["mpc_ok"].astype(bool) & np.all(np.isfinite(d["inputs"]), axis=1)
+        Xs.append(d["inputs"][ok])
+        Ys.append(d["labels"][ok])
+        groups.append(d["rollout"][ok].astype(np.int64) + 100000 * j)
+    return np.concatenate(Xs), np.concatenate(Ys), np.concatenate(groups), int(horizon)
+
+
+def train_policy(data_paths, out_path, cfg: PolicyTrainConfig | None = None, *, command: str = "",
+                 log=print, extra_meta: dict | None = None) -> Policy:
+    """Train ``cfg.n_networks`` policies on the datasets, prune them to ``cfg.schedule[-1]``, keep
+    the best on the validation rollouts and write it to ``out_path``.  Deterministic for a seed."""
+    import jax
+
+    import nets
+
+    cfg = PolicyTrainConfig() if cfg is None else cfg
+    X, Y, groups, H = _load_rows(data_paths)
+    rng = np.random.default_rng(cfg.seed)
+    ug = np.unique(groups)
+    val_g = rng.choice(ug, max(1, int(round(cfg.val_fraction * len(ug)))), replace=False)
+    is_val = np.isin(groups, val_g)
+    if cfg.input_scaling == "minmax":
+        xs = MinMaxScaler.fit(X[~is_val])
+    else:
+        mu, sd = X[~is_val].mean(axis=0), X[~is_val].std(axis=0)
+        sd = np.where(sd > 0, sd, 1.0)
+        xs = MinMaxScaler(mu - 2 * sd, mu + 2 * sd)
+    ys = MinMaxScaler.fit(Y[~is_val])
+    Xs, Ys = xs.transform(X).astype(np.float32), ys.transform(Y).astype(np.float32)
+    splits = nets.Splits(Xs[~is_val], Ys[~is_val], Xs[is_val], Ys[is_val],
+                         np.zeros((0, Xs.shape[1]), np.float32), np.zeros((0, 3), np.float32))
+    mlp = nets.MLPConfig(sizes=(Xs.shape[1], *cfg.hidden, 3), activation=cfg.activation, init="glorot")
+    n_train = len(splits.X_train)
+    nb = max(1, n_train // cfg.batch_size)
+    win = max(20, min(200, 2 * nb))
+    tc = nets.TrainConfig(learning_rate=cfg.learning_rate, batch_size=cfg.batch_size,
+                          max_epochs=cfg.max_epochs,
+                          window=win, min_batches=max(2 * win, 5 * nb), check_every=max(10, win // 2),
+                          min_ratio=1.001, data_seed=cfg.seed)
+    pc = nets.PruneConfig(schedule=cfg.schedule, level_epochs=cfg.level_epochs)
+    params = nets.init_stacked(nets.network_keys(cfg.seed, range(cfg.n_networks)), mlp)
+    log(f"training {cfg.n_networks} x {mlp.sizes} on {n_train} rows ({len(splits.X_val)} validation), "
+        f"pruning to {cfg.schedule[-1]:.0%}")
+    t0 = time.perf_counter()
+    res = nets.run_sequence(params, splits, mlp, tc, pc, eval_train=False)
+    for lvl, s in enumerate(res.sparsity):
+        log(f"  sparsity {s:.2f}: validation loss {np.array2string(res.val_loss[:, lvl], precision=5)}")
+    best = int(np.nanargmin(res.val_loss[:, -1]))
+    p = jax.device_get(res.params)
+    m = jax.device_get(res.masks)
+    ws = [np.asarray(w[best], np.float64) * (np.asarray(mk[best]) > 0) for w, mk in zip(p.weights, m.weights,
+                                                                                      strict=True)]
+    bs = [np.asarray(b[best], np.float64) for b in p.biases]
+    meta = {"horizon": H, "input_names": list(policy_input_names(H)),
+            "label_names": ["Fx_over_Fmax", "Fy_over_Fmax", "tau_over_taumax"], "command": command,
+            "train_config": cfg.to_dict(), "chosen_network": best,
+            "val_loss_per_level": res.val_loss[best].tolist(), "levels": res.sparsity.tolist(),
+            "data": [os.path.basename(os.fspath(q)) for q in data_paths], "n_train_rows": int(n_train),
+            "train_seconds": time.perf_counter() - t0, "validation": "10% of the rollouts (by rollout)"}
+    meta.update(extra_meta or {})
+    pol = Policy(ws, bs, cfg.activation, xs, ys, meta)
+    save_policy(out_path, pol)
+    log(f"  kept network {best}: sparsity {pol.sparsity:.3f} ({pol.n_nonzero}/{pol.n_weights} weights), "
+        f"{time.perf_counter() - t0:.0f} s -> {out_path}")
+    return load_policy(out_path)
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    """The whole build: rollouts / duration of the MPC data and of each DAgger round, dagger_rounds,
+    beta (DAgger mixing: round r applies the MPC's control with probability beta**r per stroke),
+    seed, workers (processes), train (PolicyTrainConfig).  final_hidden: also train a policy of
+    these hidden widths on all the data after the last round (a candidate).
+    select_seeds / select_duration: the
+    rounds' policies fly flower tasks with these phase seeds (neither data, 0..99, nor the
+    benchmark's 1000..) with the nominal moth and with mass 1.2 / noise 1; the one with the fewest
+    divergences, then the lowest median RMS y from 1 s on, is the result (empty: the last round)."""
+
+    rollouts: int = 100
+    duration: float = 1.5
+    dagger_rounds: int = 2
+    dagger_rollouts: int = 80
+    dagger_duration: float = 1.5
+    beta: float = 0.5
+    seed: int = 0
+    workers: int = 2
+    train: PolicyTrainConfig = PolicyTrainConfig()
+    final_hidden: tuple[int, ...] = ()
+    select_seeds: tuple[int, ...] = (500, 501, 502, 503, 504, 505)
+    select_duration: float = 2.0
+
+
+def build_policy(out_dir, cfg: BuildConfig | None = None, *, command: str = "", log=None) -> str:
+    """Data, training, pruning and DAgger rounds into ``out_dir``; every finished step is kept and a
+    rerun resumes (datasets per rollout).  Returns the final policy path ``out_dir/flower_policy.npz``."""
+    cfg = BuildConfig() if cfg is None else cfg
+    log = log or (lambda s: print(s, file=sys.stderr, flush=True))
+    out_dir = os.fspath(out_dir)
+    os.makedirs(os.path.join(out_dir, "data"), exist_ok=True)
+    settings = {"final_hidden": list(cfg.final_hidden), "select_seeds": list(cfg.select_seeds),
+                "rollouts": cfg.rollouts, "duration": cfg.duration, "dagger_rounds": cfg.dagger_rounds,
+                "dagger_rollouts": cfg.dagger_rollouts, "dagger_duration": cfg.dagger_duration,
+                "beta": cfg.beta,
+                "seed": cfg.seed, "train": cfg.train.to_dict()}
+    extra = {"build_settings": settings, "data_phase_seeds": [0, 99]}
+    data = [os.path.join(out_dir, "data", "mpc.h5")]
+    log(f"[1/{2 + 2 * cfg.dagger_rounds}] MPC rollouts -> {data[0]}")
+    generate_policy_data(PolicyDataSpec(kind="mpc", n_rollouts=cfg.rollouts, duration=cfg.duration,
+                                        seed=cfg.seed),
+                         data[0], workers=cfg.workers, command=command)
+    step = 2
+    pol_path = os.path.join(out_dir, "policy_round0.npz")
+    log(f"[{step}/{2 + 2 * cfg.dagger_rounds}] train + prune -> {pol_path}")
+    if not os.path.exists(pol_path):
+        train_policy(data, pol_path, cfg.train, command=command, log=log, extra_meta=extra)
+    for r in range(1, cfg.dagger_rounds + 1):
+        step += 1
+        dpath = os.path.join(out_dir, "data", f"dagger{r}.h5")
+        log(f"[{step}/{2 + 2 * cfg.dagger_rounds}] DAgger round {r}: learner {pol_path} -> {dpath}")
+        spec = PolicyDataSpec(kind="dagger", n_rollouts=cfg.dagger_rollouts, duration=cfg.dagger_duration,
+                              seed=cfg.seed + r, beta=cfg.beta ** r, policy_sha256=_sha256(pol_path))
+        generate_policy_data(spec, dpath, policy_path=pol_path, workers=cfg.workers, command=command)
+        data.append(dpath)
+        step += 1
+        pol_path = os.path.join(out_dir, f"policy_round{r}.npz")
+        log(f"[{step}/{2 + 2 * cfg.dagger_rounds}] train + prune on {len(data)} datasets -> {pol_path}")
+        if not os.path.exists(pol_path):
+            train_policy(data, pol_path, cfg.train, command=command, log=log, extra_meta=extra)
+    final = os.path.join(out_dir, "flower_policy.npz")
+    rounds = [os.path.join(out_dir, f"policy_round{r}.npz") for r in range(cfg.dagger_rounds + 1)]
+    if cfg.final_hidden:
+        fh = "x".join(str(h) for h in cfg.final_hidden)
+        pol_path = os.path.join(out_dir, f"policy_all_{fh}.npz")
+        log(f"[final] train + prune a {fh} policy on all {len(data)} datasets -> {pol_path}")
+        if not os.path.exists(pol_path):
+            from dataclasses import replace
+
+            train_policy(data, pol_path, replace(cfg.train, hidden=tuple(cfg.final_hidden)), command=command,
+                         log=log, extra_meta=extra)
+        rounds.append(pol_path)
+    pol = load_policy(pol_path)
+    if cfg.select_seeds:
+        log(f"[select] flying the {len(rounds)} candidate policies on phase seeds {list(cfg.select_seeds)}")
+        scores = [_select_score(p, cfg, log) for p in rounds]
+        best = min(range(len(rounds)),
+                   key=lambda i: (scores[i]["diverged"], scores[i]["rms_y_cm_after_1s_median"]))
+        pol = load_policy(rounds[best])
+        pol.meta["selection"] = {"seeds": list(cfg.select_seeds), "duration_s": cfg.select_duration,
+                                 "conditions": [[1.0, 0.0], [1.2, 1.0]],
+                                 "chosen": os.path.basename(rounds[best]),
+                                 "candidates": [os.path.basename(r) for r in rounds], "scores": scores}
+        log(f"  chose {os.path.basename(rounds[best])}: {scores[best]}")
+    pol = top_up_sparsity(pol, cfg.train.schedule[-1])
+    save_policy(final, pol)
+    log(f"done: {final} (sparsity {pol.sparsity:.3f}, {pol.n_nonzero} nonzero weights)")
+    return final
+
+
+def _select_one(args) -> dict:
+    path, seed, mass, noise, duration = args
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    from ..control import PlantSimulator, SimulatorSettings, flower_task
+    from ._controller import PolicyController
+    from ._data import NOISE_UNIT, plant_params
+    from ._fly import fly
+
+    task = flower_task(duration=duration, phase_seed=seed)
+    sim = PlantSimulator(SimulatorSettings(params=plant_params(mass),
+                                           noise_std=tuple(noise * s for s in NOISE_UNIT), seed=seed))
+    _, s = fly(task, PolicyController(path, sparse=False), sim)
+    return {"diverged": s["diverged"], "rms_y_cm_after_1s": s["rms_y_cm_after_1s"]}
+
+
+def _select_score(path: str, cfg: BuildConfig, log) -> dict:
+    """Closed-loop score of one policy on the selection seeds (cached next to it as JSON)."""
+    cache = path[:-4] + "_selection.json"
+    digest = _sha256(path)
+    if os.path.exists(cache):
+        with open(cache) as fh:
+            d = json.load(fh)
+        if d.get("sha256") == digest and d.get("seeds") == list(cfg.select_seeds):
+            return d["score"]
+    jobs = [(path, s, m, n, cfg.select_duration) for s in cfg.select_seeds
+            for (m, n) in ((1.0, 0.0), (1.2, 1.0))]
+    if cfg.workers > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn")) as ex:
+            runs = list(ex.map(_select_one, jobs))
+    else:
+        runs = [_select_one(j) for j in jobs]
+    ok = [r["rms_y_cm_after_1s"] for r in runs if not r["diverged"]]
+    score = {"diverged": int(sum(r["diverged"] for r in runs)), "runs": len(runs),
+             "rms_y_cm_after_1s_median": float(np.median(ok)) if ok else float("inf")}
+    with open(cache, "w") as fh:
+        json.dump({"sha256": digest, "seeds": list(cfg.select_seeds), "score": score}, fh)
+    log(f"  {os.path.basename(path)}: {score}")
+    return score
+
+
+def top_up_sparsity(pol: Policy, target: float) -> Policy:
+    """Prune the smallest remaining weights (all layers together) until at least ``target`` of all
+    weights are pruned: the per-layer counts of nets' schedule round to the nearest integer, which
+    can leave a network a fraction of a weight short of the target."""
+    need = int(np.ceil(target * pol.n_weights - 1e-9)) - (pol.n_weights - pol.n_nonzero)
+    if need <= 0:
+        return pol
+    ws = [np.array(w, np.float64) for w in pol.weights]
+    cand = [(abs(v), li, idx) for li, w in enumerate(ws) for idx, v in np.ndenumerate(w) if v != 0]
+    cand.sort(key=lambda c: (c[0], c[1], c[2]))
+    for _, li, idx in cand[:need]:
+        ws[li][idx] = 0.0
+    meta = dict(pol.meta, topped_up_weights=int(need))
+    return Policy(ws, list(pol.biases), pol.activation, pol.x_scaler, pol.y_scaler, meta)
