@@ -17,13 +17,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "sampling: the authors' sampling controller; network: a stored policy network")
     parser.add_argument("--qp-solver", default="daqp", help="CasADi conic plugin of the RTI QP (rti)")
     parser.add_argument("--network", default=None,
-                        help="policy network file (.npz of 'moth-ocp policy build'; --controller network)")
+                        help="policy network file (.npz of 'moth-ocp policy build'; --controller network; default: none)")
     parser.add_argument("--phase-seed", type=int, default=None,
                         help="flower: draw the phases of its 11 sines uniformly in [0, 2 pi) with this seed "
                              "(default: zero phases); the moth starts at rest at the flower at t = 0")
     parser.add_argument("--summary-json", default=None,
                         help="write the run's summary (RMS errors, from 1 s on too, compute per stroke, "
-                             "diverged) to this JSON file")
+                             "diverged) to this JSON file (default: none)")
     parser.add_argument("--strokes", type=int, default=None, help="wing strokes (default: whole task)")
     parser.add_argument("--duration", type=float, default=None,
                         help="task length, s (default: the task's, flower 10 s, hover 0.5 s)")

@@ -52,7 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "required off loopback")
     p.add_argument("--token", default=None,
                    help="DEPRECATED (visible in ps): the bearer token itself; use --token-file or "
-                        f"${TOKEN_ENV}")
+                        f"${TOKEN_ENV} (default: none)")
     p.add_argument("--compute-workers", type=int, default=None,
                    help="processes for /simulate (default: min(2, cores))")
     p.add_argument("--job-parallel", type=int, default=1, help="dataset jobs run at once (default 1)")
