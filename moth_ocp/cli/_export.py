@@ -18,7 +18,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--scalers",
         default=None,
-        help="scalers JSON (moth_ocp.data.save_scalers) when the networks file holds none (default: the file's own)",
+        help="scalers JSON (moth_ocp.data.save_scalers) when the networks file holds none "
+        "(default: the file's own)",
     )
 
 

@@ -17,7 +17,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "sampling: the authors' sampling controller; network: a stored policy network")
     parser.add_argument("--qp-solver", default="daqp", help="CasADi conic plugin of the RTI QP (rti)")
     parser.add_argument("--network", default=None,
-                        help="policy network file (.npz of 'moth-ocp policy build'; --controller network; default: none)")
+                        help="policy network file (.npz of 'moth-ocp policy build'; --controller network; "
+                             "default: none)")
     parser.add_argument("--phase-seed", type=int, default=None,
                         help="flower: draw the phases of its 11 sines uniformly in [0, 2 pi) with this seed "
                              "(default: zero phases); the moth starts at rest at the flower at t = 0")
