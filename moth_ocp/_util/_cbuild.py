@@ -66,7 +66,7 @@ def prune_cache(max_files: int | None = None, max_bytes: int | None = None, *, k
     max_bytes = lim_bytes if max_bytes is None else max_bytes
     libs = _libraries(d)
     total = sum(s for _, s, _ in libs)
-    removed = []
+    removed: list[Path] = []
     for _, size, p in libs:
         if len(libs) - len(removed) <= max_files and total <= max_bytes:
             break

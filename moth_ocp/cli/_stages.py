@@ -24,7 +24,7 @@ class StaleStageError(RuntimeError):
     """Outputs exist from other settings and rerunning was not allowed."""
 
 
-def settings_digest(settings: dict, upstream: Iterable[str] = ()) -> str:
+def settings_digest(settings: dict, upstream: Iterable[str | None] = ()) -> str:  # None: upstream unrecorded
     doc = json.dumps({"settings": settings, "upstream": list(upstream)}, sort_keys=True, default=str)
     return hashlib.sha256(doc.encode()).hexdigest()[:16]
 

@@ -26,9 +26,11 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._util import build_shared_library
 from ..model import NU, NX
@@ -169,7 +171,7 @@ class RTIController:
     ``last_qp_time`` the QP alone; ``last_status`` the QP solver's status.
     """
 
-    def __init__(self, model: PredictionModel | None = None, settings: RTISettings | None = None):
+    def __init__(self, model: PredictionModel | None = None, settings: RTISettings | None = None) -> None:
         self.model = PredictionModel() if model is None else model
         self.settings = RTISettings() if settings is None else settings
         s = self.settings.mpc
@@ -232,8 +234,8 @@ class RTIController:
 
     def reset(self) -> None:
         """Forget the iterate (the next decision cold-starts from gravity-cancelling controls)."""
-        self._S = None
-        self._w_prev = None
+        self._S: np.ndarray | None = None
+        self._w_prev: np.ndarray | None = None
         self.last_solve_time = 0.0
         self.last_qp_time = 0.0
         self.last_status = ""
@@ -266,6 +268,7 @@ class RTIController:
 
     def _shift(self, x: np.ndarray) -> None:
         W, S, K = self._W, self._S, self._K
+        assert S is not None  # shifted only after a start
         sx = x / NLP_STATE_SCALE
         pred = S[:, 0].copy()
         self._W = np.concatenate([W[:, 1:], W[:, -1:]], axis=1)
@@ -284,6 +287,7 @@ class RTIController:
 
     def _jacobians(self, x: np.ndarray) -> None:
         sig, zet, wv = self._ins
+        assert self._S is not None  # linearised only after a start
         sig[:, 0] = x / NLP_STATE_SCALE
         sig[:, 1:] = self._S[:, :-1]
         zet[:] = self._K
@@ -295,6 +299,7 @@ class RTIController:
     def _sqp_step_c(self, x: np.ndarray, goal: np.ndarray, max_step: float) -> str:
         """The SQP step in C (``_rti_step.c``: condensing and DAQP), same maths as ``_sqp_step_py``."""
         H = self.H
+        assert self._step_lib is not None  # _sqp_step calls this only with the C step
         self._jacobians(x)
         t0 = time.perf_counter()
         Wb, Sb, Kb, gb, pb = self._cbuf
@@ -316,6 +321,7 @@ class RTIController:
         """The SQP step with numpy condensing and the CasADi conic plugin ``settings.qp_solver``."""
         H, xsc = self.H, NLP_STATE_SCALE
         S, K, W = self._S, self._K, self._W
+        assert S is not None and self._w_prev is not None  # an iterate exists after a start
         self._jacobians(x)
         G, Gz, Gs, Gw = self._outs
         nz = 3 * NX
@@ -368,7 +374,7 @@ class RTIController:
         self._K = K + (cK + MK @ dw).T
         return str(st.get("return_status", "success" if st.get("success", True) else "failed"))
 
-    def step(self, x, t: float, goal) -> np.ndarray:
+    def step(self, x: ArrayLike, t: float, goal: ArrayLike) -> np.ndarray:
         """One real-time iteration from state x (8,) to goal (horizon, 8); returns (F, alpha, tau)."""
         t0 = time.perf_counter()
         x = np.asarray(x, dtype=np.float64)
@@ -392,6 +398,7 @@ class RTIController:
         except FloatingPointError:
             self._cold_start(x)
             status = "reset"
+        assert self._S is not None  # every branch above starts or keeps an iterate
         if not (np.all(np.isfinite(self._S)) and np.all(np.isfinite(self._K))):
             self._cold_start(x)
             status = "reset"
@@ -406,8 +413,8 @@ class RTIController:
         return _to_controls(w * self.vscale)
 
 
-def _qp_options(plugin: str) -> dict:
-    opts: dict = {"error_on_fail": False}
+def _qp_options(plugin: str) -> dict[str, Any]:
+    opts: dict[str, Any] = {"error_on_fail": False}
     if plugin == "qpoases":
         opts.update({"printLevel": "none", "sparse": False})
     elif plugin in ("osqp",):

@@ -87,7 +87,8 @@ def write_header(f: h5py.File, fmt: str, version: int, *, params=None, settings:
     f.attrs["package_version"] = __version__
     if params is not None:
         p = params.to_dict() if hasattr(params, "to_dict") else (
-            dataclasses.asdict(params) if dataclasses.is_dataclass(params) else dict(params))
+            dataclasses.asdict(params)
+            if dataclasses.is_dataclass(params) and not isinstance(params, type) else dict(params))
         f.attrs["params"] = json.dumps(p, default=float)
     if settings is not None:
         f.attrs["settings"] = json.dumps(settings, default=str)

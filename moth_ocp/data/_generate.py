@@ -332,9 +332,10 @@ def _assemble(path, journal, spec, identity, chunk_size, nchunks, mhash, progres
     return counts
 
 
-def _write_child(conn, *args) -> None:
+def _write_child(conn, tmp, journal, spec, identity, chunk_size, nchunks, mhash) -> None:
     try:
-        conn.send(("ok", _write_file(*args, lambda m: conn.send(("progress", m)))))
+        conn.send(("ok", _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash,
+                                     lambda m: conn.send(("progress", m)))))
     except BaseException as e:  # noqa: BLE001 - reported to the parent
         errno_ = getattr(e, "errno", None)
         kind = "disk" if _is_disk_full(e) else type(e).__name__
@@ -360,7 +361,7 @@ def _write_isolated(tmp, journal, spec, identity, chunk_size, nchunks, mhash, pr
         bar = progress_bar(spec.n, "writing", "row")
     threaded = any(m in sys.modules for m in ("jax", "torch"))  # forking them can deadlock
     try:
-        ctx = mp.get_context("spawn" if threaded else "fork")
+        ctx = mp.get_context("spawn") if threaded else mp.get_context("fork")
     except ValueError:  # pragma: no cover - no fork (not POSIX): write here
         try:
             return _write_file(*args, None if bar is None else bar.update)

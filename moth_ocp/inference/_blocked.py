@@ -7,9 +7,11 @@ from __future__ import annotations
 import ctypes
 import os
 import threading
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike, DTypeLike
 
 from .._util import build_shared_library
 
@@ -121,7 +123,7 @@ def blocked_lib(real: str, nv: int) -> ctypes.CDLL:
         return _LIBS[key]
 
 
-def sell_layout(weights, biases, vl: int) -> list[dict]:
+def sell_layout(weights: Sequence[ArrayLike], biases: Sequence[ArrayLike], vl: int) -> list[dict]:
     """SELL-C-sigma of a network, C = vl: per layer the output neurons sorted by their number of
     nonzeros (hidden layers only; the next layer's column indices follow the new order), in groups
     of vl; a group's steps (its longest row) hold vl column indices and vl weights each (padding:
@@ -179,16 +181,16 @@ class BlockedKernel:
 
     def __init__(
         self,
-        weights,
-        biases,
+        weights: Sequence[np.ndarray],
+        biases: Sequence[np.ndarray],
         activation: str,
-        xs,
-        ys,
-        dtype=np.float64,
+        xs: ArrayLike,
+        ys: ArrayLike,
+        dtype: DTypeLike = np.float64,
         nv: int = 4,
-        modes="auto",
+        modes: str | Sequence[str] = "auto",
         dense_above: float = 0.6,
-    ):
+    ) -> None:
         if activation not in _ACT:
             raise ValueError(f"activation must be one of {sorted(_ACT)}, got {activation!r}")
         self.dtype = np.dtype(dtype)
@@ -233,13 +235,13 @@ class BlockedKernel:
         self.d_in, self.d_out = int(weights[0].shape[0]), int(weights[-1].shape[1])
         self._maxw = int(max([self.d_in] + [np.shape(w)[1] for w in weights]))
         self.layer_times: list[dict] = []
-        self._ptrs = None
+        self._ptrs: tuple[int, ...] | None = None
         chosen = []
         for i, (w, m) in enumerate(zip(weights, modes, strict=True)):
             density = np.count_nonzero(w) / max(1, np.size(w))
             t = {}
             if m == "auto" and density <= dense_above:
-                reps = max(3, int(2e5 / max(1, self.lanes * max(np.count_nonzero(w), 1))))
+                reps = max(3, int(2e5 / max(1, self.lanes * max(int(np.count_nonzero(w)), 1))))
                 t = {
                     mode: min(self._time_layer(i, k, reps) for _ in range(3))
                     for k, mode in ((0, "sparse"), (1, "dense"))
@@ -313,7 +315,7 @@ class BlockedKernel:
             self._fnp = ctypes.cast(self._lib.one_forward, ctypes.c_void_p).value
         return h
 
-    def one(self, x) -> np.ndarray:
+    def one(self, x: ArrayLike) -> np.ndarray:
         """One query x (d_in,) float64 -> (d_out,) float64 with one C call (x is validated in C).
         Thread-safe: concurrent calls on one kernel do not share buffers."""
         h = self._one_handle()
@@ -335,7 +337,7 @@ class BlockedKernel:
             raise ValueError(f"input {rc - 1} is not finite ({x[rc - 1]!r})")
         return y
 
-    def serial(self, X) -> np.ndarray:
+    def serial(self, X: ArrayLike) -> np.ndarray:
         """Rows X (n, d_in) float64 evaluated one query at a time inside C."""
         h = self._one_handle()
         X = np.ascontiguousarray(X, np.float64)
@@ -347,7 +349,7 @@ class BlockedKernel:
             raise ValueError(f"input {rc - 1} of a row is not finite")
         return Y
 
-    def __del__(self):
+    def __del__(self) -> None:
         h = getattr(self, "_one", None)
         if h:
             self._lib.one_free(h)

@@ -17,7 +17,11 @@ Both compute in ``real`` (double by default).
 
 from __future__ import annotations
 
+import os
+from collections.abc import Sequence
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = ["network_c_source", "network_c_header", "affine_maps", "export_network_c"]
 
@@ -137,11 +141,11 @@ def network_c_header(name: str, d_in: int, d_out: int, guard: str, comment: str)
 
 
 def network_c_source(
-    weights,
-    biases,
+    weights: Sequence[ArrayLike],
+    biases: Sequence[ArrayLike],
     activation: str,
-    xs,
-    ys,
+    xs: ArrayLike,
+    ys: ArrayLike,
     *,
     name: str = "predict",
     real: str = "double",
@@ -345,12 +349,12 @@ def _scalers_from(meta: dict, scalers_file, path):
 
 
 def export_network_c(
-    networks_file,
-    out_dir,
+    networks_file: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
     *,
     index: int = 0,
     name: str = "predict",
-    scalers_file=None,
+    scalers_file: str | os.PathLike[str] | None = None,
     stem: str | None = None,
     arithmetic: str = "double",
 ) -> dict:

@@ -390,11 +390,11 @@ class SparseNetwork:
         self._dt = np.float64 if self.config.dtype == "float64" else np.float32
         self._pack()
         self._lib = _csr_lib("double" if self._dt == np.float64 else "float", self.config.lanes)
-        self._blk = None
+        self._blk: BlockedKernel | None = None
         if self.config.kernel == "blocked":
             self._blk = BlockedKernel(self.weights, self.biases, activation, self._xs, self._ys, self._dt,
                                       self.config.vectors, self.config.layer_modes)
-        self._one = None
+        self._one: BlockedKernel | None = None
         self._sx_lib: ctypes.CDLL | None = None
         self.compile_seconds: dict[str, float] = {}
 

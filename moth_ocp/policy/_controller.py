@@ -17,11 +17,13 @@ import zipfile
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._util import atomic_write
 from ..control import PredictionModel
 from ..data import MinMaxScaler
 from ..inference import SparseConfig, SparseNetwork
+from ..model import MothParams
 from ._features import _STATE_IDX, F_MAX, TAU_MAX
 
 _GOAL_COLS = [0, 2, 1, 3, 4]  # x_g, y_g, xdot_g, ydot_g, theta_g (minus x, y, 0, 0, theta)
@@ -59,7 +61,7 @@ class Policy:
     def sparsity(self) -> float:
         return 1.0 - self.n_nonzero / self.n_weights
 
-    def predict_dense(self, X) -> np.ndarray:
+    def predict_dense(self, X: ArrayLike) -> np.ndarray:
         """Reference numpy forward pass on physical inputs (n, d_in) -> scaled labels (n, 3)."""
         h = self.x_scaler.transform(np.asarray(X, np.float64))
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
@@ -69,7 +71,7 @@ class Policy:
         return self.y_scaler.inverse_transform(h)
 
 
-def save_policy(path, policy: Policy) -> str:
+def save_policy(path: str | os.PathLike[str], policy: Policy) -> str:
     path = os.fspath(path)
     meta = dict(policy.meta)
     meta.update(format=POLICY_FORMAT, version=POLICY_VERSION, activation=policy.activation,
@@ -82,11 +84,11 @@ def save_policy(path, policy: Policy) -> str:
     arrays.update(x_lo=policy.x_scaler.lo, x_hi=policy.x_scaler.hi, y_lo=policy.y_scaler.lo,
                   y_hi=policy.y_scaler.hi)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))
+    atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))  # type: ignore[arg-type]  # numpy's stub matches **kwds against allow_pickle: bool
     return path
 
 
-def load_policy(path) -> Policy:
+def load_policy(path: str | os.PathLike[str]) -> Policy:
     """Read a policy file; FileNotFoundError, or ValueError naming what is wrong with a foreign or
     broken file.  Never unpickles."""
     path = os.fspath(path)
@@ -144,15 +146,15 @@ class PolicyController:
     (``SparseNetwork.predict_one``, CasADi SX code generation) - else the numpy reference.
     """
 
-    def __init__(self, policy, params=None, *, sparse: bool = True, config: SparseConfig | None = None,
-                 label: str = "policy"):
+    def __init__(self, policy: Policy | str | os.PathLike[str], params: MothParams | None = None, *,
+                 sparse: bool = True, config: SparseConfig | None = None, label: str = "policy") -> None:
         self.policy = policy if isinstance(policy, Policy) else load_policy(policy)
         self.model = PredictionModel() if params is None else PredictionModel(params=params)
         self.period = self.model.params.dt
         self.H = self.policy.horizon
         self.label = label
         self.sparse = bool(sparse)
-        self.net = None
+        self.net: SparseNetwork | None = None
         d_in = 9 + 5 * self.H
         self._z = np.zeros(d_in)  # input buffer, filled in place each step
         self._zr = self._z[9:].reshape(self.H, 5)
@@ -167,10 +169,10 @@ class PolicyController:
         self.reset()
 
     def reset(self) -> None:
-        self._w_prev = None
+        self._w_prev: np.ndarray | None = None
         self.last_solve_time = 0.0
         self.last_status = ""
-        self.last_w = None
+        self.last_w: np.ndarray | None = None
 
     def inputs(self, x, goal) -> np.ndarray:
         """The network inputs for state x and goal (H, 8) (fills and returns the input buffer;
@@ -183,7 +185,7 @@ class PolicyController:
         np.subtract(goal[:, _GOAL_COLS], off, out=self._zr)
         return z
 
-    def step(self, x, t: float, goal) -> np.ndarray:
+    def step(self, x: ArrayLike, t: float, goal: ArrayLike) -> np.ndarray:
         t0 = time.perf_counter()
         x = np.asarray(x, np.float64)
         goal = np.asarray(goal, np.float64).reshape(self.H, 8)

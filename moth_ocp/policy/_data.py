@@ -27,6 +27,7 @@ import time
 import zipfile
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import h5py
 import numpy as np
@@ -255,8 +256,9 @@ class _Progress:
             self.bar.close()
 
 
-def generate_policy_data(spec: PolicyDataSpec, path, *, policy_path: str | None = None,
-                         workers: int = 1, command: str = "", progress: bool = True) -> str:
+def generate_policy_data(spec: PolicyDataSpec, path: str | os.PathLike[str], *,
+                         policy_path: str | None = None, workers: int = 1, command: str = "",
+                         progress: bool = True) -> str:
     """Write the dataset ``path`` (HDF5) for ``spec``; resumes from ``path + '.parts/'``.
 
     A finished file with the same spec is kept as is.  workers: processes (1 = in this process).
@@ -268,7 +270,8 @@ def generate_policy_data(spec: PolicyDataSpec, path, *, policy_path: str | None 
             raise FileNotFoundError(f"dagger data needs the learner policy file, got {policy_path!r}")
         if _sha256(policy_path) != spec.policy_sha256:
             raise ValueError(f"{policy_path} does not match the spec's policy_sha256")
-    manifest = {"format": POLICY_DATA_FORMAT, "version": POLICY_DATA_VERSION, "spec": spec.to_dict()}
+    manifest: dict[str, Any] = {"format": POLICY_DATA_FORMAT, "version": POLICY_DATA_VERSION,
+                                "spec": spec.to_dict()}
     if os.path.exists(path):
         with h5py.File(path, "r") as f:
             if json.loads(f.attrs.get("manifest", "{}")) == manifest:
@@ -358,7 +361,7 @@ def _write_h5(path: str, spec: PolicyDataSpec, manifest: dict, parts: list, comm
     os.replace(tmp, path)
 
 
-def read_policy_data(path) -> dict:
+def read_policy_data(path: str | os.PathLike[str]) -> dict:
     """Arrays of a policy dataset (inputs, labels, mpc_ok, rollout, ...) and its attrs; clear errors
     for missing or foreign files."""
     path = os.fspath(path)

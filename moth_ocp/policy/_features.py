@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = ["policy_input_names", "policy_input_units", "policy_inputs", "LABEL_NAMES", "LABEL_UNITS",
            "F_MAX", "TAU_MAX", "controls_from_labels", "labels_from_controls"]
@@ -37,7 +38,7 @@ def policy_input_units(horizon: int) -> tuple[str, ...]:
     return tuple(list(_STATE_UNITS) + ["1"] * 3 + ["cm", "cm", "cm/s", "cm/s", "rad"] * horizon)
 
 
-def policy_inputs(x, goal, w_prev) -> np.ndarray:
+def policy_inputs(x: ArrayLike, goal: ArrayLike, w_prev: ArrayLike) -> np.ndarray:
     """x (8,) state, goal (H, 8) goal states at the next H stroke ends, w_prev (3,) scaled previous
     control -> inputs (9 + 5 H,)."""
     x = np.asarray(x, np.float64)
@@ -51,7 +52,7 @@ def policy_inputs(x, goal, w_prev) -> np.ndarray:
     return np.concatenate([x[_STATE_IDX], np.asarray(w_prev, np.float64).ravel(), rel.ravel()])
 
 
-def controls_from_labels(w) -> np.ndarray:
+def controls_from_labels(w: ArrayLike) -> np.ndarray:
     """Scaled (Fx/F_max, Fy/F_max, tau/tau_max) (3,) -> (F, alpha in [0, 2 pi), tau), with the
     MPC's bounds enforced (|F| <= F_max, |tau| <= tau_max)."""
     w = np.asarray(w, np.float64)
@@ -62,7 +63,7 @@ def controls_from_labels(w) -> np.ndarray:
     return np.array([math.hypot(fx, fy), math.atan2(fy, fx) % (2 * math.pi), tau])
 
 
-def labels_from_controls(u) -> np.ndarray:
+def labels_from_controls(u: ArrayLike) -> np.ndarray:
     """(F, alpha, tau) -> scaled (Fx/F_max, Fy/F_max, tau/tau_max)."""
     u = np.asarray(u, np.float64)
     return np.array([u[0] * math.cos(u[1]) / F_MAX, u[0] * math.sin(u[1]) / F_MAX, u[2] / TAU_MAX])

@@ -9,6 +9,7 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -73,11 +74,14 @@ def _load_rows(data_paths) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
         Xs.append(d["inputs"][ok])
         Ys.append(d["labels"][ok])
         groups.append(d["rollout"][ok].astype(np.int64) + 100000 * j)
-    return np.concatenate(Xs), np.concatenate(Ys), np.concatenate(groups), int(horizon)
+    X, Y, g = np.concatenate(Xs), np.concatenate(Ys), np.concatenate(groups)
+    assert horizon is not None  # no datasets: np.concatenate raised just above
+    return X, Y, g, int(horizon)
 
 
-def train_policy(data_paths, out_path, cfg: PolicyTrainConfig | None = None, *, command: str = "",
-                 log=print, extra_meta: dict | None = None) -> Policy:
+def train_policy(data_paths: Iterable[str | os.PathLike[str]], out_path: str | os.PathLike[str],
+                 cfg: PolicyTrainConfig | None = None, *, command: str = "",
+                 log: Callable[[str], None] = print, extra_meta: dict | None = None) -> Policy:
     """Train ``cfg.n_networks`` policies on the datasets, prune them to ``cfg.schedule[-1]``, keep
     the best on the validation rollouts and write it to ``out_path``.  Deterministic for a seed."""
     import jax
@@ -161,7 +165,8 @@ class BuildConfig:
     select_duration: float = 2.0
 
 
-def build_policy(out_dir, cfg: BuildConfig | None = None, *, command: str = "", log=None) -> str:
+def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None, *, command: str = "",
+                 log: Callable[[str], None] | None = None) -> str:
     """Data, training, pruning and DAgger rounds into ``out_dir``; every finished step is kept and a
     rerun resumes (datasets per rollout).  Returns the final policy path ``out_dir/flower_policy.npz``."""
     cfg = BuildConfig() if cfg is None else cfg

@@ -23,6 +23,7 @@ A job process whose server dies exits within about a second (it watches its pare
 
 from __future__ import annotations
 
+import builtins
 import json
 import os
 import shutil
@@ -204,7 +205,7 @@ class JobStore:
         with self._connect() as con:
             con.execute("UPDATE jobs SET state = 'queued', error = ? WHERE id = ?", (note[-2000:], job_id))
 
-    def expired(self, before: float) -> list[str]:
+    def expired(self, before: float) -> builtins.list[str]:  # `list` is the method above
         """Ids of done/failed jobs that ended before ``before`` (UNIX seconds)."""
         with self._connect() as con:
             rows = con.execute("SELECT id FROM jobs WHERE state IN ('done', 'failed') AND finished < ?",

@@ -20,6 +20,8 @@ import sys
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from typing import Any
 
 __all__ = ["WorkerPool", "PoolBusy", "PoolDeadline", "PoolDisconnected", "PoolWorkerDied"]
 
@@ -67,7 +69,7 @@ def _worker_main(conn, nice: int, warm: Callable[[], None] | None) -> None:
 @dataclass
 class _Worker:
     proc: mp.process.BaseProcess
-    conn: object
+    conn: Connection
 
 
 class WorkerPool:
@@ -76,7 +78,7 @@ class WorkerPool:
     (module-level function) before it takes work."""
 
     def __init__(self, name: str, workers: int, max_queue: int, deadline_s: float, *, nice: int = 0,
-                 warm: Callable[[], None] | None = None, start_timeout_s: float = 300.0):
+                 warm: Callable[[], None] | None = None, start_timeout_s: float = 300.0) -> None:
         self.name, self.workers, self.max_queue, self.deadline_s = name, workers, max_queue, deadline_s
         self.nice, self.warm, self.start_timeout_s = nice, warm, start_timeout_s
         self.inflight = 0
@@ -142,7 +144,8 @@ class WorkerPool:
             w.proc.kill()
         except (OSError, AttributeError):
             pass
-        self._procs.pop(w.proc.pid, None)
+        if w.proc.pid is not None:
+            self._procs.pop(w.proc.pid, None)
         try:
             w.conn.close()
         except OSError:
@@ -174,8 +177,9 @@ class WorkerPool:
         t.add_done_callback(self._tasks.discard)
 
     # -- running ---------------------------------------------------------------------------------
-    async def run(self, fn, *args, is_disconnected: Callable[[], Awaitable[bool]] | None = None,
-                  poll_s: float = 0.25):
+    async def run(self, fn: Callable[..., Any], *args: Any,
+                  is_disconnected: Callable[[], Awaitable[bool]] | None = None,
+                  poll_s: float = 0.25) -> Any:
         """``fn(*args)`` in a worker; raises PoolBusy, PoolDeadline, PoolDisconnected,
         PoolWorkerDied, ValueError (the function refused its input) or RuntimeError."""
         if self.inflight >= self.max_queue:

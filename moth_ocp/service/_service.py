@@ -579,7 +579,7 @@ def create_app(config: ServiceConfig) -> FastAPI:
         app.openapi_schema = schema
         return schema
 
-    app.openapi = custom_openapi
+    app.openapi = custom_openapi  # type: ignore[method-assign]  # FastAPI's documented way to extend the schema
 
     @app.exception_handler(EdgeError)
     async def _edge(request: Request, exc: EdgeError):
