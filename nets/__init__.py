@@ -10,6 +10,7 @@ The PyTorch backend is ``nets.torch_backend`` (imported on demand; needs torch).
 
 from ._analysis import (
     PAPER,
+    PAPER_RELATIVE_THRESHOLD,
     analyze,
     format_report,
     input_connections,
@@ -59,6 +60,7 @@ from ._train import (
 __all__ = [
     "DEFAULT_SCHEDULE",
     "PAPER",
+    "PAPER_RELATIVE_THRESHOLD",
     "MLPConfig",
     "Progress",
     "progress_bar",

@@ -1,8 +1,10 @@
 """Analysis of a Monte Carlo (or single) pruning run: optimal sparsity, losses and structure per level.
 
 "Optimally sparse": a network's most pruned level whose loss is at or below the threshold (paper:
-1e-3 on the scaled loss); a network that never reaches the threshold has no optimal level (-1) and
-is excluded from the counts.  The layer table and input connections (paper Table 1, Fig 5) are
+1e-3 on the scaled loss; or, with ``relative_threshold=R``, R x the median dense (level 0) loss on
+the chosen split: the paper's ratio is 1e-3 / 7.9e-4 = 1.27, see
+``PAPER_RELATIVE_THRESHOLD``); a network that never reaches the threshold has no optimal level (-1)
+and is excluded from the counts.  The layer table and input connections (paper Table 1, Fig 5) are
 computed over the networks whose optimal level is the analysed level (by default the most common).
 """
 
@@ -22,6 +24,7 @@ __all__ = [
     "input_connections",
     "analyze",
     "PAPER",
+    "PAPER_RELATIVE_THRESHOLD",
 ]
 
 PAPER = {
@@ -32,7 +35,13 @@ PAPER = {
     "table1_mean_remaining": [280, 11199, 11199, 447, 8],
     "table1_variance": [23, 0, 0, 0.04, 6],
     "pruned_inputs": {"thetadot_i": "0 connections in all 858", "phidot_i": "0-2 connections"},
+    "threshold": 1e-3,
+    "optimal_sparsity": 0.93,
+    "hidden": [400, 400, 400, 16],
 }
+
+# the paper's threshold relative to its median dense loss: 1e-3 / 7.9e-4 = 1.27
+PAPER_RELATIVE_THRESHOLD = round(PAPER["threshold"] / PAPER["median_dense_loss"], 2)
 
 
 def optimal_levels(loss: np.ndarray, threshold: float = 1e-3) -> np.ndarray:
@@ -133,17 +142,30 @@ def _run_files(source) -> list[Path]:
 
 
 def analyze(
-    source, *, threshold: float = 1e-3, split: str = "val", level: int | None = None, input_names=None
+    source,
+    *,
+    threshold: float = 1e-3,
+    split: str = "val",
+    level: int | None = None,
+    input_names=None,
+    relative_threshold: float | None = None,
 ) -> dict:
     """Analysis of a run directory (batch_*.h5) or one run file; returns a JSON-ready dict.
 
     split: which loss decides optimality ("val", "test" or "train").  level: index into the levels
     for the structure analysis (default: the level with most optimally sparse networks).
+    relative_threshold: if given, the threshold is relative_threshold x the median dense (level 0)
+    loss on ``split`` and ``threshold`` is ignored (the paper's ratio: PAPER_RELATIVE_THRESHOLD).
+    The dict records ``threshold`` (the value used), ``threshold_rule`` ("absolute" or
+    "relative x median dense loss"), ``relative_threshold`` and ``median_dense_loss``.
     """
     if split not in ("train", "val", "test"):
         raise ValueError(f"split: one of train, val, test; got {split!r}")
-    if not (np.isfinite(threshold) and threshold > 0):
-        raise ValueError(f"threshold must be > 0, got {threshold}")
+    if relative_threshold is None:
+        if not (np.isfinite(threshold) and threshold > 0):
+            raise ValueError(f"threshold must be > 0, got {threshold}")
+    elif not (np.isfinite(relative_threshold) and relative_threshold > 0):
+        raise ValueError(f"relative_threshold must be > 0, got {relative_threshold}")
     files = _run_files(source)
     runs = [read_run(f) for f in files]
     sparsity = runs[0]["sparsity"]
@@ -153,6 +175,15 @@ def analyze(
     loss = np.concatenate([r[f"{split}_loss"] for r in runs])
     ids = np.concatenate([r["network_id"] for r in runs])
     L = len(sparsity)
+    median_dense = float(np.nanmedian(loss[:, 0])) if np.isfinite(loss[:, 0]).any() else float("nan")
+    if relative_threshold is not None:
+        if not (np.isfinite(median_dense) and median_dense > 0):
+            raise ValueError(f"relative threshold: no finite positive dense {split} loss to scale")
+        threshold = float(relative_threshold) * median_dense
+        rule = "relative x median dense loss"
+    else:
+        threshold = float(threshold)
+        rule = "absolute"
     lv = optimal_levels(loss, threshold)
     counts = optimal_counts(lv, L)
     out = {
@@ -160,9 +191,11 @@ def analyze(
         "files": len(files),
         "n_networks": int(len(ids)),
         "threshold": threshold,
+        "threshold_rule": rule,
+        "relative_threshold": None if relative_threshold is None else float(relative_threshold),
         "split": split,
         "sparsity": sparsity.tolist(),
-        "median_dense_loss": float(np.nanmedian(loss[:, 0])),
+        "median_dense_loss": median_dense,
         "median_dense_loss_by_split": {
             s: float(np.nanmedian(np.concatenate([r[f"{s}_loss"][:, 0] for r in runs])))
             for s in ("train", "val", "test")
@@ -207,10 +240,13 @@ def analyze(
 
 def format_report(a: dict) -> str:
     """Human-readable summary of :func:`analyze` output."""
+    rule = a.get("threshold_rule", "absolute")
+    how = f" ({a['relative_threshold']:g} x median dense loss)" if rule != "absolute" else " (absolute)"
     lines = [
         f"{a['n_networks']} networks from {a['files']} file(s); "
-        f"threshold {a['threshold']:g} on {a['split']} loss",
-        f"median dense {a['split']} loss: {a['median_dense_loss']:.3g}  (paper: 7.9e-4)",
+        f"threshold {a['threshold']:.3g}{how} on {a['split']} loss",
+        f"median dense {a['split']} loss: {a['median_dense_loss']:.3g}  "
+        f"(paper: {PAPER['median_dense_loss']:g})",
         f"never under threshold: {a['never_under_threshold']}",
         "",
         "sparsity  optimal  median_loss    q25        q75",
@@ -222,7 +258,10 @@ def format_report(a: dict) -> str:
             lines.append(f"  {s:5.2f}   {c:6d}   {d['median']:.3e}  {d['q25']:.3e}  {d['q75']:.3e}")
         else:
             lines.append(f"  {s:5.2f}   {c:6d}   -")
-    lines.append("(paper: 858 of 1320 optimally sparse at 0.93, 5 at 0.95)")
+    lines.append(
+        f"(paper: {PAPER['optimal_at_93']} of {PAPER['n_networks']} optimally sparse at 0.93, "
+        f"{PAPER['optimal_at_95']} at 0.95)"
+    )
     if "layer_table" in a:
         lines += [
             "",

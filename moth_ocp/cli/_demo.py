@@ -3,7 +3,9 @@
 Stages (each writes under --out and records its command in OUT/commands.json):
   1. generate    OUT/dataset.h5                      (`moth-ocp generate`)
   2. montecarlo  OUT/montecarlo/batch_*.h5           (`moth-ocp montecarlo`: train and prune)
-  3. analyze     OUT/montecarlo/analysis.json        (`moth-ocp analyze`)
+  3. analyze     OUT/montecarlo/analysis.json        (`moth-ocp analyze`: the paper's absolute 1e-3; when
+                 no network is optimally sparse at it, as at demo size, `--relative-threshold 1.27`,
+                 the paper's ratio of threshold to median dense loss, 1e-3 / 7.9e-4)
   4. compare     OUT/compare.json                    (network vs optimizer: accuracy, latency, warm start)
   5. closed loop OUT/closed_loop.json, .npz          (network vs MPC vs sampler, flower and hover)
   6. report      OUT/report/index.md, index.html     (`moth-ocp report OUT`)
@@ -55,6 +57,29 @@ def _write_json(path: Path, doc: dict) -> None:
     write_text_atomic(path, json.dumps(doc, indent=1, default=float))
 
 
+ABSOLUTE_THRESHOLD = 1e-3  # the paper's (nets.PAPER["threshold"]; nets is not imported by the parser)
+PAPER_RELATIVE_THRESHOLD = 1.27  # nets.PAPER_RELATIVE_THRESHOLD: 1e-3 / 7.9e-4 (checked in the tests)
+RELATIVE_REASON = ("at demo size (40k rows, small networks) the absolute 1e-3 of the paper is out of "
+                   "reach: no network is under it at any pruned level; the paper's ratio of threshold "
+                   "to median dense loss, 1e-3 / 7.9e-4 = 1.27, is used instead")
+
+
+def headline(a: dict) -> str:
+    """One line: how many networks are optimally sparse, their median optimal sparsity, the threshold."""
+    import statistics
+
+    sp = a["sparsity"]
+    lv = [v for v in a["optimal_level"].values() if v >= 0]
+    rule = (f"{a['relative_threshold']:g} x median dense loss {a['median_dense_loss']:.3g}"
+            if a.get("threshold_rule", "absolute") != "absolute" else "absolute, the paper's")
+    where = f"threshold {a['threshold']:.3g} ({rule}) on the {a['split']} loss"
+    if not lv:
+        return f"0 of {a['n_networks']} networks optimally sparse at {where}"
+    med = statistics.median(sp[v] for v in lv)
+    return (f"{len(lv)} of {a['n_networks']} networks optimally sparse; median optimal sparsity "
+            f"{med:.2f} at {where}")
+
+
 def stage_settings(args: argparse.Namespace) -> dict[str, dict]:
     """The settings each stage's outputs depend on (--workers and --out do not change results)."""
     from .._version import __version__
@@ -63,7 +88,7 @@ def stage_settings(args: argparse.Namespace) -> dict[str, dict]:
         "generate": {"n": args.n, "seed": args.seed, "version": __version__},
         "montecarlo": {"hidden": args.hidden, "networks": args.networks, "max_epochs": args.max_epochs,
                        "seed": args.seed},
-        "analyze": {},
+        "analyze": {"threshold": ABSOLUTE_THRESHOLD, "relative_fallback": PAPER_RELATIVE_THRESHOLD},
         "compare": {"n_physical": args.n_physical, "n_optimizer": args.n_optimizer,
                     "max_batch": args.max_batch},
         "closed_loop": {"flower_duration": args.flower_duration, "hover_duration": args.hover_duration,
@@ -126,7 +151,32 @@ def run(args: argparse.Namespace) -> int:
     cli_stage("montecarlo", ["montecarlo", "--data", str(ds), "--hidden", args.hidden, "--networks",
                              str(args.networks), "--parallel", str(args.networks), "--max-epochs",
                              str(args.max_epochs), "--seed", str(args.seed), "--out", str(mc), *quiet])
-    cli_stage("analyze", ["analyze", str(mc), "--out", str(mc / "analysis.json")])
+    apath = mc / "analysis.json"
+
+    def do_analyze():
+        base = ["analyze", str(mc), "--threshold", f"{ABSOLUTE_THRESHOLD:g}", "--out", str(apath)]
+        if cli(base):
+            raise RuntimeError("stage analyze failed")
+        a = json.loads(apath.read_text())
+        if a["never_under_threshold"] < a["n_networks"]:
+            a["threshold_reason"] = "the paper's absolute threshold"
+        else:
+            print(f"[analyze] no network is under the absolute {ABSOLUTE_THRESHOLD:g}: using "
+                  f"--relative-threshold {PAPER_RELATIVE_THRESHOLD:g} (the paper's ratio)", flush=True)
+            argv = [*base, "--relative-threshold", f"{PAPER_RELATIVE_THRESHOLD:g}"]
+            if cli(argv):
+                raise RuntimeError("stage analyze failed")
+            a = json.loads(apath.read_text())
+            a["threshold_reason"] = RELATIVE_REASON
+            a["absolute_threshold_result"] = {"threshold": ABSOLUTE_THRESHOLD, "optimally_sparse": 0}
+            base = argv
+        a["command"] = "moth-ocp " + " ".join(base)
+        _write_json(apath, a)
+
+    stage("analyze", f"moth-ocp analyze {mc} --threshold {ABSOLUTE_THRESHOLD:g}  (then "
+          f"--relative-threshold {PAPER_RELATIVE_THRESHOLD:g} if no network is under it)", do_analyze)
+    a_doc = json.loads(apath.read_text())
+    _record(out, "analyze", [a_doc.get("command", f"moth-ocp analyze {mc}")])
 
     def do_compare():
         import importlib.util
@@ -139,7 +189,8 @@ def run(args: argparse.Namespace) -> int:
 
         cfg = CompareConfig(n_physical=args.n_physical, n_optimizer=args.n_optimizer,
                             batch_sizes=tuple(sorted({1, 128, 10_000, args.max_batch})),
-                            montecarlo=str(mc), min_time=0.2)
+                            montecarlo=str(mc), min_time=0.2,
+                            threshold=json.loads(apath.read_text())["threshold"])
         res = compare(ds, mc / "batch_00000.h5", cfg, command=f"{demo_cmd}  (stage compare)",
                       predictions_path=out / "predictions.npz", log=print)
         _write_json(cpath, res)
@@ -176,4 +227,5 @@ def run(args: argparse.Namespace) -> int:
     print("stage times (s): " + ", ".join(f"{k} {v:.0f}" for k, v in times.items()))
     print(f"ran: {', '.join(ran) or 'none'}; reused (same settings): {', '.join(reused) or 'none'}")
     print(f"report: {rep / 'index.html'} (and index.md)")
+    print(headline(json.loads(apath.read_text())))
     return rc

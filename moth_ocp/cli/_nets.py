@@ -430,6 +430,14 @@ def add_arguments_analyze(p):
     p.add_argument("source", help="montecarlo output directory or one run file")
     p.add_argument("--threshold", type=float, default=1e-3, help="loss threshold for optimal sparsity (1e-3)")
     p.add_argument(
+        "--relative-threshold",
+        type=float,
+        default=None,
+        metavar="R",
+        help="threshold = R x the median dense (level 0) loss on the split, instead of --threshold "
+        "(the paper's ratio: 1e-3 / 7.9e-4 = 1.27; default: none, the absolute --threshold)",
+    )
+    p.add_argument(
         "--split",
         choices=("val", "test", "train"),
         default=None,
@@ -449,7 +457,8 @@ def run_analyze(args) -> int:
         manifest = src / "manifest.json"
         data = json.loads(manifest.read_text()).get("data", {}) if manifest.is_file() else {}
         split = data.get("optimality_split", "val")
-    a = analyze(args.source, threshold=args.threshold, split=split, level=args.level)
+    a = analyze(args.source, threshold=args.threshold, split=split, level=args.level,
+                relative_threshold=args.relative_threshold)
     out = (
         Path(args.out)
         if args.out

@@ -123,7 +123,7 @@ def _plt():
     return plt
 
 
-def _learning_axes(ax, r, row: int, opt_level: int | None):
+def _learning_axes(ax, r, row: int, opt_level: int | None, threshold: float = THRESHOLD):
     """Batch losses of network row through the levels, threshold line, level marks (paper Fig 2)."""
     off = 0
     for lv, bl in enumerate(r["batch_losses"]):
@@ -135,8 +135,68 @@ def _learning_axes(ax, r, row: int, opt_level: int | None):
             ax.axvline(off, ls=ls, color=c, lw=1.2 if opt_level == lv else 0.6)
         ax.plot(off + max(len(y) - 1, 0), r["val_loss"][row, lv], "o", ms=2.5, color="C1")
         off += len(y)
-    ax.axhline(THRESHOLD, ls="--", color="r", lw=1)
+    ax.axhline(threshold, ls="--", color="r", lw=1)
     ax.set_yscale("log")
+
+
+def _threshold_rule_text(a: dict) -> str:
+    """Which threshold decided optimal sparsity, and why (analysis.json's threshold_rule/_reason)."""
+    rule = a.get("threshold_rule", "absolute")
+    ratio = PAPER["threshold"] / PAPER["median_dense_loss"]
+    if rule == "absolute":
+        text = (f"Threshold rule: absolute, {_fmt(a['threshold'])} on the {a['split']} loss (scaled MSE)"
+                + (" (the paper's)." if a["threshold"] == PAPER["threshold"] else "."))
+    else:
+        text = (f"Threshold rule: relative, {a['relative_threshold']:g} x the median dense {a['split']} "
+                f"loss {_fmt(a['median_dense_loss'])} = {_fmt(a['threshold'])} (scaled MSE); the paper's "
+                f"absolute {PAPER['threshold']:g} is {ratio:.2f} x its median dense loss "
+                f"{PAPER['median_dense_loss']:g}.")
+    if a.get("threshold_reason"):
+        text += f"  Why: {a['threshold_reason']}."
+    return text
+
+
+def _paper_table(doc: _Doc, a: dict, r0: dict, sp, counts, lvl: int, per, conns, names) -> None:
+    """Our Monte Carlo beside the paper's (numbers from nets.PAPER), and why they differ."""
+    n = int(a["n_networks"])
+    k = int(counts.sum())
+    best = int(np.argmax(counts)) if k else None
+    t1 = PAPER["table1_mean_remaining"]
+    ours_layers = [p.reshape(len(p), -1).sum(1).mean() for p in per]
+    shapes = [tuple(p.shape[1:]) for p in per]
+    arch = "-".join([str(shapes[0][0])] + [str(s[1]) for s in shapes])
+    pa = "-".join(["10", *map(str, PAPER["hidden"]), "7"])
+    at = f"at {sp[lvl]:.2f}, " if lvl is not None and lvl >= 0 else ""
+    disc = [names[j] for j in range(conns.shape[1]) if np.all(conns[:, j] == 0)]
+    some = {names[j]: int((conns[:, j] == 0).sum()) for j in range(conns.shape[1])}
+    th = names.index("thetadot_i") if "thetadot_i" in names else None
+    rel = PAPER["threshold"] / PAPER["median_dense_loss"]
+    rows = [
+        ["median dense loss", f"{_fmt(a['median_dense_loss'])} ({a['split']})",
+         _fmt(PAPER["median_dense_loss"])],
+        ["threshold", f"{_fmt(a['threshold'])} ({a.get('threshold_rule', 'absolute')})",
+         f"{_fmt(PAPER['threshold'])} (absolute; {rel:.2f} x median dense loss)"],
+        ["optimally sparse", f"{k} / {n}" + (f"; most at {sp[best]:.2f} ({int(counts[best])})" if k else ""),
+         f"{PAPER['optimal_at_93']} / {PAPER['n_networks']} at {PAPER['optimal_sparsity']:.2f} "
+         f"({PAPER['optimal_at_95']} at 0.95)"],
+        [f"mean remaining weights per layer ({at}{arch})",
+         ", ".join(f"{v:.0f}" for v in ours_layers) + " of "
+         + ", ".join(str(int(np.prod(s))) for s in shapes),
+         f"{', '.join(str(v) for v in t1)} ({pa}, Table 1)"],
+        ["inputs disconnected in every analysed network", ", ".join(disc) or "none",
+         f"thetadot_i ({PAPER['pruned_inputs']['thetadot_i']})"],
+        ["networks with thetadot_i disconnected",
+         f"{some['thetadot_i']} / {conns.shape[0]}" if th is not None else "-",
+         f"{PAPER['optimal_at_93']} / {PAPER['optimal_at_93']}"],
+    ]
+    doc.p("Our Monte Carlo beside the paper's (Zahn et al. 2022; the paper's figures from nets.PAPER):")
+    doc.table(["Monte Carlo", "ours", "paper"], rows)
+    data = r0["meta"].get("data", {})
+    n_rows = sum(int(data.get(f"n_{s}", 0)) for s in ("train", "val", "test"))
+    size = f"{n_rows} rows" if n_rows else "a small dataset"
+    doc.p(f"Where ours differ: this run is {n} networks of {arch} trained on {size} (the paper: "
+          f"{PAPER['n_networks']} networks of {pa} on a far larger dataset), so its dense loss is "
+          "higher and the sparsity it tolerates, the layer counts and which inputs are cut differ.")
 
 
 def _montecarlo_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
@@ -157,13 +217,14 @@ def _montecarlo_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
     opt = np.array([a["optimal_level"].get(str(int(i)), -1) for i in ids])
     plt = _plt()
     doc.h(2, "Training and pruning (paper Figs 2-5)")
+    thr = float(a["threshold"])
     doc.p(
         f"Source: {mc}/batch_*.h5 and analysis.json, from `{cmds.get('montecarlo', 'moth-ocp montecarlo')}` "
-        f"and `{cmds.get('analyze', 'moth-ocp analyze')}`.  Threshold {a['threshold']} on the "
-        f"{a['split']} loss (scaled units).  {a['n_networks']} networks."
+        f"and `{cmds.get('analyze', a.get('command', 'moth-ocp analyze'))}`.  {a['n_networks']} networks."
     )
+    doc.p(_threshold_rule_text(a))
     f, ax = plt.subplots(figsize=(9, 3.5))
-    _learning_axes(ax, r0, 0, opt[0] if opt[0] > 0 else None)
+    _learning_axes(ax, r0, 0, opt[0] if opt[0] > 0 else None, thr)
     ax.set_xlabel("training batches (dense, then one retraining phase per sparsity level)")
     ax.set_ylabel("batch loss (scaled MSE)")
     ax.set_title(f"network {int(ids[0])}: learning curve through pruning; dots: validation loss")
@@ -178,7 +239,7 @@ def _montecarlo_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
     f, axs = plt.subplots(3, 3, figsize=(11, 7.5), sharey=True)
     for j, ax in enumerate(np.ravel(axs)):
         if j < k:
-            _learning_axes(ax, r0, j, opt[j] if opt[j] > 0 else None)
+            _learning_axes(ax, r0, j, opt[j] if opt[j] > 0 else None, thr)
             ax.set_title(
                 f"net {int(ids[j])}: optimal {sp[opt[j]]:.2f}"
                 if opt[j] >= 0
@@ -199,7 +260,7 @@ def _montecarlo_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
     counts = np.bincount(opt[opt >= 0], minlength=len(sp))[: len(sp)]
     f, (a1, a2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
     a1.boxplot([val[:, i][np.isfinite(val[:, i])] for i in range(len(sp))], positions=np.arange(len(sp)))
-    a1.axhline(THRESHOLD, ls="--", color="r")
+    a1.axhline(thr, ls="--", color="r")
     a1.set_yscale("log")
     a1.set_ylabel(f"{a['split']} loss (scaled MSE)")
     a1.set_title(f"{a['split']} loss per sparsity level ({a['n_networks']} networks) and where each "
@@ -208,7 +269,7 @@ def _montecarlo_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
     a2.set_ylabel("networks")
     if counts.sum() == 0:
         a2.set_ylim(0, 1)
-        a2.text(0.5, 0.5, f"no network is under the threshold {THRESHOLD:g} at any pruned level",
+        a2.text(0.5, 0.5, f"no network is under the threshold {thr:.3g} at any pruned level",
                 transform=a2.transAxes, ha="center", va="center", fontsize=9)
     a2.set_xticks(np.arange(len(sp)), [f"{s:.2f}" for s in sp], rotation=60)
     a2.set_xlabel("sparsity")
@@ -280,6 +341,7 @@ def _montecarlo_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
     doc.p(f"Remaining weights per layer ({rows_note}; paper Table 1: 280, 11199, 11199, 447, 8 = 7%):")
     doc.table(["layer", "weights", "mean remaining", "variance", "fraction"], table)
     fully = [names[j] for j in range(c.shape[1]) if np.all(c[:, j] == 0)]
+    _paper_table(doc, a, r0, sp, counts, lvl, per, c, names)
     return {
         "median_dense_loss": a["median_dense_loss"],
         "counts": counts,

@@ -13,6 +13,7 @@ from nets import (
     RunWriter,
     SequenceResult,
     analyze,
+    format_report,
     init_stacked,
     load_networks,
     magnitude_masks,
@@ -123,6 +124,38 @@ def test_run_files_and_analysis(tmp_path):
     assert sum(c["mean"] for c in a["input_connections"]) == pytest.approx(80)
     with pytest.raises(FileNotFoundError):
         analyze(tmp_path / "nothing")
+
+
+def test_relative_threshold_picks_levels_from_the_median_dense_loss(tmp_path):
+    from nets import PAPER, PAPER_RELATIVE_THRESHOLD
+
+    ratio = PAPER["threshold"] / PAPER["median_dense_loss"]
+    assert PAPER_RELATIVE_THRESHOLD == pytest.approx(ratio, abs=5e-3) == 1.27
+    rng = np.random.default_rng(0)
+    sparsity = [0.0, 0.5, 0.9]
+    # dense losses 1e-2, 2e-2, 3e-2: median 2e-2; at 1.27 x that the threshold is 2.54e-2
+    val = np.array([[1e-2, 2e-2, 3e-2], [2e-2, 2.5e-2, 2.5e-2], [3e-2, 4e-2, 5e-2]])
+    _fake_run(tmp_path / "batch_00000.h5", np.arange(3), sparsity, val, rng)
+    absolute = analyze(tmp_path, threshold=1e-3)
+    assert absolute["threshold_rule"] == "absolute" and absolute["never_under_threshold"] == 3
+    assert absolute["relative_threshold"] is None and absolute["analysed_level"] == -1
+    a = analyze(tmp_path, relative_threshold=1.27)
+    assert a["threshold_rule"] == "relative x median dense loss" and a["relative_threshold"] == 1.27
+    assert a["median_dense_loss"] == pytest.approx(2e-2)
+    assert a["threshold"] == pytest.approx(1.27 * 2e-2)
+    assert a["optimal_level"] == {0: 1, 1: 2, 2: -1}
+    assert a["optimal_count"] == {"0.00": 0, "0.50": 1, "0.90": 1} and a["never_under_threshold"] == 1
+    assert a["analysed_level"] == 1 and a["n_analysed"] == 1  # tie between levels: the first
+    same = analyze(tmp_path, threshold=1.27 * 2e-2)  # the absolute rule at that value agrees
+    assert same["optimal_level"] == a["optimal_level"] and same["threshold_rule"] == "absolute"
+    # the relative rule ignores `threshold`, and it scales the chosen split's dense loss (test = 1.1 x val)
+    both = analyze(tmp_path, threshold=1.0, relative_threshold=1.27)
+    assert both["threshold"] == pytest.approx(a["threshold"])
+    t = analyze(tmp_path, split="test", relative_threshold=1.27)
+    assert t["threshold"] == pytest.approx(1.27 * 2.2e-2) and t["optimal_level"] == a["optimal_level"]
+    assert "1.27 x median dense loss" in format_report(a)
+    with pytest.raises(ValueError, match="relative_threshold"):
+        analyze(tmp_path, relative_threshold=0.0)
 
 
 def test_dataset_reader_rejects_bad_files(tmp_path):
