@@ -174,7 +174,9 @@ def _paper_table(doc: _Doc, a: dict, r0: dict, sp, counts, lvl: int, per, conns,
     rows = [
         ["median dense loss", f"{_fmt(a['median_dense_loss'])} ({a['split']})",
          _fmt(PAPER["median_dense_loss"])],
-        ["threshold", f"{_fmt(a['threshold'])} ({a.get('threshold_rule', 'absolute')})",
+        ["threshold", f"{_fmt(a['threshold'])} ("
+         + (f"{a['relative_threshold']:g} x median dense loss)" if a.get("relative_threshold")
+            else "absolute)"),
          f"{_fmt(PAPER['threshold'])} (absolute; {rel:.2f} x median dense loss)"],
         ["optimally sparse", f"{k} / {n}" + (f"; most at {sp[best]:.2f} ({int(counts[best])})" if k else ""),
          f"{PAPER['optimal_at_93']} / {PAPER['n_networks']} at {PAPER['optimal_sparsity']:.2f} "
@@ -194,9 +196,12 @@ def _paper_table(doc: _Doc, a: dict, r0: dict, sp, counts, lvl: int, per, conns,
     data = r0["meta"].get("data", {})
     n_rows = sum(int(data.get(f"n_{s}", 0)) for s in ("train", "val", "test"))
     size = f"{n_rows} rows" if n_rows else "a small dataset"
-    doc.p(f"Where ours differ: this run is {n} networks of {arch} trained on {size} (the paper: "
-          f"{PAPER['n_networks']} networks of {pa} on a far larger dataset), so its dense loss is "
-          "higher and the sparsity it tolerates, the layer counts and which inputs are cut differ.")
+    ratio = a["median_dense_loss"] / PAPER["median_dense_loss"]
+    tol = (f"the most common optimal sparsity is {sp[best]:.2f}, not 0.93" if k
+           else "no network is optimally sparse")
+    doc.p(f"Where ours differ, it is the demo size: {n} networks of {arch} trained on {size} (the paper: "
+          f"{PAPER['n_networks']} networks of {pa}), so the dense loss is {ratio:.1f} x the paper's, {tol}, "
+          f"and the layer counts and the inputs cut ({', '.join(disc) or 'none'}) differ.")
 
 
 def _montecarlo_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:

@@ -64,6 +64,15 @@ def _fake_pipeline(monkeypatch):
         if argv[0] == "montecarlo":
             p.mkdir(parents=True, exist_ok=True)
             (p / "batch_00000.h5").write_text("x")
+        elif argv[0] == "analyze":  # no network under the absolute 1e-3; two of three under 1.27 x
+            rel = "--relative-threshold" in argv
+            r = float(argv[argv.index("--relative-threshold") + 1]) if rel else None
+            p.write_text(json.dumps({
+                "n_networks": 3, "split": "val", "sparsity": [0.0, 0.5, 0.9], "median_dense_loss": 2e-3,
+                "threshold": 2e-3 * r if rel else float(argv[argv.index("--threshold") + 1]),
+                "threshold_rule": "relative x median dense loss" if rel else "absolute",
+                "relative_threshold": r, "never_under_threshold": 1 if rel else 3,
+                "optimal_level": {"0": 1, "1": 2, "2": -1} if rel else {"0": -1, "1": -1, "2": -1}}))
         elif argv[0] != "report":
             assert argv[0] != "generate" or not p.exists(), "generate must not meet a stale file"
             p.write_text("x")
@@ -93,19 +102,35 @@ def _demo(tmp_path, *extra):
 def test_demo_reruns_changed_stages(tmp_path, monkeypatch, capsys):
     calls = _fake_pipeline(monkeypatch)
     assert _demo(tmp_path) == 0
-    assert calls == ["generate", "montecarlo", "analyze", "compare", "closed_loop", "report"]
+    assert calls == ["generate", "montecarlo", "analyze", "analyze", "compare", "closed_loop", "report"]
+    out = capsys.readouterr().out
+    assert "using --relative-threshold 1.27" in out
+    assert out.rstrip().splitlines()[-1] == ("2 of 3 networks optimally sparse; median optimal sparsity "
+                                             "0.70 at threshold 0.00254 (1.27 x median dense loss 0.002) "
+                                             "on the val loss")
+    a = json.loads((tmp_path / "demo" / "montecarlo" / "analysis.json").read_text())
+    assert "out of reach" in a["threshold_reason"] and a["command"].endswith("--relative-threshold 1.27")
+    assert json.loads((tmp_path / "demo" / "commands.json").read_text())["analyze"] == a["command"]
     calls.clear()
     assert _demo(tmp_path) == 0
     assert calls == ["report"]
     assert "reused (same settings): generate, montecarlo" in capsys.readouterr().out
     calls.clear()
     assert _demo(tmp_path, "--networks", "4") == 0  # generate kept, the rest redone
-    assert calls == ["montecarlo", "analyze", "compare", "closed_loop", "report"]
+    assert calls == ["montecarlo", "analyze", "analyze", "compare", "closed_loop", "report"]
     assert "networks 9 -> 4" in capsys.readouterr().out
     doc = json.loads((tmp_path / "demo" / "stages.json").read_text())
     assert doc["montecarlo"]["settings"]["networks"] == 4
     calls.clear()
     assert _demo(tmp_path, "--n", "500", "--networks", "4") == 0
-    assert calls[0] == "generate" and len(calls) == 6
+    assert calls[0] == "generate" and len(calls) == 7
     with pytest.raises(SystemExit, match="n 500 -> 600"):
         _demo(tmp_path, "--n", "600", "--networks", "4", "--no-rerun")
+
+
+def test_demo_thresholds_are_the_papers():
+    from moth_ocp.cli import _demo
+    from nets import PAPER, PAPER_RELATIVE_THRESHOLD
+
+    assert _demo.ABSOLUTE_THRESHOLD == PAPER["threshold"]
+    assert _demo.PAPER_RELATIVE_THRESHOLD == PAPER_RELATIVE_THRESHOLD

@@ -86,6 +86,10 @@ def test_report_builds(results, tmp_path):
     paper = table_after("| quantity | ours")
     assert any("median dense loss" in r for r in paper) and any("7.90e-04" in r for r in paper)
     assert re.search(r"optimally sparse at 0.90 \| \d+ / 4", md)
+    assert "Threshold rule: absolute, 1 on the val loss" in md
+    mc_vs_paper = table_after("| Monte Carlo | ours | paper |")
+    assert len(mc_vs_paper) == 6 and "7.90e-04" in mc_vs_paper[0]
+    assert "280, 11199, 11199, 447, 8" in mc_vs_paper[3] and "858 / 1320 at 0.93" in mc_vs_paper[2]
     # every Markdown table row has as many cells as its header (a literal | is escaped)
     for block in re.split(r"\n\s*\n", md):
         rows = [ln for ln in block.splitlines() if ln.startswith("|")]
@@ -95,6 +99,28 @@ def test_report_builds(results, tmp_path):
     page = (rep / "index.html").read_text()
     assert "`" not in page and "<code>moth-ocp" in page  # code spans, not literal backticks
     assert page.count("<figcaption>") == 8 and md.count("\n*Fig") >= 6
+
+
+def test_report_states_a_relative_threshold_rule(results, tmp_path):
+    import shutil
+
+    out, _ = results
+    res = tmp_path / "res"
+    shutil.copytree(out / "montecarlo", res / "montecarlo")
+    apath = res / "montecarlo" / "analysis.json"
+    assert cli(["analyze", str(res / "montecarlo"), "--relative-threshold", "1.27", "--out", str(apath)]) == 0
+    a = json.loads(apath.read_text())
+    assert a["threshold_rule"] == "relative x median dense loss"
+    assert a["threshold"] == pytest.approx(1.27 * a["median_dense_loss"])
+    a["threshold_reason"] = "at demo size the absolute 1e-3 of the paper is out of reach"
+    apath.write_text(json.dumps(a))
+    assert cli(["report", str(res), "--out", str(tmp_path / "rep"), "--quiet"]) == 0
+    md = (tmp_path / "rep" / "index.md").read_text()
+    assert "Threshold rule: relative, 1.27 x the median dense val loss" in md
+    assert "the paper's absolute 0.001 is 1.27 x its median dense loss" in md
+    assert "Why: at demo size the absolute 1e-3 of the paper is out of reach." in md
+    assert "| threshold |" in md and "(1.27 x median dense loss) |" in md
+    assert "Where ours differ, it is the demo size" in md
 
 
 def test_closed_loop_plot_says_when_it_clips(tmp_path):
