@@ -111,6 +111,10 @@ def test_demo_reruns_changed_stages(tmp_path, monkeypatch, capsys):
     a = json.loads((tmp_path / "demo" / "montecarlo" / "analysis.json").read_text())
     assert "out of reach" in a["threshold_reason"] and a["command"].endswith("--relative-threshold 1.27")
     assert json.loads((tmp_path / "demo" / "commands.json").read_text())["analyze"] == a["command"]
+    from nets import PAPER, PAPER_RELATIVE_THRESHOLD  # the demo's thresholds are the paper's
+
+    st = json.loads((tmp_path / "demo" / "stages.json").read_text())["analyze"]["settings"]
+    assert st == {"threshold": PAPER["threshold"], "relative_fallback": PAPER_RELATIVE_THRESHOLD}
     calls.clear()
     assert _demo(tmp_path) == 0
     assert calls == ["report"]
@@ -126,11 +130,3 @@ def test_demo_reruns_changed_stages(tmp_path, monkeypatch, capsys):
     assert calls[0] == "generate" and len(calls) == 7
     with pytest.raises(SystemExit, match="n 500 -> 600"):
         _demo(tmp_path, "--n", "600", "--networks", "4", "--no-rerun")
-
-
-def test_demo_thresholds_are_the_papers():
-    from moth_ocp.cli import _demo
-    from nets import PAPER, PAPER_RELATIVE_THRESHOLD
-
-    assert _demo.ABSOLUTE_THRESHOLD == PAPER["threshold"]
-    assert _demo.PAPER_RELATIVE_THRESHOLD == PAPER_RELATIVE_THRESHOLD
