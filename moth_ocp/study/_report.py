@@ -194,7 +194,7 @@ def _paper_table(doc: _Doc, a: dict, r0: dict, sp, counts, lvl: int, per, conns,
     ]
     doc.p("Our Monte Carlo beside the paper's (Zahn et al. 2022; the paper's figures from nets.PAPER):")
     doc.table(["Monte Carlo", "ours", "paper"], rows)
-    data = r0["meta"].get("data", {})
+    data = r0.meta.get("data", {})
     n_rows = sum(int(data.get(f"n_{s}", 0)) for s in ("train", "val", "test"))
     size = f"{n_rows} rows" if n_rows else "a small dataset"
     ratio = a["median_dense_loss"] / PAPER["median_dense_loss"]
@@ -752,7 +752,7 @@ def build_report(results_dir: str | os.PathLike[str], out_dir: str | os.PathLike
     res = Path(results_dir)
     if not res.is_dir():
         raise FileNotFoundError(f"no such results folder: {res}")
-    expected = ("montecarlo/analysis.json", "compare.json", "closed_loop.json")
+    expected = ("montecarlo/analysis.json", "compare.json", "closed_loop.json", "policy.json")
     usable = [p for p in expected if (res / p).exists()]
     if not usable:
         hint = ""
@@ -761,7 +761,8 @@ def build_report(results_dir: str | os.PathLike[str], out_dir: str | os.PathLike
                     "for its summary, or pass the folder that holds it as montecarlo/.")
         raise FileNotFoundError(
             f"{res} is not a results folder: expected montecarlo/analysis.json (with montecarlo/batch_*.h5), "
-            f"compare.json or closed_loop.json, as `moth-ocp demo --out DIR` writes them; found none.{hint}")
+            f"compare.json, closed_loop.json (as `moth-ocp demo --out DIR` writes them) or policy.json "
+            f"(`python -m benchmarks.policy`); found none.{hint}")
     out = Path(out_dir) if out_dir else res / "report"
     fig = out / "figures"
     fig.mkdir(parents=True, exist_ok=True)
