@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nets import PAPER
+from nets import PAPER, RunData
 
 __all__ = ["build_report", "PAPER_NUMBERS"]
 
@@ -157,7 +157,7 @@ def _threshold_rule_text(a: dict) -> str:
     return text
 
 
-def _paper_table(doc: _Doc, a: dict, r0: dict, sp, counts, lvl: int, per, conns, names) -> None:
+def _paper_table(doc: _Doc, a: dict, r0: RunData, sp, counts, lvl: int, per, conns, names) -> None:
     """Our Monte Carlo beside the paper's (numbers from nets.PAPER), and why they differ."""
     n = int(a["n_networks"])
     k = int(counts.sum())
