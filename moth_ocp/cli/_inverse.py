@@ -45,6 +45,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ipopt-time-budget", type=float, default=1.0,
                         help="seconds the Ipopt fallback may spend on one problem")
     parser.add_argument("--quiet", action="store_true", help="no progress or summary output")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace an existing output file (an unfinished run resumes without it)")
 
 
 def _read(path: str, limit):
@@ -161,11 +163,14 @@ def run(args: argparse.Namespace) -> int:
     import h5py
     import numpy as np
 
-    from .._util import FileLock, atomic_write, check_output_path, commit_file
+    from .._util import FileLock, atomic_write, check_output_path, commit_file, make_temp, remove_quietly
     from .._version import __version__
-    from ..ocp import InverseBounds, InverseSettings, solve_inverse
+    from ..data import add_dimensions, attach, refuse_overwrite, write_header
+    from ..model import CONTROL_NAMES, STATE_NAMES, MothParams
+    from ..ocp import TARGET_NAMES, InverseBounds, InverseSettings, solve_inverse
 
     check_output_path(args.output, "output")  # before any work: a read-only target fails now
+    refuse_overwrite(args.output, args.overwrite, how="--overwrite")
     x0, target, u, made_by = _read(args.input, args.limit)
     n = len(x0)
     if n == 0:
@@ -234,45 +239,58 @@ def run(args: argparse.Namespace) -> int:
         finally:
             prog.close()
         # assemble: stream the parts into the HDF5 file (whole chunks at a time), then rename
-        tmp = args.output + ".tmp"
+        tmp = make_temp(args.output)  # O_EXCL in the target directory: never follows a planted link
         first = np.load(part(0)) if nchunks else None
         totals = {"success": 0, "unique": 0, "fallback": 0}
         resid_max = 0.0
         times = []
-        with h5py.File(tmp, "w") as f:
-            f["x0"] = x0
-            f["target"] = target
-            if u is not None:
-                f["u_true"] = u
-            dsets = {}
-            if first is not None:
-                for k in (*ROW_FIELDS, "status", "outcome", "fallback"):
-                    a = first[k]
-                    dsets[k] = f.create_dataset(k, shape=(n, *a.shape[1:]), dtype=a.dtype,
-                                                chunks=(min(n, max(chunk, 1)), *a.shape[1:]))
-                first.close()
-            for i in range(nchunks):
-                lo, hi = i * chunk, min(n, (i + 1) * chunk)
-                with np.load(part(i)) as z:
-                    for k, d in dsets.items():
-                        d[lo:hi] = z[k]
-                    totals["success"] += int(z["success"].sum())
-                    totals["unique"] += int(z["unique"].sum())
-                    totals["fallback"] += int(z["fallback"].sum())
-                    resid_max = max(resid_max, float(np.max(z["residual"], initial=0.0)))
-                    times.append(z["solve_time"])
-            for k, unit in UNITS.items():
-                if k in f:
-                    f[k].attrs["units"] = unit
-            f.attrs["verified"] = bool(args.verify)
-            f.attrs["residual_tol"] = tol
-            f.attrs["units"] = "controls: F g*cm/s^2, alpha rad, tau g*cm^2/s^2; residual cm / rad"
-            f.attrs["settings"] = json.dumps(setting_attrs, sort_keys=True)
-            f.attrs["source_name"] = source["name"]
-            f.attrs["source_sha256"] = source["sha256"]
-            f.attrs["source_rows"] = n
-            f.attrs["solved_by_shooting"] = n - totals["fallback"]
-            f.attrs["fallback_rows"] = totals["fallback"]
+        try:
+            with h5py.File(tmp, "w") as f:
+                write_header(f, "moth_ocp.inverse", 1, params=MothParams(), settings=setting_attrs,
+                             source=source)
+                add_dimensions(f, {"row": n, "state": STATE_NAMES, "control": CONTROL_NAMES,
+                                   "target_var": TARGET_NAMES})
+                f["x0"] = x0
+                f["target"] = target
+                if u is not None:
+                    f["u_true"] = u
+                dsets = {}
+                if first is not None:
+                    for k in (*ROW_FIELDS, "status", "outcome", "fallback"):
+                        a = first[k]
+                        dsets[k] = f.create_dataset(k, shape=(n, *a.shape[1:]), dtype=a.dtype,
+                                                    chunks=(min(n, max(chunk, 1)), *a.shape[1:]))
+                    first.close()
+                for i in range(nchunks):
+                    lo, hi = i * chunk, min(n, (i + 1) * chunk)
+                    with np.load(part(i)) as z:
+                        for k, d in dsets.items():
+                            d[lo:hi] = z[k]
+                        totals["success"] += int(z["success"].sum())
+                        totals["unique"] += int(z["unique"].sum())
+                        totals["fallback"] += int(z["fallback"].sum())
+                        resid_max = max(resid_max, float(np.max(z["residual"], initial=0.0)))
+                        times.append(z["solve_time"])
+                for k, unit in UNITS.items():
+                    if k in f:
+                        f[k].attrs["units"] = unit
+                f.attrs["verified"] = bool(args.verify)
+                f.attrs["residual_tol"] = tol
+                f.attrs["units"] = "controls: F g*cm/s^2, alpha rad, tau g*cm^2/s^2; residual cm / rad"
+                f.attrs["settings"] = json.dumps(setting_attrs, sort_keys=True)
+                f.attrs["source_name"] = source["name"]
+                f.attrs["source_sha256"] = source["sha256"]
+                f.attrs["source_rows"] = n
+                f.attrs["solved_by_shooting"] = n - totals["fallback"]
+                f.attrs["fallback_rows"] = totals["fallback"]
+                dims = {"x0": ("row", "state"), "target": ("row", "target_var"), "u_true": ("row", "control"),
+                        "controls": ("row", "control"), "final_state": ("row", "state")}
+                for k in f:
+                    if isinstance(f[k], h5py.Dataset) and k not in ("row", "state", "control", "target_var"):
+                        attach(f[k], dims.get(k, ("row",)))
+        except BaseException:
+            remove_quietly(tmp)
+            raise
         commit_file(tmp, args.output)
     shutil.rmtree(journal, ignore_errors=True)
     t = np.concatenate(times) if times else np.zeros(0)

@@ -110,3 +110,21 @@ def test_inverse_fallback_accounting(tmp_path):
         assert f.attrs["fallback_rows"] == 1 and f.attrs["solved_by_shooting"] == 2
         assert f["success"][:].tolist() == [True, True, False]
         assert f["solve_time"][2] < 5.0  # the time budget bounds the fallback
+
+
+def test_inverse_file_convention_and_overwrite(tmp_path, capsys):
+    """The inverse file follows the project's HDF5 convention; an existing output is refused."""
+    data, out = tmp_path / "d.h5", tmp_path / "inv.h5"
+    mo.generate_dataset(data, mo.DatasetSpec(n=20, seed=4))
+    assert main(["inverse", str(data), "-o", str(out), "--limit", "3", "--workers", "1", "--quiet"]) == 0
+    with h5py.File(out) as f:
+        assert f.attrs["format"] == "moth_ocp.inverse" and f.attrs["format_version"] == 1
+        assert "params" in f.attrs and "command" in f.attrs and "source" in f.attrs
+        assert f["controls"].dims[1][0].name == "/control" and f["x0"].dims[1][0].name == "/state"
+        assert [s.decode() if isinstance(s, bytes) else s for s in f["control"][:]] == list(mo.CONTROL_NAMES)
+    assert not list(tmp_path.glob(".inv.h5.*"))  # no temp file left behind
+    capsys.readouterr()
+    assert main(["inverse", str(data), "-o", str(out), "--limit", "3", "--workers", "1", "--quiet"]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert main(["inverse", str(data), "-o", str(out), "--limit", "3", "--workers", "1", "--quiet",
+                 "--overwrite"]) == 0
