@@ -5,14 +5,15 @@ sampling (``_sampler.py``) controllers, the plant simulator (``_plant.py``) and
 in through the same protocol."""
 
 from ._controller import Controller
-from ._loop import ClosedLoopResult, run_closed_loop
+from ._loop import ClosedLoopResult, decision_schedule, run_closed_loop
 from ._mpc import MPCController, MPCSettings, PredictionModel
 from ._plant import PlantSimulator, SimulatorSettings
 from ._rti import RTIController, RTISettings
 from ._sampler import SamplingController, SamplingSettings
 from ._tasks import FLOWER_FREQUENCIES, Task, flower_phases, flower_task, hover_task, rest_state
 
-__all__ = ["FLOWER_FREQUENCIES", "ClosedLoopResult", "Controller", "MPCController", "MPCSettings",
+__all__ = ["FLOWER_FREQUENCIES", "ClosedLoopResult", "Controller", "decision_schedule", "MPCController",
+           "MPCSettings",
            "PlantSimulator", "PredictionModel", "RTIController", "RTISettings", "SamplingController",
            "SamplingSettings", "SimulatorSettings",
            "Task", "flower_phases", "flower_task", "hover_task", "rest_state", "run_closed_loop"]

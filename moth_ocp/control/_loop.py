@@ -13,7 +13,7 @@ from ._controller import Controller
 from ._plant import PlantSimulator
 from ._tasks import Task
 
-__all__ = ["ClosedLoopResult", "run_closed_loop"]
+__all__ = ["ClosedLoopResult", "decision_schedule", "run_closed_loop"]
 
 
 @dataclass(frozen=True)
@@ -44,18 +44,25 @@ class ClosedLoopResult:
                 "stroke_time_p90_s": float(np.percentile(self.stroke_time, 90))}
 
 
+def decision_schedule(task: Task, controller: Controller, strokes: int | None,
+                      owner: str) -> tuple[float, int, float, int, int]:
+    """(dt, n_strokes, period, decisions per stroke, decisions K) of a closed-loop run: ``strokes``
+    wing strokes (default: the task duration), one decision every ``controller.period`` s."""
+    dt = controller.model.params.dt
+    n_strokes = int(round(task.duration / dt)) if strokes is None else int(strokes)
+    if n_strokes < 1:
+        raise ValueError(f"{owner}: strokes must be >= 1, got {n_strokes}")
+    period = controller.period
+    per_stroke = max(1, int(round(dt / period)))
+    return dt, n_strokes, period, per_stroke, n_strokes * per_stroke
+
+
 def run_closed_loop(task: Task, controller: Controller, simulator: PlantSimulator | None = None,
                     strokes: int | None = None,
                     progress: Callable[[int, int], None] | None = None) -> ClosedLoopResult:
     """Run ``controller`` on ``simulator`` for ``strokes`` wing strokes (default: the task duration)."""
     sim = PlantSimulator() if simulator is None else simulator
-    dt = controller.model.params.dt
-    n_strokes = int(round(task.duration / dt)) if strokes is None else int(strokes)
-    if n_strokes < 1:
-        raise ValueError(f"run_closed_loop: strokes must be >= 1, got {n_strokes}")
-    period = controller.period
-    per_stroke = max(1, int(round(dt / period)))
-    K = n_strokes * per_stroke
+    dt, n_strokes, period, per_stroke, K = decision_schedule(task, controller, strokes, "run_closed_loop")
     controller.reset()
     x = np.asarray(task.x0, dtype=np.float64).copy()
     ts = np.arange(K + 1) * period

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from ..control import ClosedLoopResult, PlantSimulator, Task
+from ..control import ClosedLoopResult, PlantSimulator, Task, decision_schedule
 from ..model import NU, NX
 
 __all__ = ["DIVERGENCE_LIMITS", "fly", "flight_summary"]
@@ -42,13 +42,7 @@ def fly(task: Task, controller, simulator: PlantSimulator | None = None, strokes
     """
     limits = dict(DIVERGENCE_LIMITS if limits is None else limits)
     sim = PlantSimulator() if simulator is None else simulator
-    dt = controller.model.params.dt
-    n_strokes = int(round(task.duration / dt)) if strokes is None else int(strokes)
-    if n_strokes < 1:
-        raise ValueError(f"fly: strokes must be >= 1, got {n_strokes}")
-    period = controller.period
-    per_stroke = max(1, int(round(dt / period)))
-    K = n_strokes * per_stroke
+    dt, n_strokes, period, per_stroke, K = decision_schedule(task, controller, strokes, "fly")
     controller.reset()
     x = np.asarray(task.x0, dtype=np.float64).copy()
     ts = np.arange(K + 1) * period
