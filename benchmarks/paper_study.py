@@ -19,7 +19,11 @@ into place when complete), so at most the batch in progress is lost.
     --fresh FILE           evaluate the committed optimal networks on FILE (a dataset drawn with a
                            seed never used for training or selection) and add "fresh" to the JSON
 
-Layout: OUT/<protocol>/manifest.json + batch_*.h5 (the pieces; large, git-ignored);
+Layout: OUT/<protocol>/manifest.json + batch_*.h5 (the pieces, with the weights of every level:
+~40 MB each, git-ignored); OUT/<protocol>_pieces/batch_*.npz (one compact summary per finished piece,
+committed: losses, batch counts, masks' layer and input counts and ghost returns per level, and the
+weights at each network's optimal level; the report and a resumed run read these, so the study
+survives the loss of the large pieces, e.g. on a fresh clone);
 OUT/optimal_networks.npz (paper) or OUT/optimal_networks_improved.npz: the optimally sparse
 networks at their optimal level with the training scalers (``nets.load_predictors``);
 benchmarks/results/paper_study.json (paper) / paper_study_improved.json (improved).
@@ -130,12 +134,130 @@ def protocol_of(args) -> nets.Protocol:
     return nets.get_protocol(args.protocol, train=train or None, prune=prune or None, **kw)
 
 
+SUMMARY_FORMAT = "moth_ocp.paper_study.piece"
+
+
+def _summary_dir(out: Path, protocol: str) -> Path:
+    return Path(out) / f"{protocol}_pieces"
+
+
+def summarize_piece(piece: Path, threshold: float, split: str) -> dict:
+    """The compact summary of one finished piece (a ``nets.run_montecarlo`` batch file).
+
+    Returns arrays: sparsity (L,), network_id (P,), {train,val,test}_loss (P, L), n_batches (P, L),
+    stopped (P, L), layer_remaining (P, L, n_layers) and input_connections (P, L, n_in) counted from
+    the masks, ghost_returns (P,) (weights pruned at one level and back at the next, summed over
+    levels), opt_level (P,) (the highest level with ``split`` loss <= threshold, -1: none) and the
+    effective weights/biases W{i}, b{i} and masks MW{i}, Mb{i} (P, ...) at that level (level 0
+    where none), plus the run's metadata JSON.
+    """
+    r = nets.read_run(piece)
+    P, L = r.train_loss.shape
+    lv = nets.optimal_levels(r.loss(split), threshold)
+    layer_rem, in_conn, ghosts = [], [], np.zeros(P, np.int64)
+    prev = None
+    for lvl in range(L):
+        _, m = nets.read_level(piece, lvl)
+        cur = [np.asarray(w) > 0 for w in m.weights]  # (P, n_in, n_out) per layer
+        layer_rem.append(np.stack([c.sum(axis=(1, 2)) for c in cur], axis=1))
+        in_conn.append(cur[0].sum(axis=2))
+        if prev is not None and lvl >= 2:  # returns between pruned levels (level 0 is dense)
+            ghosts += sum(((~a) & b).sum(axis=(1, 2)) for a, b in zip(prev, cur, strict=True))
+        prev = cur
+    out = {
+        "format": np.array(SUMMARY_FORMAT),
+        "threshold": np.array(float(threshold)),
+        "split": np.array(split),
+        "meta": np.array(json.dumps(r.meta)),
+        "sparsity": r.sparsity,
+        "network_id": r.network_id,
+        "train_loss": r.train_loss,
+        "val_loss": r.val_loss,
+        "test_loss": r.test_loss,
+        "n_batches": r.n_batches,
+        "stopped": r.stopped,
+        "layer_remaining": np.stack(layer_rem, axis=1).astype(np.int32),
+        "input_connections": np.stack(in_conn, axis=1).astype(np.int32),
+        "ghost_returns": ghosts,
+        "opt_level": lv.astype(np.int64),
+    }
+    per_level = {}
+    for j in range(P):
+        lvl = max(int(lv[j]), 0)
+        if lvl not in per_level:
+            per_level[lvl] = nets.read_level(piece, lvl)
+        p, m = per_level[lvl]
+        for i in range(len(p.weights)):
+            arrays = (("W", p.weights[i]), ("b", p.biases[i]), ("MW", m.weights[i]), ("Mb", m.biases[i]))
+            for key, arr in arrays:
+                out.setdefault(f"{key}{i}", []).append(np.asarray(arr[j], np.float32))
+    for k in [k for k in out if isinstance(out[k], list)]:
+        out[k] = np.stack(out[k])
+    return out
+
+
+def _write_summary(path: Path, summary: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, **summary)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _read_summary(path: Path) -> dict:
+    with np.load(path, allow_pickle=False) as z:
+        d = {k: z[k] for k in z.files}
+    if str(d.get("format")) != SUMMARY_FORMAT:
+        raise ValueError(f"{path}: not a paper-study piece summary (format {d.get('format')!r})")
+    d["meta"] = json.loads(str(d["meta"]))
+    return d
+
+
+def finished_pieces(out: Path, pr: nets.Protocol) -> list[tuple[str, dict]]:
+    """(name, summary) of every finished piece, in batch order.
+
+    A piece counts when its committed summary (OUT/<protocol>_pieces/batch_*.npz) or its complete
+    batch file exists; a batch file without a summary is summarised (and the summary written) here.
+    A summary made with another threshold or split is re-made from its batch file, or refused.
+    """
+    big = Path(out) / pr.name
+    sdir = _summary_dir(out, pr.name)
+    names = sorted({f.stem for f in big.glob("batch_*.h5")} | {f.stem for f in sdir.glob("batch_*.npz")})
+    pieces = []
+    for name in names:
+        spath, piece = sdir / f"{name}.npz", big / f"{name}.h5"
+        summ = _read_summary(spath) if spath.exists() else None
+        if summ is not None and (float(summ["threshold"]) != pr.threshold or str(summ["split"]) != pr.split):
+            if not piece.exists():
+                raise SystemExit(
+                    f"{spath}: made for threshold {float(summ['threshold'])} / split {summ['split']}, "
+                    f"this report needs {pr.threshold} / {pr.split}, and {piece} (the full piece) is gone"
+                )
+            summ = None
+        if summ is None:
+            try:
+                summ = summarize_piece(piece, pr.threshold, pr.split)
+            except (ValueError, OSError, KeyError):
+                continue  # unfinished or unreadable piece: not counted
+            _write_summary(spath, summ)
+            summ["meta"] = json.loads(str(summ["meta"]))
+        pieces.append((name, summ))
+    return pieces
+
+
 def run(args, pr: nets.Protocol, splits, info) -> None:
     mc = pr.montecarlo(args.networks, args.parallel, args.seed)
     out = Path(args.out) / pr.name
     for b in range(mc.n_batches):
         if args.max_pieces is not None and b >= args.max_pieces:
             break
+        if (_summary_dir(Path(args.out), pr.name) / f"batch_{b:05d}.npz").exists():
+            print(f"batch {b}: done (committed summary), skipped", file=sys.stderr, flush=True)
+            continue
         nets.run_montecarlo(
             splits, out, pr.mlp, pr.train, pr.prune, mc, data_info=info, batches=[b], progress=False
         )
@@ -149,16 +271,12 @@ def _optimal(loss, threshold):
 def report(args, pr: nets.Protocol, info: dict | None = None, fresh: dict | None = None) -> dict:
     """The JSON report from the finished pieces (and the optimal networks file)."""
     out = Path(args.out) / pr.name
-    files = sorted(out.glob("batch_*.h5"))  # one file per finished network batch
-    runs, done_files = [], []
-    for f in files:
-        try:
-            runs.append(nets.read_run(f))
-            done_files.append(f)
-        except (ValueError, OSError):
-            continue
+    pieces = finished_pieces(Path(args.out), pr)
+    runs = [sm for _, sm in pieces]
     mpath = out / "manifest.json"
     manifest = json.loads(mpath.read_text()) if mpath.exists() else {}
+    if not manifest and runs:
+        manifest = runs[0]["meta"]  # the run metadata of a piece carries the same config and data
     info = info or manifest.get("data", {})
     jpath = Path(args.json) if args.json else _json_path(pr.name)
     old = json.loads(jpath.read_text()) if jpath.exists() else {}
@@ -167,44 +285,37 @@ def report(args, pr: nets.Protocol, info: dict | None = None, fresh: dict | None
         print("no finished pieces yet", file=sys.stderr)
         return {}
     split = pr.split
-    sparsity = runs[0].sparsity
-    loss = np.concatenate([r.loss(split) for r in runs])
-    loss_val = np.concatenate([r.val_loss for r in runs])
-    loss_train = np.concatenate([r.train_loss for r in runs])
-    ids = np.concatenate([r.network_id for r in runs])
-    n_batches = np.concatenate([r.n_batches for r in runs])
+    sparsity = runs[0]["sparsity"]
+    loss = np.concatenate([r[f"{split}_loss"] for r in runs])
+    loss_val = np.concatenate([r["val_loss"] for r in runs])
+    loss_train = np.concatenate([r["train_loss"] for r in runs])
+    ids = np.concatenate([r["network_id"] for r in runs])
+    n_batches = np.concatenate([r["n_batches"] for r in runs])
     lv = _optimal(loss, pr.threshold)
     opt_sp = [float(sparsity[v]) if v >= 0 else None for v in lv]
     names = info.get("input_names") or list(nets.PAPER_INPUT_NAMES)
     layer_remaining, input_conn, ghosts = [], [], []
     sel_p, sel_m, sel_rows = [], [], []
+    n_layers = len(pr.mlp.weight_shapes())
     off = 0
-    for f, r in zip(done_files, runs, strict=True):
-        P = len(r.network_id)
+    for r in runs:
+        P = len(r["network_id"])
         for j in range(P):
             level = int(lv[off + j])
-            # ghost weights: entries pruned at one level and unpruned at the next (summed over levels)
-            g = 0
-            prev = None
-            for lvl in range(1, len(sparsity)):
-                _, m = nets.read_level(f, lvl, [j])
-                cur = [np.asarray(w[0]) > 0 for w in m.weights]
-                if prev is not None:
-                    g += int(sum(((~a) & b).sum() for a, b in zip(prev, cur, strict=True)))
-                prev = cur
-            ghosts.append(g)
+            ghosts.append(int(r["ghost_returns"][j]))
             if level < 0:
                 layer_remaining.append(None)
                 input_conn.append(None)
                 continue
-            p, m = nets.read_level(f, level, [j])
-            layer_remaining.append([int(np.asarray(w).sum()) for w in m.weights])
-            input_conn.append(np.asarray(m.weights[0][0]).sum(axis=1).astype(int).tolist())
-            sel_p.append(p)
-            sel_m.append(m)
+            layer_remaining.append(r["layer_remaining"][j, level].astype(int).tolist())
+            input_conn.append(r["input_connections"][j, level].astype(int).tolist())
+            sel_p.append(nets.MLPParams(tuple(r[f"W{i}"][j : j + 1] for i in range(n_layers)),
+                                        tuple(r[f"b{i}"][j : j + 1] for i in range(n_layers))))
+            sel_m.append(nets.MLPParams(tuple(r[f"MW{i}"][j : j + 1] for i in range(n_layers)),
+                                        tuple(r[f"Mb{i}"][j : j + 1] for i in range(n_layers))))
             sel_rows.append(off + j)
         off += P
-    wall = [float(r.meta.get("seconds", np.nan)) for r in runs]
+    wall = [float(r["meta"].get("seconds", np.nan)) for r in runs]
     res = {
         "protocol": pr.name,
         "protocol_config": json.loads(json.dumps(pr.to_json())),
@@ -236,6 +347,7 @@ def report(args, pr: nets.Protocol, info: dict | None = None, fresh: dict | None
         "ghost_returns": ghosts,
         "wall_s": float(np.nansum(wall)),
         "batch_wall_s": wall,
+        "pieces": [_repo_relative(_summary_dir(Path(args.out), pr.name) / f"{n}.npz") for n, _ in pieces],
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "backend": _backend()},
         "summary": _summary(loss, lv, sparsity, layer_remaining, input_conn, names),
     }
@@ -368,6 +480,12 @@ def _nan_none(v):
     if isinstance(v, np.integer):
         return int(v)
     raise TypeError(type(v))
+
+
+def _repo_relative(path: Path) -> str:
+    root = RESULTS.parent.parent
+    p = Path(path).resolve()
+    return str(p.relative_to(root)) if p.is_relative_to(root) else str(path)
 
 
 def _this_command() -> str:
