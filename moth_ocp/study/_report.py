@@ -5,6 +5,7 @@ Inputs found in RESULTS_DIR (each optional; a missing one leaves its section out
     compare.json, predictions.npz                     :func:`moth_ocp.study.compare`
     closed_loop.json, closed_loop.npz                 :func:`moth_ocp.study.run_closed_loop_study`
     policy.json                                       `python -m benchmarks.policy` (issue 11)
+    paper_study.json, paper_study_improved.json       `python -m benchmarks.paper_study` (issue 10)
     commands.json                                     the command that produced each file
 Every number in the report is read from these files; each section names its file and command.
 """
@@ -729,6 +730,82 @@ def _policy_section(doc: _Doc, res: Path) -> None:
                "rms x from 1 s [cm]", "rms theta from 1 s [rad]", "compute per stroke [s]"], rows)
 
 
+_STUDY_FILES = (("paper", "paper_study.json"), ("improved", "paper_study_improved.json"))
+
+
+def _study_column(s: dict) -> dict:
+    """The figures of one paper-scale study JSON (benchmarks/paper_study.py) for the comparison."""
+    lv = [v for v in s["optimal_level"] if v >= 0]
+    lr = np.array([v for v in s["layer_remaining"] if v is not None], float)
+    ic = np.array([v for v in s["input_connections"] if v is not None], float)
+    names = s["input_names"]
+    col = {
+        "networks": f"{s['networks_done']} of {s['networks']}"
+        + ("" if s.get("complete") else " (in progress)"),
+        "rows": f"{s['rows_train']:,} train ({s['split']} split decides)",
+        "dense": s["summary"]["median_dense_loss"],
+        "share93": f"{s['summary']['share_optimal_ge_0.93']:.2f}",
+        "share95": f"{s['summary']['share_optimal_ge_0.95']:.2f}",
+        "median_opt": s["summary"]["median_optimal_sparsity"],
+        "levels": ", ".join(f"{k}: {c}" for k, c in s["summary"]["optimal_count_by_level"].items() if c)
+        or "-",
+        "never": s["summary"]["never_under_threshold"],
+        "table1": " / ".join(f"{v:.0f}" for v in lr.mean(axis=0)) if len(lr) else "-",
+        "table1_var": " / ".join(f"{v:.2g}" for v in lr.var(axis=0)) if len(lr) else "-",
+        "ghosts": int(np.median(s["ghost_returns"])) if s.get("ghost_returns") else "-",
+        "wall": f"{np.nanmedian(s['batch_wall_s']):.0f} s per batch of {s['parallel']}",
+    }
+    if len(ic):
+        cut = {n: int((ic[:, j] == 0).sum()) for j, n in enumerate(names)}
+        col["inputs"] = ", ".join(f"{n} in {c}" for n, c in cut.items() if c) or "none"
+    else:
+        col["inputs"] = "-"
+    col["opt_n"] = len(lv)
+    return col
+
+
+def _paper_study_section(doc: _Doc, res: Path) -> None:
+    """The paper-scale study (issue 10): each protocol's JSON beside the paper's numbers."""
+    found = [(name, res / f) for name, f in _STUDY_FILES if (res / f).exists()]
+    if not found:
+        return
+    cols = {name: _study_column(json.loads(p.read_text())) for name, p in found}
+    doc.h(2, "The paper-scale pruning study beside the paper")
+    doc.p("Sources: " + "; ".join(f"{p} (protocol `{n}`)" for n, p in found) + ", written by "
+          "`python -m benchmarks.paper_study` (the exact commands are in each file).  The paper: "
+          "Zahn et al. 2022, 1320 networks, about 8 M training rows, optimality judged on the training loss.")
+    t1 = " / ".join(str(v) for v in PAPER["table1_mean_remaining"])
+    t1v = " / ".join(str(v) for v in PAPER["table1_variance"])
+    n_p = PAPER["n_networks"]
+    spec = [
+        ("networks", "networks", str(PAPER["n_networks"])),
+        ("training rows", "rows", "~8 M (train split)"),
+        ("median dense loss", "dense", PAPER["median_dense_loss"]),
+        ("share optimally sparse at >= 0.93", "share93", f"{PAPER['optimal_at_93'] / n_p:.2f}"),
+        ("share optimally sparse at >= 0.95", "share95", f"{PAPER['optimal_at_95'] / n_p:.4f}"),
+        ("median optimal sparsity", "median_opt", PAPER["optimal_sparsity"]),
+        ("optimally sparse, by level", "levels",
+         f"0.93: {PAPER['optimal_at_93']}, 0.95: {PAPER['optimal_at_95']}"),
+        ("never under 1e-3", "never", "not stated (about 30 % broke down before 0.93)"),
+        ("weights left per matrix at the optimum (mean)", "table1", t1),
+        ("variance of those counts", "table1_var", t1v),
+        ("inputs with no connection left", "inputs", f"thetadot_i ({PAPER['pruned_inputs']['thetadot_i']})"),
+        ("ghost returns per network (median)", "ghosts", "not reported (their masks allow them)"),
+        ("wall time", "wall", "not reported"),
+    ]
+    names = [n for n, _ in found]
+    doc.table(["figure", *[f"ours, `{n}`" for n in names], "paper"],
+              [[label, *[cols[n][key] for n in names], paper] for label, key, paper in spec])
+    doc.p("Why the numbers differ.  The dense loss: the paper's early stop (windows of 500 batches, ratio "
+          "1.01) ends the dense phase after about 12,000 batches (1.5 M samples, a fifth of an epoch) "
+          "while the loss is still falling, so our paper-protocol networks start pruning from a dense "
+          "loss above the paper's median; pruning and retraining then lower it.  The sharp limit at 0.93: "
+          "the 16 x 7 output matrix has 112 weights, and layer-wise pruning keeps 7 of them at 0.93 and 6 "
+          "at 0.94 (the authors' count int(cN)+1), so at 0.94 one of the 7 outputs loses its last "
+          "connection and its loss jumps.  This, not the capacity of the big layers, sets the paper's "
+          "optimum (docs/networks_and_pruning.md).")
+
+
 def _stages_section(doc: _Doc, res: Path) -> None:
     """What was actually run: the settings recorded with each stage's outputs (demo's stages.json)."""
     sp = res / "stages.json"
@@ -752,7 +829,8 @@ def build_report(results_dir: str | os.PathLike[str], out_dir: str | os.PathLike
     res = Path(results_dir)
     if not res.is_dir():
         raise FileNotFoundError(f"no such results folder: {res}")
-    expected = ("montecarlo/analysis.json", "compare.json", "closed_loop.json", "policy.json")
+    expected = ("montecarlo/analysis.json", "compare.json", "closed_loop.json", "policy.json",
+                *(f for _, f in _STUDY_FILES))
     usable = [p for p in expected if (res / p).exists()]
     if not usable:
         hint = ""
@@ -782,6 +860,7 @@ def build_report(results_dir: str | os.PathLike[str], out_dir: str | os.PathLike
         _closed_loop_section(doc, res, fig, cmds)
         bar.update(1)
         _policy_section(doc, res)
+        _paper_study_section(doc, res)
         bar.update(1)
     doc.h(2, "Our numbers beside the paper's")
     rows = [["median dense loss", m.get("median_dense_loss"), PAPER_NUMBERS["median_dense_loss"]]]
