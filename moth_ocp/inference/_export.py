@@ -59,6 +59,40 @@ def _arr(vals, real: str, per_line: int = 6) -> str:
 
 _VEC_TANH = {
     "double": r"""
+#if defined(__AVX512F__) && MOTH_TILE == 8
+/* tanh(x) = sign(x) (1 - 2 / (exp(2|x|) + 1)), |x| clamped to 19.5: exp(2a) = 2^(k/16) exp(2r),
+   k = round(32 a / ln2), |r| <= ln2/64, 2^(j/16) from a 16-entry table (vpermt2pd), exp(2r) by its
+   Taylor polynomial of degree 6, 2^floor(k/16) by vscalefpd, one division; |error| < 1e-15 */
+static mv m_tanh(mv x) {
+  const __m512d sgn = _mm512_castsi512_pd(_mm512_set1_epi64((long long)0x8000000000000000ULL));
+  const __m512d t0 = _mm512_setr_pd(1.0, 1.0442737824274138, 1.0905077326652577, 1.1387886347566916,
+                                    1.1892071150027210, 1.2418578120734840, 1.2968395546510096,
+                                    1.3542555469368927);
+  const __m512d t1 = _mm512_setr_pd(1.4142135623730951, 1.4768261459394993, 1.5422108254079407,
+                                    1.6104903319492543, 1.6817928305074290, 1.7562521603732995,
+                                    1.8340080864093424, 1.9152065613971474);
+  const __m512d magic = _mm512_set1_pd(6755399441055744.0);
+  const __m512d xv = (__m512d)x, one = _mm512_set1_pd(1.0), two = _mm512_set1_pd(2.0);
+  __m512d a, t, k, r, p, tj, d;
+  __m512i j;
+  a = _mm512_min_pd(_mm512_andnot_pd(sgn, xv), _mm512_set1_pd(19.5));
+  t = _mm512_fmadd_pd(a, _mm512_set1_pd(46.16624130844683), magic);
+  k = _mm512_sub_pd(t, magic);
+  r = _mm512_fnmadd_pd(k, _mm512_set1_pd(0.6931471803691238 / 32), a);
+  r = _mm512_fnmadd_pd(k, _mm512_set1_pd(1.9082149292705877e-10 / 32), r);
+  p = _mm512_set1_pd(64.0 / 720.0);
+  p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(32.0 / 120.0));
+  p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(16.0 / 24.0));
+  p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(8.0 / 6.0));
+  p = _mm512_fmadd_pd(p, r, two);
+  p = _mm512_fmadd_pd(p, r, two);
+  p = _mm512_fmadd_pd(p, r, one);
+  j = _mm512_and_si512(_mm512_castpd_si512(t), _mm512_set1_epi64(15));
+  tj = _mm512_scalef_pd(_mm512_permutex2var_pd(t0, j, t1), _mm512_mul_pd(k, _mm512_set1_pd(0.0625)));
+  d = _mm512_fmadd_pd(p, tj, one);
+  return (mv)_mm512_or_pd(_mm512_sub_pd(one, _mm512_div_pd(two, d)), _mm512_and_pd(sgn, xv));
+}
+#else
 static mv m_recip(mv d) {
 #if defined(__AVX512VL__) && MOTH_TILE == 4
   mv r = (mv)_mm256_rcp14_pd((__m256d)d);
@@ -96,6 +130,7 @@ static mv m_tanh(mv x) {
     return (mv)((mi)(1 - 2 * m_recip(e + 1)) | xs);
   }
 }
+#endif
 """,
     "float": r"""
 static mv m_recip(mv d) {

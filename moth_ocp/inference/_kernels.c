@@ -26,8 +26,9 @@
 typedef REAL real;
 #define VL ((int)(64 / sizeof(real)))
 #define B (NV * VL)
-#ifndef DEFER
-#define DEFER 1
+#ifndef DEFER /* tanh after the whole layer (float) or per row, beside the next row's FMAs (double: its
+                 division then runs on the divider while the FMA units work) */
+#define DEFER (!REAL_IS_DOUBLE)
 #endif
 typedef real V __attribute__((vector_size(64)));
 #if REAL_IS_DOUBLE
@@ -57,8 +58,13 @@ static inline V vrecip(V d) {
 /* float: Eigen's rational minimax tanh (numerator degree 13, denominator 6) on [-7.99881, 7.99881];
    |error| < 4e-7 in float arithmetic */
 static inline V vtanh(V x) {
+#if defined(__AVX512F__)
+  x = (V)_mm512_min_ps(_mm512_max_ps((__m512)x, _mm512_set1_ps(-7.99881172180175781f)),
+                       _mm512_set1_ps(7.99881172180175781f));
+#else
   const VI lo = x < (real)-7.99881172180175781f, hi = x > (real)7.99881172180175781f;
   x = (V)(((VI)x & ~(lo | hi)) | ((VI)splat(-7.99881172180175781f) & lo) | ((VI)splat(7.99881172180175781f) & hi));
+#endif
   const V x2 = x * x;
   V p = splat(-2.76076847742355e-16f);
   p = p * x2 + 2.00018790482477e-13f;
@@ -74,16 +80,48 @@ static inline V vtanh(V x) {
   q = q * x2 + 4.89352518554385e-03f;
   return p * vrecip(q);
 }
+#elif defined(__AVX512F__)
+/* double, AVX-512 (22 vector operations and a division): tanh(x) = sign(x) (1 - 2 / (exp(2|x|) + 1)), |x| clamped
+   to 19.5; exp(2a) = 2^(k/16) exp(2r), k = round(32 a / ln2), r = a - k ln2/32 (|r| <= ln2/64),
+   2^(j/16) from a 16-entry table in two registers (vpermt2pd), exp(2r) by its Taylor polynomial of
+   degree 6 (relative error < 5e-16), 2^floor(k/16) by vscalefpd, and one division (the divider runs
+   beside the FMA units); |error| < 1e-15 */
+static inline V vtanh(V x) {
+  const __m512d sgn = _mm512_castsi512_pd(_mm512_set1_epi64((long long)0x8000000000000000ULL));
+  const __m512d t0 = _mm512_setr_pd(1.0, 1.0442737824274138, 1.0905077326652577, 1.1387886347566916,
+                                    1.1892071150027210, 1.2418578120734840, 1.2968395546510096,
+                                    1.3542555469368927);
+  const __m512d t1 = _mm512_setr_pd(1.4142135623730951, 1.4768261459394993, 1.5422108254079407,
+                                    1.6104903319492543, 1.6817928305074290, 1.7562521603732995,
+                                    1.8340080864093424, 1.9152065613971474);
+  const __m512d magic = _mm512_set1_pd(6755399441055744.0); /* 1.5 * 2^52 */
+  const __m512d xv = (__m512d)x;
+  __m512d a = _mm512_min_pd(_mm512_andnot_pd(sgn, xv), _mm512_set1_pd(19.5));
+  __m512d t = _mm512_fmadd_pd(a, _mm512_set1_pd(46.16624130844683), magic); /* 32 / ln2 */
+  __m512d k = _mm512_sub_pd(t, magic);
+  __m512d r = _mm512_fnmadd_pd(k, _mm512_set1_pd(0.6931471803691238 / 32), a);
+  r = _mm512_fnmadd_pd(k, _mm512_set1_pd(1.9082149292705877e-10 / 32), r);
+  /* exp(2r) = sum (2r)^i / i! */
+  __m512d p = _mm512_set1_pd(64.0 / 720.0);
+  p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(32.0 / 120.0));
+  p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(16.0 / 24.0));
+  p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(8.0 / 6.0));
+  p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(2.0));
+  p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(2.0));
+  p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(1.0));
+  const __m512i j = _mm512_and_si512(_mm512_castpd_si512(t), _mm512_set1_epi64(15));
+  const __m512d tj = _mm512_scalef_pd(_mm512_permutex2var_pd(t0, j, t1),
+                                      _mm512_mul_pd(k, _mm512_set1_pd(0.0625)));
+  const __m512d d = _mm512_fmadd_pd(p, tj, _mm512_set1_pd(1.0));
+  const __m512d two = _mm512_set1_pd(2.0);
+  const __m512d th = _mm512_sub_pd(_mm512_set1_pd(1.0), _mm512_div_pd(two, d));
+  return (V)_mm512_or_pd(th, _mm512_and_pd(sgn, xv));
+}
 #else
 /* tanh(x) = sign(x) (1 - 2 / (exp(2|x|) + 1)); exp(y) = 2^n p(r), |r| <= ln2/2 */
 static inline V vtanh(V x) {
-#if REAL_IS_DOUBLE
   const real clampv = 19.5, magic = 6755399441055744.0; /* 1.5 * 2^52 */
   const VI sgn = (VI){0} + (long long)0x8000000000000000ULL;
-#else
-  const real clampv = 9.0f, magic = 12582912.0f; /* 1.5 * 2^23 */
-  const VI sgn = (VI){0} + (int)0x80000000U;
-#endif
   const VI xs = (VI)x & sgn;
   V ax = (V)((VI)x ^ xs);
   const VI lt = ax < clampv;
@@ -92,7 +130,6 @@ static inline V vtanh(V x) {
   V t = y * (real)1.4426950408889634 + magic;
   V nf = t - magic;
   V r = y - nf * (real)0.6931471803691238 - nf * (real)1.9082149292705877e-10;
-#if REAL_IS_DOUBLE
   V p = splat(1.0 / 479001600.0);
   p = p * r + 1.0 / 39916800.0;
   p = p * r + 1.0 / 3628800.0;
@@ -108,18 +145,6 @@ static inline V vtanh(V x) {
   p = p * r + 1.0;
   VI n = __builtin_convertvector(nf, VI);
   V sc = (V)((n + 1023) << 52);
-#else
-  V p = splat(1.0f / 5040.0f);
-  p = p * r + 1.0f / 720.0f;
-  p = p * r + 1.0f / 120.0f;
-  p = p * r + 1.0f / 24.0f;
-  p = p * r + 1.0f / 6.0f;
-  p = p * r + 0.5f;
-  p = p * r + 1.0f;
-  p = p * r + 1.0f;
-  VI n = __builtin_convertvector(nf, VI);
-  V sc = (V)((n + 127) << 23);
-#endif
   V e = p * sc;
   V th = 1 - 2 * vrecip(e + 1);
   return (V)((VI)th | xs);
