@@ -9,16 +9,22 @@ benchmarks/network_vs_optimizer.py; timing does not depend on the weight values,
 depends on where the zeros are.  Without --quick, also a sweep over S = 0.5 ... 0.98.
 
 Figures (best of repeated timings; the machine may be shared, see machine.load_average_*):
-  dense_flops_per_s             2 x 330,512 x queries/s of the best dense forward pass (JAX jit,
-                                torch, numpy BLAS; float32) at batch --batch (>= 10,000)
+  dense_flops_per_s_by_dtype    2 x 330,512 x queries/s of the best dense forward pass per dtype
+                                (JAX jit - float64 in a subprocess with jax_enable_x64 -, torch,
+                                numpy BLAS) at batch --batch (>= 10,000), the better of a
+                                measurement before and one after the sparse ones; dense_flops_per_s
+                                is the best of any dtype (float32)
   sparse_effective_flops_per_s  2 x nonzeros after compaction x queries/s (blocked kernel, float32
-                                and float64, all cores) at the same batch
-  sparse_queries_per_s, single_query_python_s (SparseNetwork.predict_fast_one and predict_one),
-  single_query_python_s (the faster of the float32 and float64 single-query kernels; both are
-  recorded), single_query_c_s (the `moth-ocp export-c` source, double arithmetic, timed in C by a
-  harness compiled here; the float-arithmetic variant is recorded too),
-  agreement_max_abs_scaled (against the JAX forward pass), compaction (nonzeros, hidden widths,
-  per-layer density and the kernel chosen per layer), speedup over the optimizer per query.
+                                and float64, all cores) at the same batch; sparse_over_dense_flops
+                                compares each dtype with the best dense pass of the same dtype
+  sparse_queries_per_s, single_query_python_s (the faster dtype of
+  SparseNetwork.predict_fast_one()(x, out): one vectorcall, no allocation; q(x) and predict_one
+  recorded too, with the kernel's own time measured inside C and the Python overhead, the
+  difference), single_query_c_s (the `moth-ocp export-c` source, double arithmetic, -O3
+  -march=native, timed in C by a harness compiled here; float arithmetic and -O2 -march=native /
+  plain -O2 recorded too), agreement_max_abs_scaled (against the JAX forward pass), compaction
+  (nonzeros, hidden widths, per-layer density and the kernel chosen per layer), speedup over the
+  optimizer per query.
 Writes JSON (default benchmarks/results/sparse_inference.json).
 """
 
@@ -69,6 +75,20 @@ def best_time(fn, *, min_time: float, min_repeats: int = 5, max_repeats: int = 1
     return {"best_s": float(min(ts)), "median_s": float(np.median(ts)), "repeats": len(ts)}
 
 
+def best_per_call(fn, *, min_time: float, calls: int = 50, min_rounds: int = 200) -> dict:
+    """Seconds per call of a fast fn(): the best and median over rounds of ``calls`` back-to-back
+    calls (the timer's own cost spread over the round), rounds lasting at least min_time."""
+    fn()
+    ts = []
+    t_end = time.perf_counter() + min_time
+    while len(ts) < min_rounds or time.perf_counter() < t_end:
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        ts.append((time.perf_counter() - t0) / calls)
+    return {"best_s": float(min(ts)), "median_s": float(np.median(ts)), "rounds": len(ts), "calls": calls}
+
+
 def pruned_paper_network(sparsity: float):
     import jax
 
@@ -101,14 +121,67 @@ def jax_forward(mlp, params, masks):
     return lambda X: f(jnp.asarray(X, jnp.float32)).block_until_ready()
 
 
-def dense_rates(mlp, params, X, min_time: float, log) -> dict:
-    """The dense forward passes available (float32), queries/s and FLOP/s at batch len(X)."""
+_JAX_X64 = r"""
+import json, sys, time
+import numpy as np
+import jax
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp
+d = np.load(sys.argv[1])
+n = len(d.files) // 2
+ws = [jnp.asarray(d[f"w{i}"], jnp.float64) for i in range(n)]
+bs = [jnp.asarray(d[f"b{i}"], jnp.float64) for i in range(n)]
+X = jnp.asarray(d["X"], jnp.float64)
+
+@jax.jit
+def f(x):
+    for i in range(n):
+        x = x @ ws[i] + bs[i]
+        if i < n - 1:
+            x = jnp.tanh(x)
+    return x
+
+f(X).block_until_ready()
+ts = []
+t_end = time.perf_counter() + float(sys.argv[2])
+while len(ts) < 5 or time.perf_counter() < t_end:
+    t0 = time.perf_counter()
+    f(X).block_until_ready()
+    ts.append(time.perf_counter() - t0)
+print(json.dumps({"best_s": min(ts), "median_s": float(np.median(ts)), "repeats": len(ts)}))
+"""
+
+
+def _jax_float64(params, X, min_time: float) -> dict:
+    """The JAX dense forward pass in float64 (jax_enable_x64 in a subprocess: the flag is global)."""
+    import subprocess
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        f = Path(tmp) / "net.npz"
+        arrs = {f"w{i}": np.asarray(w[0], np.float64) for i, w in enumerate(params.weights)}
+        arrs.update({f"b{i}": np.asarray(b[0], np.float64) for i, b in enumerate(params.biases)})
+        np.savez(f, X=np.asarray(X, np.float64), **arrs)
+        r = subprocess.run([sys.executable, "-c", _JAX_X64, str(f), str(min_time)], capture_output=True,
+                           text=True, timeout=600)
+    if r.returncode != 0:
+        return {"unavailable": r.stderr.strip()[-500:]}
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def dense_rates(mlp, params, X, min_time: float, log, dtype: str = "float32") -> dict:
+    """The dense forward passes available in ``dtype`` (JAX jit, numpy BLAS, torch), best and median
+    seconds per batch, queries/s and FLOP/s (2 x 330,512 per query) at batch len(X)."""
     out = {}
-    f = jax_forward(mlp, params, None)
-    Xj = np.asarray(X, np.float32)
-    out["jax_jit"] = best_time(lambda: f(Xj), min_time=min_time)
-    ws = [np.asarray(w[0], np.float32) for w in params.weights]
-    bs = [np.asarray(b[0], np.float32) for b in params.biases]
+    dt = np.dtype(dtype)
+    Xj = np.asarray(X, dt)
+    if dt == np.float32:
+        f = jax_forward(mlp, params, None)
+        out["jax_jit"] = best_time(lambda: f(Xj), min_time=min_time)
+    else:
+        out["jax_jit"] = _jax_float64(params, Xj, min_time)
+    ws = [np.asarray(w[0], dt) for w in params.weights]
+    bs = [np.asarray(b[0], dt) for b in params.biases]
 
     def np_forward():
         h = Xj
@@ -123,24 +196,47 @@ def dense_rates(mlp, params, X, min_time: float, log) -> dict:
     try:
         import torch
 
-        from nets.torch_backend import from_jax
-
         torch.set_grad_enabled(False)
-        tm = from_jax(params, None, mlp, index=0).eval()
+        tw = [torch.as_tensor(w) for w in ws]
+        tb = [torch.as_tensor(b) for b in bs]
         tX = torch.as_tensor(Xj)
-        out["torch"] = best_time(lambda: tm(tX), min_time=min_time)
+
+        def t_forward():
+            h = tX
+            for i, (w, b) in enumerate(zip(tw, tb, strict=True)):
+                h = torch.addmm(b, h, w)
+                if i < len(tw) - 1:
+                    h = torch.tanh(h)
+            return h
+
+        out["torch"] = best_time(t_forward, min_time=min_time)
+        out["torch"]["threads"] = torch.get_num_threads()
     except ImportError as e:
         out["torch"] = {"unavailable": str(e)}
     for k, v in out.items():
         if "best_s" in v:
             v["queries_per_s"] = len(X) / v["best_s"]
             v["flops_per_s"] = 2 * N_DENSE * v["queries_per_s"]
-            log(f"  dense {k}: {v['queries_per_s']:.3g} queries/s, {v['flops_per_s'] / 1e9:.1f} GFLOP/s")
+            log(f"  dense {k} {dtype}: {v['queries_per_s']:.3g} queries/s, "
+                f"{v['flops_per_s'] / 1e9:.1f} GFLOP/s")
+    best = max((k for k in out if "flops_per_s" in out[k]), key=lambda k: out[k]["flops_per_s"])
+    out["best"] = best
+    out["best_flops_per_s"] = out[best]["flops_per_s"]
+    out["best_queries_per_s"] = out[best]["queries_per_s"]
     return out
 
 
-def exported_c(ws, bs, activation, X, reps: int = 400, n: int = 200, real: str = "double"):
-    """single_query_c_s of the exported C source (identity scalers), timed in C; and its outputs."""
+EXPORT_FLAGS = {  # compiler flags of the exported C measured (the first: the README's recommendation)
+    "O3_march_native": ["-O3", "-march=native"],
+    "O2_march_native": ["-O2", "-march=native"],
+    "O2_portable": ["-O2"],  # baseline x86-64: the scalar CSR loops and libm's tanh
+}
+
+
+def exported_c(ws, bs, activation, X, reps: int = 400, n: int = 200, real: str = "double",
+               flags: tuple[str, ...] = ("-O3", "-march=native")):
+    """single_query_c_s of the exported C source (identity scalers) compiled with ``flags``, timed
+    in C (best of ``reps`` rounds of ``n`` queries); and its outputs."""
     from moth_ocp._util import build_shared_library
     from moth_ocp.inference import compact_layers, network_c_source
     from moth_ocp.inference._export import affine_maps
@@ -154,7 +250,7 @@ def exported_c(ws, bs, activation, X, reps: int = 400, n: int = 200, real: str =
             build_shared_library(
                 src,
                 "moth_export_bench",
-                ["-O3", "-march=native", "-std=gnu99"],
+                [*flags, "-std=gnu99"],
                 link_flags=("-fPIC", "-shared"),
             )
         )
@@ -218,30 +314,38 @@ def measure(
     # single query from Python (one C call per query), in either dtype (float64 in and out)
     single: dict = {}
     x1 = X[0].copy()
+    y1 = np.empty(7)
     for dt, net in nets.items():
-        one = net.predict_fast_one()
-        r1 = best_time(lambda one=one: one(x1), min_time=min_time, min_repeats=1000)
-        r2 = best_time(lambda net=net: net.predict_one(x1), min_time=min_time, min_repeats=1000)
+        q = net.predict_fast_one()
+        r0 = best_per_call(lambda q=q: q(x1, y1), min_time=min_time)
+        r1 = best_per_call(lambda q=q: q(x1), min_time=min_time)
+        r2 = best_per_call(lambda net=net: net.predict_one(x1), min_time=min_time)
         r3 = best_time(lambda net=net: net.predict_serial(X[:200], path="c"), min_time=min_time)
         agree[f"single_query_{dt}"] = float(np.abs(net.predict_serial(X[:200], path="c") - ref[:200]).max())
+        k_s = r3["best_s"] / 200
         single[dt] = {
+            "python_predict_fast_one_into": r0,
             "python_predict_fast_one": r1,
             "python_predict_one": r2,
-            "kernel_serial_in_c_per_query_s": r3["best_s"] / 200,
+            "kernel_serial_in_c_per_query_s": k_s,
+            "python_overhead_s": r0["best_s"] - k_s,
         }
         log(
-            f"  single query {sparsity} {dt}: python {r1['best_s'] * 1e6:.2f} us "
-            f"(median {r1['median_s'] * 1e6:.2f}),"
-            f" kernel in C {r3['best_s'] / 200 * 1e6:.2f} us"
+            f"  single query {sparsity} {dt}: python q(x, out) {r0['best_s'] * 1e6:.2f} us, q(x) "
+            f"{r1['best_s'] * 1e6:.2f} us, predict_one {r2['best_s'] * 1e6:.2f} us; kernel in C "
+            f"{k_s * 1e6:.2f} us"
         )
     for real in ("double", "float"):
-        t_c, Yc, comp = exported_c(ws, bs, mlp.activation, X[:200], real=real)
-        agree[f"exported_c_{real}"] = float(np.abs(Yc - ref[:200]).max())
-        single[f"exported_c_{real}_arithmetic"] = {"in_c_per_query_s": t_c, "compile_s": comp}
-        log(f"  exported C ({real} arithmetic), timed in C: {t_c * 1e6:.2f} us")
+        for fk, fl in EXPORT_FLAGS.items():
+            t_c, Yc, comp = exported_c(ws, bs, mlp.activation, X[:200], real=real, flags=tuple(fl))
+            key = f"exported_c_{real}" + ("" if fk == "O3_march_native" else f"_{fk}")
+            agree[key] = float(np.abs(Yc - ref[:200]).max())
+            single[f"exported_c_{real}_arithmetic" + ("" if fk == "O3_march_native" else f"_{fk}")] = {
+                "in_c_per_query_s": t_c, "compile_s": comp, "flags": fl}
+            log(f"  exported C ({real} arithmetic, {' '.join(fl)}), timed in C: {t_c * 1e6:.2f} us")
     res["single_query"] = single
-    best_py = min(nets, key=lambda dt: single[dt]["python_predict_fast_one"]["best_s"])
-    r1 = single[best_py]["python_predict_fast_one"]
+    best_py = min(nets, key=lambda dt: single[dt]["python_predict_fast_one_into"]["best_s"])
+    r1 = single[best_py]["python_predict_fast_one_into"]
     t_c = single["exported_c_double_arithmetic"]["in_c_per_query_s"]
     res["single_query_python_dtype"] = best_py
     res["agreement_max_abs_scaled"] = agree
@@ -251,13 +355,28 @@ def measure(
     res["sparse_best_dtype"] = best_dt
     res["single_query_python_s"] = r1["best_s"]
     res["single_query_c_s"] = t_c
-    if dense is not None:
-        res["dense_flops_per_s"] = dense["best_flops_per_s"]
-        res["sparse_over_dense_flops"] = {
-            dt: batched[dt]["effective_flops_per_s"] / dense["best_flops_per_s"] for dt in batched
-        }
-        res["sparse_over_dense_queries"] = res["sparse_queries_per_s"] / dense["best_queries_per_s"]
+    if dense is not None:  # {"float32": dense_rates(...), "float64": ...}
+        compare(res, dense)
     return res
+
+
+def compare(res: dict, dense: dict) -> None:
+    """Each dtype's sparse rate against the best dense pass of the same dtype (and, for the record,
+    against the best dense pass of any dtype)."""
+    batched = res["batched"]
+    best_any = max(d["best_flops_per_s"] for d in dense.values())
+    res["dense_flops_per_s"] = best_any
+    res["dense_flops_per_s_by_dtype"] = {dt: dense[dt]["best_flops_per_s"] for dt in dense}
+    res["dense_best_by_dtype"] = {dt: dense[dt]["best"] for dt in dense}
+    res["sparse_over_dense_flops"] = {
+        dt: batched[dt]["effective_flops_per_s"] / dense[dt]["best_flops_per_s"] for dt in batched
+    }
+    res["sparse_over_dense_flops_vs_best_any_dtype"] = {
+        dt: batched[dt]["effective_flops_per_s"] / best_any for dt in batched
+    }
+    res["sparse_over_dense_queries"] = {
+        dt: batched[dt]["queries_per_s"] / dense[dt]["best_queries_per_s"] for dt in batched
+    }
 
 
 def optimizer_latency() -> dict:
@@ -303,24 +422,18 @@ def main(argv=None) -> int:
     mp = pruned_paper_network(args.sparsity)
     X = np.random.default_rng(0).uniform(-0.5, 0.5, (args.batch, 10))
     log(f"dense 10-400-400-400-16-7, batch {args.batch}")
-    dense = dense_rates(mp[0], mp[1], X, args.min_time, log)
-    bestk = max((k for k in dense if "flops_per_s" in dense[k]), key=lambda k: dense[k]["flops_per_s"])
-    dense["best"] = bestk
-    dense["best_flops_per_s"] = dense[bestk]["flops_per_s"]
-    dense["best_queries_per_s"] = dense[bestk]["queries_per_s"]
+    dense = {dt: dense_rates(mp[0], mp[1], X, args.min_time, log, dt) for dt in ("float32", "float64")}
     out["dense"] = dense
     log(f"sparse at {args.sparsity}")
-    main_res = measure(args.sparsity, args.batch, args.min_time, args.threads, log, dense, mp)
-    # the dense rate again after the sparse measurement (load changes during the run)
-    d2 = dense_rates(mp[0], mp[1], X, args.min_time, log)
+    main_res = measure(args.sparsity, args.batch, args.min_time, args.threads, log, None, mp)
+    # the dense rates again after the sparse measurement (load changes during the run): the best of
+    # the two measurements per dtype is the comparison
+    d2 = {dt: dense_rates(mp[0], mp[1], X, args.min_time, log, dt) for dt in ("float32", "float64")}
     out["dense_after"] = d2
-    best2 = max(v["flops_per_s"] for v in d2.values() if "flops_per_s" in v)
-    out["dense_flops_per_s"] = max(dense["best_flops_per_s"], best2)
-    main_res["dense_flops_per_s"] = out["dense_flops_per_s"]
-    main_res["sparse_over_dense_flops"] = {
-        dt: main_res["batched"][dt]["effective_flops_per_s"] / out["dense_flops_per_s"]
-        for dt in main_res["batched"]
-    }
+    dense_best = {dt: max((dense[dt], d2[dt]), key=lambda d: d["best_flops_per_s"]) for dt in dense}
+    compare(main_res, dense_best)
+    out["dense_flops_per_s"] = main_res["dense_flops_per_s"]
+    out["dense_flops_per_s_by_dtype"] = main_res["dense_flops_per_s_by_dtype"]
     out["main"] = main_res
     opt = optimizer_latency()
     t_opt = opt.get("network_vs_optimizer_mean_s")
@@ -339,9 +452,12 @@ def main(argv=None) -> int:
     ):
         out[k] = main_res[k]
     agree = main_res["agreement_max_abs_scaled"]
+    out["sparse_over_dense_flops"] = main_res["sparse_over_dense_flops"]
     targets = {
-        "sparse_effective_flops_per_s >= 0.5 x dense_flops_per_s": out["sparse_effective_flops_per_s"]
-        >= 0.5 * out["dense_flops_per_s"],
+        "sparse_effective_flops_per_s >= 0.5 x dense_flops_per_s (float32 vs best float32 dense)":
+        main_res["sparse_over_dense_flops"]["float32"] >= 0.5,
+        "float64: sparse >= 0.5 x the best float64 dense pass": main_res["sparse_over_dense_flops"]["float64"]
+        >= 0.5,
         "single_query_python_s <= 2e-6": out["single_query_python_s"] <= 2e-6,
         "single_query_c_s <= 1e-6": out["single_query_c_s"] <= 1e-6,
         "agreement float32 and float64 <= 1e-5": max(agree.values()) <= 1e-5,
@@ -361,7 +477,7 @@ def main(argv=None) -> int:
             out["sweep"].append(
                 main_res
                 if s == args.sparsity
-                else measure(s, args.batch, args.min_time, args.threads, log, dense)
+                else measure(s, args.batch, args.min_time, args.threads, log, dense_best)
             )
     out["machine"]["load_average_at_end"] = os.getloadavg()
     out["seconds"] = time.perf_counter() - t0
@@ -372,6 +488,8 @@ def main(argv=None) -> int:
         k: out[k]
         for k in (
             "dense_flops_per_s",
+            "dense_flops_per_s_by_dtype",
+            "sparse_over_dense_flops",
             "sparse_effective_flops_per_s",
             "sparse_queries_per_s",
             "single_query_python_s",

@@ -28,7 +28,8 @@ _EXT: list = []
 
 
 def _one_ext():
-    """The CPython extension ``_one_ext.c`` (None when Python's headers or a compiler are missing)."""
+    """The CPython extension module ``_one_ext.c`` (``call`` and ``Query``), or None when Python's
+    headers or a compiler are missing."""
     with _LOCK:
         if not _EXT:
             try:
@@ -48,7 +49,7 @@ def _one_ext():
                 spec = importlib.util.spec_from_file_location("moth_one_ext", str(path), loader=loader)
                 m = importlib.util.module_from_spec(spec)
                 loader.exec_module(m)
-                _EXT.append(m.call)
+                _EXT.append(m)
             except (OSError, RuntimeError, ImportError, KeyError):
                 _EXT.append(None)
         return _EXT[0]
@@ -311,7 +312,9 @@ class BlockedKernel:
                 raise MemoryError("the single-query kernel could not allocate its buffers")
             self._one = h
             self._fwd1 = self._lib.one_forward
-            self._ext = _one_ext()
+            mod = _one_ext()
+            self._ext = None if mod is None else mod.call
+            self._query_type = None if mod is None else mod.Query
             self._fnp = ctypes.cast(self._lib.one_forward, ctypes.c_void_p).value
         return h
 
@@ -336,6 +339,36 @@ class BlockedKernel:
         if rc:
             raise ValueError(f"input {rc - 1} is not finite ({x[rc - 1]!r})")
         return y
+
+    def query(self):
+        """A callable ``q(x[, out])``: one query x (d_in,) float64 -> (d_out,) float64 written into
+        ``out`` (a preallocated C-contiguous float64 array of d_out values, returned) or into a new
+        array.  With the CPython extension this is one vectorcall straight into the C kernel (no
+        argument parsing, no allocation when ``out`` is given); x must then be a float64 buffer of
+        d_in values (TypeError otherwise; ValueError naming the input for NaN/inf).  Thread-safe;
+        keeps this kernel alive."""
+        h = self._one_handle()
+        if self._query_type is not None:
+            return self._query_type(self._fnp, h, self.d_in, self.d_out, self, np.empty)
+        fwd, d_in, d_out = self._fwd1, self.d_in, self.d_out
+
+        def q(x: ArrayLike, out: np.ndarray | None = None) -> np.ndarray:
+            x = np.ascontiguousarray(x, np.float64)
+            if x.shape != (d_in,):
+                raise TypeError(f"a single query must be {d_in} float64 values, got shape {x.shape}")
+            y = np.empty(d_out) if out is None else out
+            if not (isinstance(y, np.ndarray) and y.dtype == np.float64 and y.shape == (d_out,)
+                    and y.flags.c_contiguous and y.flags.writeable):
+                raise TypeError(f"the output must be {d_out} float64 values (a writable array)")
+            rc = fwd(h, x.ctypes.data, y.ctypes.data)
+            if rc < 0:
+                raise MemoryError("the single-query kernel could not allocate its buffers")
+            if rc:
+                raise ValueError(f"input {rc - 1} is not finite ({x[rc - 1]!r})")
+            return y
+
+        q.owner = self  # type: ignore[attr-defined]
+        return q
 
     def serial(self, X: ArrayLike) -> np.ndarray:
         """Rows X (n, d_in) float64 evaluated one query at a time inside C."""

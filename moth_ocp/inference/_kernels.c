@@ -26,9 +26,9 @@
 typedef REAL real;
 #define VL ((int)(64 / sizeof(real)))
 #define B (NV * VL)
-#ifndef DEFER /* tanh after the whole layer (float) or per row, beside the next row's FMAs (double: its
-                 division then runs on the divider while the FMA units work) */
-#define DEFER (!REAL_IS_DOUBLE)
+#ifndef DEFER /* 1: the activation in a pass over the whole layer after its FMAs (measured faster than
+                 per row, beside the next row's FMAs, in float and double) */
+#define DEFER 1
 #endif
 typedef real V __attribute__((vector_size(64)));
 #if REAL_IS_DOUBLE
@@ -81,11 +81,13 @@ static inline V vtanh(V x) {
   return p * vrecip(q);
 }
 #elif defined(__AVX512F__)
-/* double, AVX-512 (22 vector operations and a division): tanh(x) = sign(x) (1 - 2 / (exp(2|x|) + 1)), |x| clamped
+/* double, AVX-512 (20 vector operations and a division): tanh(x) = sign(x) (1 - 2 / (exp(2|x|) + 1)), |x| clamped
    to 19.5; exp(2a) = 2^(k/16) exp(2r), k = round(32 a / ln2), r = a - k ln2/32 (|r| <= ln2/64),
-   2^(j/16) from a 16-entry table in two registers (vpermt2pd), exp(2r) by its Taylor polynomial of
-   degree 6 (relative error < 5e-16), 2^floor(k/16) by vscalefpd, and one division (the divider runs
-   beside the FMA units); |error| < 1e-15 */
+   min(|x|, 19.5) in one vrangepd (AVX512DQ), 2^(j/16) from a 16-entry table in two registers (vpermt2pd),
+   exp(2r) by its Taylor polynomial of
+   degree 6 (relative error < 5e-16), 2^floor(k/16) by vscalefpd, one division (the divider runs
+   beside the FMA units) and the sign put back by one vpternlogq; |error| < 5e-16 (measured on a
+   grid of 3.6 M points in [-25, 25]: 4.2e-16) */
 static inline V vtanh(V x) {
   const __m512d sgn = _mm512_castsi512_pd(_mm512_set1_epi64((long long)0x8000000000000000ULL));
   const __m512d t0 = _mm512_setr_pd(1.0, 1.0442737824274138, 1.0905077326652577, 1.1387886347566916,
@@ -96,7 +98,11 @@ static inline V vtanh(V x) {
                                     1.8340080864093424, 1.9152065613971474);
   const __m512d magic = _mm512_set1_pd(6755399441055744.0); /* 1.5 * 2^52 */
   const __m512d xv = (__m512d)x;
+#if defined(__AVX512DQ__)
+  __m512d a = _mm512_range_pd(xv, _mm512_set1_pd(19.5), 0x0a); /* min(|x|, 19.5), sign cleared */
+#else
   __m512d a = _mm512_min_pd(_mm512_andnot_pd(sgn, xv), _mm512_set1_pd(19.5));
+#endif
   __m512d t = _mm512_fmadd_pd(a, _mm512_set1_pd(46.16624130844683), magic); /* 32 / ln2 */
   __m512d k = _mm512_sub_pd(t, magic);
   __m512d r = _mm512_fnmadd_pd(k, _mm512_set1_pd(0.6931471803691238 / 32), a);
@@ -115,7 +121,9 @@ static inline V vtanh(V x) {
   const __m512d d = _mm512_fmadd_pd(p, tj, _mm512_set1_pd(1.0));
   const __m512d two = _mm512_set1_pd(2.0);
   const __m512d th = _mm512_sub_pd(_mm512_set1_pd(1.0), _mm512_div_pd(two, d));
-  return (V)_mm512_or_pd(th, _mm512_and_pd(sgn, xv));
+  /* th | (x & sign) */
+  return (V)_mm512_castsi512_pd(_mm512_ternarylogic_epi64(_mm512_castpd_si512(th), _mm512_castpd_si512(xv),
+                                                          _mm512_castpd_si512(sgn), 0xf8));
 }
 #else
 /* tanh(x) = sign(x) (1 - 2 / (exp(2|x|) + 1)); exp(y) = 2^n p(r), |r| <= ln2/2 */

@@ -395,6 +395,7 @@ class SparseNetwork:
             self._blk = BlockedKernel(self.weights, self.biases, activation, self._xs, self._ys, self._dt,
                                       self.config.vectors, self.config.layer_modes)
         self._one: BlockedKernel | None = None
+        self._query = None  # predict_one_into's bound single-query callable
         self._sx_lib: ctypes.CDLL | None = None
         self.compile_seconds: dict[str, float] = {}
 
@@ -548,9 +549,20 @@ void net_serial(long n, const double *x, double *y) {{
         return self._one
 
     def predict_fast_one(self):
-        """A bare function x (d_in,) -> y (d_out,) float64: the "c" single-query path without the
-        dispatch of :meth:`predict_one` (for the tightest Python loop)."""
-        return self._one_kernel().one
+        """A bare callable ``q(x[, out])``: one query x (d_in,) float64 -> (d_out,) float64 (physical
+        units when scalers were given), the "c" single-query path without the dispatch of
+        :meth:`predict_one`: one vectorcall into C.  With ``out`` (a preallocated C-contiguous float64
+        array of d_out values) it writes there and returns it, allocating nothing; x must be a
+        float64 buffer of d_in values (TypeError otherwise; ValueError naming a NaN/inf input)."""
+        return self._one_kernel().query()
+
+    def predict_one_into(self, x: ArrayLike, out: np.ndarray) -> np.ndarray:
+        """One query x (d_in,) float64 -> ``out`` (d_out,) float64, preallocated by the caller and
+        returned (the "c" path; no array is created per call).  Raises TypeError for an x or out
+        that is not d_in / d_out C-contiguous float64 values, ValueError naming a NaN/inf input."""
+        if self._query is None:
+            self._query = self._one_kernel().query()
+        return self._query(x, out)
 
     def predict_serial(self, X: ArrayLike, path: str | None = None) -> np.ndarray:
         """Rows evaluated one query at a time inside C (for single-query latency): X (n, d_in)."""
