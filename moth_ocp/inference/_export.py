@@ -75,7 +75,7 @@ static mv m_tanh(mv x) {
   const __m512d xv = (__m512d)x, one = _mm512_set1_pd(1.0), two = _mm512_set1_pd(2.0);
   __m512d a, t, k, r, p, tj, d;
   __m512i j;
-  a = _mm512_min_pd(_mm512_andnot_pd(sgn, xv), _mm512_set1_pd(19.5));
+  a = _mm512_min_pd((__m512d)((mi)x & ~(mi)sgn), _mm512_set1_pd(19.5)); /* bit ops: AVX512F only */
   t = _mm512_fmadd_pd(a, _mm512_set1_pd(46.16624130844683), magic);
   k = _mm512_sub_pd(t, magic);
   r = _mm512_fnmadd_pd(k, _mm512_set1_pd(0.6931471803691238 / 32), a);
@@ -90,7 +90,7 @@ static mv m_tanh(mv x) {
   j = _mm512_and_si512(_mm512_castpd_si512(t), _mm512_set1_epi64(15));
   tj = _mm512_scalef_pd(_mm512_permutex2var_pd(t0, j, t1), _mm512_mul_pd(k, _mm512_set1_pd(0.0625)));
   d = _mm512_fmadd_pd(p, tj, one);
-  return (mv)_mm512_or_pd(_mm512_sub_pd(one, _mm512_div_pd(two, d)), _mm512_and_pd(sgn, xv));
+  return (mv)((mi)_mm512_sub_pd(one, _mm512_div_pd(two, d)) | ((mi)x & (mi)sgn));
 }
 #else
 static mv m_recip(mv d) {

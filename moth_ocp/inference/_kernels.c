@@ -101,7 +101,7 @@ static inline V vtanh(V x) {
 #if defined(__AVX512DQ__)
   __m512d a = _mm512_range_pd(xv, _mm512_set1_pd(19.5), 0x0a); /* min(|x|, 19.5), sign cleared */
 #else
-  __m512d a = _mm512_min_pd(_mm512_andnot_pd(sgn, xv), _mm512_set1_pd(19.5));
+  __m512d a = _mm512_min_pd((__m512d)((VI)x & ~(VI)sgn), _mm512_set1_pd(19.5)); /* AVX512F only */
 #endif
   __m512d t = _mm512_fmadd_pd(a, _mm512_set1_pd(46.16624130844683), magic); /* 32 / ln2 */
   __m512d k = _mm512_sub_pd(t, magic);

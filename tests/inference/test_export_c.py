@@ -116,10 +116,28 @@ def _run(exe, X, tmp):
     return z[:, :7], z[:, 7]
 
 
+def _has_avx512f() -> bool:
+    try:
+        with open("/proc/cpuinfo") as f:
+            return " avx512f" in f.read()
+    except OSError:
+        return False
+
+
 @pytest.mark.parametrize(
-    "flags", [["-O2", "-march=native"], ["-O2", "-mavx2", "-mfma"], ["-O2", "-DMOTH_PORTABLE"], ["-O0"]]
+    "flags",
+    [
+        ["-O2", "-march=native"],
+        ["-O3", "-march=native"],
+        ["-O2", "-mavx512f", "-mfma"],  # AVX-512 without DQ/VL: the intrinsics used are AVX512F ones
+        ["-O2", "-mavx2", "-mfma"],
+        ["-O2", "-DMOTH_PORTABLE"],
+        ["-O0"],
+    ],
 )
 def test_export_compiles_and_matches_jax(netfile, tmp_path, flags):
+    if "-mavx512f" in flags and not _has_avx512f():
+        pytest.skip("this CPU has no AVX-512F")
     path, p, m = netfile
     out = tmp_path / "c"
     assert cli_main(["export-c", str(path), "--out", str(out), "--index", "1"]) == 0

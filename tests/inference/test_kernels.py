@@ -154,3 +154,62 @@ def test_bad_input_is_named():
         net.predict_one(X[3, :9])
     with pytest.raises(ValueError, match="layer_modes"):
         SparseConfig(layer_modes="fast")
+
+
+def test_single_query_into_preallocated_output():
+    """predict_fast_one()(x, out) and predict_one_into write into the caller's array (one vectorcall,
+    nothing allocated), agree with predict_one, name bad buffers, and keep the kernel alive."""
+    import gc
+
+    ws, bs = _random(sparsity=0.9)
+    exact = dense_forward(ws, bs, X_ALL[:7])
+    for dtype, tol in (("float64", 1e-12), ("float32", 1e-5)):
+        net = SparseNetwork(ws, bs, config=SparseConfig(dtype=dtype))
+        q = net.predict_fast_one()
+        out = np.empty(7)
+        for i in range(7):
+            x = np.ascontiguousarray(X_ALL[i])
+            assert q(x, out) is out
+            assert np.abs(out - exact[i]).max() <= tol
+            np.testing.assert_array_equal(q(x), out)
+            np.testing.assert_array_equal(net.predict_one(x), out)
+            out2 = np.full(7, np.nan)
+            assert net.predict_one_into(x, out2) is out2
+            np.testing.assert_array_equal(out2, out)
+        with pytest.raises(TypeError, match="10 float64 values"):
+            q(X_ALL[0, :9].copy(), out)
+        with pytest.raises(TypeError, match="10 float64 values"):
+            q(X_ALL[0].astype(np.float32), out)
+        with pytest.raises(TypeError, match="7 float64 values"):
+            q(X_ALL[0].copy(), np.empty(6))
+        with pytest.raises((TypeError, ValueError, BufferError)):
+            ro = np.empty(7)
+            ro.flags.writeable = False
+            q(X_ALL[0].copy(), ro)
+        with pytest.raises(TypeError):
+            q()
+        bad = X_ALL[0].copy()
+        bad[2] = np.inf
+        with pytest.raises(ValueError, match="input 2 is not finite"):
+            q(bad, out)
+        del net
+        gc.collect()
+        np.testing.assert_array_equal(q(np.ascontiguousarray(X_ALL[1])), q(np.ascontiguousarray(X_ALL[1])))
+        assert np.abs(q(np.ascontiguousarray(X_ALL[1])) - exact[1]).max() <= tol  # the kernel lives on
+
+
+@pytest.mark.parametrize("dtype,tol", [("float64", 1e-15), ("float32", 5e-7)])
+def test_vectorised_tanh_accuracy(dtype, tol):
+    """The kernels' tanh against numpy's over [-26, 26] (pre-activations x + b_j, identity output
+    layer), batched (both layer kernels) and single query."""
+    n = 256
+    w1 = np.ones((1, n))
+    b1 = np.linspace(-25.0, 25.0, n)
+    ws, bs = [w1, np.eye(n)], [b1, np.zeros(n)]
+    x = np.linspace(-1.0, 1.0, 1001)[:, None]
+    ref = np.tanh(x + b1)
+    for modes in ("sparse", "dense"):
+        net = SparseNetwork(ws, bs, config=SparseConfig(dtype=dtype, layer_modes=modes))
+        assert np.abs(net.predict(x) - ref).max() <= tol
+    assert np.abs(net.predict_serial(x[::10], path="c") - ref[::10]).max() <= tol
+    assert np.array_equal(net.predict(np.array([[0.0]]))[0, n // 2 - 1 : n // 2 + 1] > 0, [False, True])
