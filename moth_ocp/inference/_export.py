@@ -72,7 +72,7 @@ static mv m_tanh(mv x) {
                                     1.6104903319492543, 1.6817928305074290, 1.7562521603732995,
                                     1.8340080864093424, 1.9152065613971474);
   const __m512d magic = _mm512_set1_pd(6755399441055744.0);
-  const __m512d xv = (__m512d)x, one = _mm512_set1_pd(1.0), two = _mm512_set1_pd(2.0);
+  const __m512d one = _mm512_set1_pd(1.0), two = _mm512_set1_pd(2.0);
   __m512d a, t, k, r, p, tj, d;
   __m512i j;
   a = _mm512_min_pd((__m512d)((mi)x & ~(mi)sgn), _mm512_set1_pd(19.5)); /* bit ops: AVX512F only */
