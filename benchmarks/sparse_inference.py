@@ -63,6 +63,75 @@ double bench_predict(long n, int reps, const double *x, long rows, double *y) {
 """
 
 
+_GATHER = r"""
+#include <immintrin.h>
+#include <time.h>
+#define GD(o) _mm512_i32gather_pd(_mm256_loadu_si256((const void *)(idx + 8 * j + (o))), h, 8)
+#define GF(o) _mm512_i32gather_ps(_mm512_loadu_si512((const void *)(idx + 16 * j + (o))), hf, 4)
+/* best seconds per gathered element (AVX-512 vgatherdpd, 8 doubles, or vgatherdps, 16 floats) from
+   a 400-value buffer in L1 with random indices, four independent accumulators */
+double gather_s(int is_double, int reps) {
+  static double h[512] __attribute__((aligned(64)));
+  static float hf[512] __attribute__((aligned(64)));
+  static int idx[4096 * 16];
+  unsigned s = 12345;
+  for (int i = 0; i < 4096 * 16; ++i) { s = s * 1103515245u + 12345u; idx[i] = (int)((s >> 8) % 400); }
+  for (int i = 0; i < 512; ++i) { h[i] = i * 1e-3; hf[i] = (float)(i * 1e-3); }
+  double best = 1e30, sink = 0;
+  for (int r = 0; r < reps; ++r) {
+    struct timespec t0, t1;
+    clock_gettime(CLOCK_MONOTONIC, &t0);
+    if (is_double) {
+      __m512d a0 = _mm512_setzero_pd(), a1 = a0, a2 = a0, a3 = a0;
+      for (int j = 0; j < 4096; j += 4) {
+        a0 = _mm512_add_pd(a0, GD(0));
+        a1 = _mm512_add_pd(a1, GD(8));
+        a2 = _mm512_add_pd(a2, GD(16));
+        a3 = _mm512_add_pd(a3, GD(24));
+      }
+      sink += _mm512_reduce_add_pd(_mm512_add_pd(_mm512_add_pd(a0, a1), _mm512_add_pd(a2, a3)));
+    } else {
+      __m512 a0 = _mm512_setzero_ps(), a1 = a0, a2 = a0, a3 = a0;
+      for (int j = 0; j < 4096; j += 4) {
+        a0 = _mm512_add_ps(a0, GF(0));
+        a1 = _mm512_add_ps(a1, GF(16));
+        a2 = _mm512_add_ps(a2, GF(32));
+        a3 = _mm512_add_ps(a3, GF(48));
+      }
+      sink += _mm512_reduce_add_ps(_mm512_add_ps(_mm512_add_ps(a0, a1), _mm512_add_ps(a2, a3)));
+    }
+    clock_gettime(CLOCK_MONOTONIC, &t1);
+    double t = ((t1.tv_sec - t0.tv_sec) + 1e-9 * (t1.tv_nsec - t0.tv_nsec)) / (4096.0 * (is_double ? 8 : 16));
+    if (t < best) best = t;
+  }
+  h[0] += sink * 1e-300;
+  return best;
+}
+"""
+
+
+def gather_floor(nnz: int) -> dict:
+    """The AVX-512 gather's rate on this machine (seconds per gathered element, from L1) and the
+    single-query time it implies for ``nnz`` nonzeros (each needs one gathered input); empty where
+    the CPU or compiler has no AVX-512."""
+    from moth_ocp._util import build_shared_library
+
+    try:
+        if "avx512f" not in Path("/proc/cpuinfo").read_text():
+            return {"unavailable": "no AVX-512F"}
+        lib = ctypes.CDLL(str(build_shared_library(_GATHER, "moth_gather_bench", ["-O2", "-march=native"],
+                                                   link_flags=("-fPIC", "-shared"))))
+    except (RuntimeError, OSError) as e:
+        return {"unavailable": str(e)[-300:]}
+    lib.gather_s.restype = ctypes.c_double
+    lib.gather_s.argtypes = [ctypes.c_int, ctypes.c_int]
+    out = {}
+    for name, d in (("double", 1), ("float", 0)):
+        t = float(lib.gather_s(d, 300))
+        out[name] = {"per_element_s": t, "single_query_floor_s": t * nnz}
+    return out
+
+
 def best_time(fn, *, min_time: float, min_repeats: int = 5, max_repeats: int = 100_000) -> dict:
     """Best and median wall time of fn() over repeats lasting at least min_time seconds."""
     fn()
@@ -274,6 +343,7 @@ def measure(
     log,
     dense: dict | None = None,
     mlp_params=None,
+    export_flags: tuple[str, ...] = tuple(EXPORT_FLAGS),
 ) -> dict:
     from moth_ocp.inference import SparseConfig, SparseNetwork, layers_from_params
 
@@ -336,13 +406,15 @@ def measure(
             f"{k_s * 1e6:.2f} us"
         )
     for real in ("double", "float"):
-        for fk, fl in EXPORT_FLAGS.items():
+        for fk in export_flags:
+            fl = EXPORT_FLAGS[fk]
             t_c, Yc, comp = exported_c(ws, bs, mlp.activation, X[:200], real=real, flags=tuple(fl))
             key = f"exported_c_{real}" + ("" if fk == "O3_march_native" else f"_{fk}")
             agree[key] = float(np.abs(Yc - ref[:200]).max())
             single[f"exported_c_{real}_arithmetic" + ("" if fk == "O3_march_native" else f"_{fk}")] = {
                 "in_c_per_query_s": t_c, "compile_s": comp, "flags": fl}
             log(f"  exported C ({real} arithmetic, {' '.join(fl)}), timed in C: {t_c * 1e6:.2f} us")
+    single["gather_floor"] = gather_floor(sp.nnz)
     res["single_query"] = single
     best_py = min(nets, key=lambda dt: single[dt]["python_predict_fast_one_into"]["best_s"])
     r1 = single[best_py]["python_predict_fast_one_into"]
@@ -477,7 +549,8 @@ def main(argv=None) -> int:
             out["sweep"].append(
                 main_res
                 if s == args.sparsity
-                else measure(s, args.batch, args.min_time, args.threads, log, dense_best)
+                else measure(s, args.batch, args.min_time, args.threads, log, dense_best,
+                             export_flags=("O3_march_native",))
             )
     out["machine"]["load_average_at_end"] = os.getloadavg()
     out["seconds"] = time.perf_counter() - t0
