@@ -17,6 +17,9 @@ Figures (best of repeated timings; the machine may be shared, see machine.load_a
   sparse_effective_flops_per_s  2 x nonzeros after compaction x queries/s (blocked kernel, float32
                                 and float64, all cores) at the same batch; sparse_over_dense_flops
                                 compares each dtype with the best dense pass of the same dtype
+                                (best wall times); sparse_over_dense_flops_per_cpu_s the same per
+                                CPU second (process time, all threads, median repeat), which
+                                depends less on the share of a loaded machine a timing gets
   sparse_queries_per_s, single_query_python_s (the faster dtype of
   SparseNetwork.predict_fast_one()(x, out): one vectorcall, no allocation; q(x) and predict_one
   recorded too, with the kernel's own time measured inside C and the Python overhead, the
@@ -133,15 +136,19 @@ def gather_floor(nnz: int) -> dict:
 
 
 def best_time(fn, *, min_time: float, min_repeats: int = 5, max_repeats: int = 100_000) -> dict:
-    """Best and median wall time of fn() over repeats lasting at least min_time seconds."""
+    """Best and median wall time of fn() over repeats lasting at least min_time seconds, and the
+    process CPU time (all threads) of the median-CPU repeat (cpu_s: robust to a shared machine,
+    where wall time depends on the share of the cores the run gets)."""
     fn()
-    ts = []
+    ts, cs = [], []
     t_end = time.perf_counter() + min_time
     while len(ts) < max_repeats and (len(ts) < min_repeats or time.perf_counter() < t_end):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
         ts.append(time.perf_counter() - t0)
-    return {"best_s": float(min(ts)), "median_s": float(np.median(ts)), "repeats": len(ts)}
+        cs.append(time.process_time() - c0)
+    return {"best_s": float(min(ts)), "median_s": float(np.median(ts)), "repeats": len(ts),
+            "cpu_s": float(np.median(cs))}
 
 
 def best_per_call(fn, *, min_time: float, calls: int = 50, min_rounds: int = 200) -> dict:
@@ -211,13 +218,15 @@ def f(x):
     return x
 
 f(X).block_until_ready()
-ts = []
+ts, cs = [], []
 t_end = time.perf_counter() + float(sys.argv[2])
 while len(ts) < 5 or time.perf_counter() < t_end:
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     f(X).block_until_ready()
     ts.append(time.perf_counter() - t0)
-print(json.dumps({"best_s": min(ts), "median_s": float(np.median(ts)), "repeats": len(ts)}))
+    cs.append(time.process_time() - c0)
+print(json.dumps({"best_s": min(ts), "median_s": float(np.median(ts)), "repeats": len(ts),
+                  "cpu_s": float(np.median(cs))}))
 """
 
 
@@ -286,12 +295,15 @@ def dense_rates(mlp, params, X, min_time: float, log, dtype: str = "float32") ->
         if "best_s" in v:
             v["queries_per_s"] = len(X) / v["best_s"]
             v["flops_per_s"] = 2 * N_DENSE * v["queries_per_s"]
+            v["flops_per_cpu_s"] = 2 * N_DENSE * len(X) / v["cpu_s"]
             log(f"  dense {k} {dtype}: {v['queries_per_s']:.3g} queries/s, "
                 f"{v['flops_per_s'] / 1e9:.1f} GFLOP/s")
     best = max((k for k in out if "flops_per_s" in out[k]), key=lambda k: out[k]["flops_per_s"])
     out["best"] = best
     out["best_flops_per_s"] = out[best]["flops_per_s"]
     out["best_queries_per_s"] = out[best]["queries_per_s"]
+    out["best_flops_per_cpu_s"] = max(v["flops_per_cpu_s"] for v in out.values()
+                                      if isinstance(v, dict) and "flops_per_cpu_s" in v)
     return out
 
 
@@ -375,6 +387,7 @@ def measure(
         r = best_time(lambda net=net, Xd=Xd: net.predict(Xd), min_time=min_time)
         r["queries_per_s"] = batch / r["best_s"]
         r["effective_flops_per_s"] = 2 * sp.nnz * r["queries_per_s"]
+        r["effective_flops_per_cpu_s"] = 2 * sp.nnz * batch / r["cpu_s"]
         batched[dt] = r
         log(
             f"  sparse {sparsity} {dt}: {r['queries_per_s']:.3g} queries/s, "
@@ -446,6 +459,9 @@ def compare(res: dict, dense: dict) -> None:
     res["sparse_over_dense_flops_vs_best_any_dtype"] = {
         dt: batched[dt]["effective_flops_per_s"] / best_any for dt in batched
     }
+    res["sparse_over_dense_flops_per_cpu_s"] = {  # per CPU second (median repeats): load-robust
+        dt: batched[dt]["effective_flops_per_cpu_s"] / dense[dt]["best_flops_per_cpu_s"] for dt in batched
+    }
     res["sparse_over_dense_queries"] = {
         dt: batched[dt]["queries_per_s"] / dense[dt]["best_queries_per_s"] for dt in batched
     }
@@ -502,7 +518,11 @@ def main(argv=None) -> int:
     # the two measurements per dtype is the comparison
     d2 = {dt: dense_rates(mp[0], mp[1], X, args.min_time, log, dt) for dt in ("float32", "float64")}
     out["dense_after"] = d2
-    dense_best = {dt: max((dense[dt], d2[dt]), key=lambda d: d["best_flops_per_s"]) for dt in dense}
+    dense_best = {
+        dt: {**max((dense[dt], d2[dt]), key=lambda d: d["best_flops_per_s"]),
+             "best_flops_per_cpu_s": max(dense[dt]["best_flops_per_cpu_s"], d2[dt]["best_flops_per_cpu_s"])}
+        for dt in dense
+    }
     compare(main_res, dense_best)
     out["dense_flops_per_s"] = main_res["dense_flops_per_s"]
     out["dense_flops_per_s_by_dtype"] = main_res["dense_flops_per_s_by_dtype"]
@@ -525,6 +545,7 @@ def main(argv=None) -> int:
         out[k] = main_res[k]
     agree = main_res["agreement_max_abs_scaled"]
     out["sparse_over_dense_flops"] = main_res["sparse_over_dense_flops"]
+    out["sparse_over_dense_flops_per_cpu_s"] = main_res["sparse_over_dense_flops_per_cpu_s"]
     targets = {
         "sparse_effective_flops_per_s >= 0.5 x dense_flops_per_s (float32 vs best float32 dense)":
         main_res["sparse_over_dense_flops"]["float32"] >= 0.5,
@@ -563,6 +584,7 @@ def main(argv=None) -> int:
             "dense_flops_per_s",
             "dense_flops_per_s_by_dtype",
             "sparse_over_dense_flops",
+            "sparse_over_dense_flops_per_cpu_s",
             "sparse_effective_flops_per_s",
             "sparse_queries_per_s",
             "single_query_python_s",

@@ -367,7 +367,7 @@ class BlockedKernel:
                 raise ValueError(f"input {rc - 1} is not finite ({x[rc - 1]!r})")
             return y
 
-        q.owner = self  # type: ignore[attr-defined]
+        q.owner = self
         return q
 
     def serial(self, X: ArrayLike) -> np.ndarray:

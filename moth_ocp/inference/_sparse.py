@@ -34,7 +34,7 @@ import ctypes
 import os
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -395,7 +395,7 @@ class SparseNetwork:
             self._blk = BlockedKernel(self.weights, self.biases, activation, self._xs, self._ys, self._dt,
                                       self.config.vectors, self.config.layer_modes)
         self._one: BlockedKernel | None = None
-        self._query = None  # predict_one_into's bound single-query callable
+        self._query: Callable[..., np.ndarray] | None = None  # predict_one_into's bound callable
         self._sx_lib: ctypes.CDLL | None = None
         self.compile_seconds: dict[str, float] = {}
 
@@ -560,9 +560,10 @@ void net_serial(long n, const double *x, double *y) {{
         """One query x (d_in,) float64 -> ``out`` (d_out,) float64, preallocated by the caller and
         returned (the "c" path; no array is created per call).  Raises TypeError for an x or out
         that is not d_in / d_out C-contiguous float64 values, ValueError naming a NaN/inf input."""
-        if self._query is None:
-            self._query = self._one_kernel().query()
-        return self._query(x, out)
+        q = self._query
+        if q is None:
+            q = self._query = self._one_kernel().query()
+        return q(x, out)
 
     def predict_serial(self, X: ArrayLike, path: str | None = None) -> np.ndarray:
         """Rows evaluated one query at a time inside C (for single-query latency): X (n, d_in)."""
