@@ -60,9 +60,10 @@ def _arr(vals, real: str, per_line: int = 6) -> str:
 _VEC_TANH = {
     "double": r"""
 #if defined(__AVX512F__) && MOTH_TILE == 8
-/* tanh(x) = sign(x) (1 - 2 / (exp(2|x|) + 1)), |x| clamped to 19.5: exp(2a) = 2^(k/16) exp(2r),
-   k = round(32 a / ln2), |r| <= ln2/64, 2^(j/16) from a 16-entry table (vpermt2pd), exp(2r) by its
-   Taylor polynomial of degree 6, 2^floor(k/16) by vscalefpd, one division; |error| < 1e-15 */
+/* tanh(x) = sign(x) (1 - 2 / (exp(2|x|) + 1)), a = min(|x|, 19.5): exp(2a) = 2^u exp(2r),
+   u = round(32 a / ln2) / 16 (t = 2a/ln2 + 1.5 * 2^48: its last 4 mantissa bits are j = 16 u mod 16),
+   r = a - u ln2/2; 2^u = 2^(j/16) (a 16-entry table, vpermt2pd) 2^floor(u) (vscalefpd); exp(2r) by
+   its Taylor polynomial of degree 6; one division; |error| < 5e-16 */
 static mv m_tanh(mv x) {
   const __m512d sgn = _mm512_castsi512_pd(_mm512_set1_epi64((long long)0x8000000000000000ULL));
   const __m512d t0 = _mm512_setr_pd(1.0, 1.0442737824274138, 1.0905077326652577, 1.1387886347566916,
@@ -71,15 +72,15 @@ static mv m_tanh(mv x) {
   const __m512d t1 = _mm512_setr_pd(1.4142135623730951, 1.4768261459394993, 1.5422108254079407,
                                     1.6104903319492543, 1.6817928305074290, 1.7562521603732995,
                                     1.8340080864093424, 1.9152065613971474);
-  const __m512d magic = _mm512_set1_pd(6755399441055744.0);
+  const __m512d magic = _mm512_set1_pd(422212465065984.0);
   const __m512d one = _mm512_set1_pd(1.0), two = _mm512_set1_pd(2.0);
-  __m512d a, t, k, r, p, tj, d;
+  __m512d a, t, u, r, p, tj, d;
   __m512i j;
   a = _mm512_min_pd((__m512d)((mi)x & ~(mi)sgn), _mm512_set1_pd(19.5)); /* bit ops: AVX512F only */
-  t = _mm512_fmadd_pd(a, _mm512_set1_pd(46.16624130844683), magic);
-  k = _mm512_sub_pd(t, magic);
-  r = _mm512_fnmadd_pd(k, _mm512_set1_pd(0.6931471803691238 / 32), a);
-  r = _mm512_fnmadd_pd(k, _mm512_set1_pd(1.9082149292705877e-10 / 32), r);
+  t = _mm512_fmadd_pd(a, _mm512_set1_pd(2.8853900817779268), magic);
+  u = _mm512_sub_pd(t, magic);
+  r = _mm512_fnmadd_pd(u, _mm512_set1_pd(0.6931471803691238 / 2), a);
+  r = _mm512_fnmadd_pd(u, _mm512_set1_pd(1.9082149292705877e-10 / 2), r);
   p = _mm512_set1_pd(64.0 / 720.0);
   p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(32.0 / 120.0));
   p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(16.0 / 24.0));
@@ -88,7 +89,7 @@ static mv m_tanh(mv x) {
   p = _mm512_fmadd_pd(p, r, two);
   p = _mm512_fmadd_pd(p, r, one);
   j = _mm512_and_si512(_mm512_castpd_si512(t), _mm512_set1_epi64(15));
-  tj = _mm512_scalef_pd(_mm512_permutex2var_pd(t0, j, t1), _mm512_mul_pd(k, _mm512_set1_pd(0.0625)));
+  tj = _mm512_scalef_pd(_mm512_permutex2var_pd(t0, j, t1), u);
   d = _mm512_fmadd_pd(p, tj, one);
   return (mv)((mi)_mm512_sub_pd(one, _mm512_div_pd(two, d)) | ((mi)x & (mi)sgn));
 }

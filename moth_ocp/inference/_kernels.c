@@ -81,13 +81,13 @@ static inline V vtanh(V x) {
   return p * vrecip(q);
 }
 #elif defined(__AVX512F__)
-/* double, AVX-512 (20 vector operations and a division): tanh(x) = sign(x) (1 - 2 / (exp(2|x|) + 1)), |x| clamped
-   to 19.5; exp(2a) = 2^(k/16) exp(2r), k = round(32 a / ln2), r = a - k ln2/32 (|r| <= ln2/64),
-   min(|x|, 19.5) in one vrangepd (AVX512DQ), 2^(j/16) from a 16-entry table in two registers (vpermt2pd),
-   exp(2r) by its Taylor polynomial of
-   degree 6 (relative error < 5e-16), 2^floor(k/16) by vscalefpd, one division (the divider runs
-   beside the FMA units) and the sign put back by one vpternlogq; |error| < 5e-16 (measured on a
-   grid of 3.6 M points in [-25, 25]: 4.2e-16) */
+/* double, AVX-512 (19 vector operations and a division): tanh(x) = sign(x) (1 - 2 / (exp(2|x|) + 1)),
+   a = min(|x|, 19.5) (one vrangepd with AVX512DQ); exp(2a) = 2^u exp(2r), u = round(32 a / ln2) / 16
+   (read off t = 2a/ln2 + 1.5 * 2^48, whose last 4 mantissa bits are j = 16 u mod 16), r = a - u ln2/2,
+   |r| <= ln2/64; 2^u = 2^(j/16) 2^floor(u): a 16-entry table in two registers (vpermt2pd) and
+   vscalefpd; exp(2r) by its Taylor polynomial of degree 6 (relative error < 5e-16); one division
+   (the divider runs beside the FMA unit); the sign put back by one vpternlogq.  |error| < 5e-16
+   (measured on 3.6 M points in [-25, 25]: 4.2e-16) */
 static inline V vtanh(V x) {
   const __m512d sgn = _mm512_castsi512_pd(_mm512_set1_epi64((long long)0x8000000000000000ULL));
   const __m512d t0 = _mm512_setr_pd(1.0, 1.0442737824274138, 1.0905077326652577, 1.1387886347566916,
@@ -96,17 +96,18 @@ static inline V vtanh(V x) {
   const __m512d t1 = _mm512_setr_pd(1.4142135623730951, 1.4768261459394993, 1.5422108254079407,
                                     1.6104903319492543, 1.6817928305074290, 1.7562521603732995,
                                     1.8340080864093424, 1.9152065613971474);
-  const __m512d magic = _mm512_set1_pd(6755399441055744.0); /* 1.5 * 2^52 */
+  const __m512d magic = _mm512_set1_pd(422212465065984.0); /* 1.5 * 2^48: t - magic in 1/16 steps */
   const __m512d xv = (__m512d)x;
 #if defined(__AVX512DQ__)
   __m512d a = _mm512_range_pd(xv, _mm512_set1_pd(19.5), 0x0a); /* min(|x|, 19.5), sign cleared */
 #else
   __m512d a = _mm512_min_pd((__m512d)((VI)x & ~(VI)sgn), _mm512_set1_pd(19.5)); /* AVX512F only */
 #endif
-  __m512d t = _mm512_fmadd_pd(a, _mm512_set1_pd(46.16624130844683), magic); /* 32 / ln2 */
-  __m512d k = _mm512_sub_pd(t, magic);
-  __m512d r = _mm512_fnmadd_pd(k, _mm512_set1_pd(0.6931471803691238 / 32), a);
-  r = _mm512_fnmadd_pd(k, _mm512_set1_pd(1.9082149292705877e-10 / 32), r);
+  /* u = k / 16 = round(2 a / ln2 * 16) / 16; its low 4 mantissa bits in t are j = k mod 16 */
+  __m512d t = _mm512_fmadd_pd(a, _mm512_set1_pd(2.8853900817779268), magic); /* 2 / ln2 */
+  __m512d u = _mm512_sub_pd(t, magic);
+  __m512d r = _mm512_fnmadd_pd(u, _mm512_set1_pd(0.6931471803691238 / 2), a);
+  r = _mm512_fnmadd_pd(u, _mm512_set1_pd(1.9082149292705877e-10 / 2), r);
   /* exp(2r) = sum (2r)^i / i! */
   __m512d p = _mm512_set1_pd(64.0 / 720.0);
   p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(32.0 / 120.0));
@@ -116,8 +117,7 @@ static inline V vtanh(V x) {
   p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(2.0));
   p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(1.0));
   const __m512i j = _mm512_and_si512(_mm512_castpd_si512(t), _mm512_set1_epi64(15));
-  const __m512d tj = _mm512_scalef_pd(_mm512_permutex2var_pd(t0, j, t1),
-                                      _mm512_mul_pd(k, _mm512_set1_pd(0.0625)));
+  const __m512d tj = _mm512_scalef_pd(_mm512_permutex2var_pd(t0, j, t1), u); /* 2^(j/16) 2^floor(u) */
   const __m512d d = _mm512_fmadd_pd(p, tj, _mm512_set1_pd(1.0));
   const __m512d two = _mm512_set1_pd(2.0);
   const __m512d th = _mm512_sub_pd(_mm512_set1_pd(1.0), _mm512_div_pd(two, d));

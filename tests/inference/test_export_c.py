@@ -211,3 +211,48 @@ def test_export_bad_input(tmp_path, netfile, capsys):
         export_network_c(netfile[0], tmp_path / "o", index=5)
     with pytest.raises(ValueError, match="C identifier"):
         export_network_c(netfile[0], tmp_path / "o", name="1bad")
+
+
+@pytest.mark.parametrize(
+    "flags,real,tol",
+    [
+        (["-O2", "-march=native"], "double", 1e-15),
+        (["-O2", "-mavx2", "-mfma"], "double", 1e-15),
+        (["-O2", "-DMOTH_PORTABLE"], "double", 1e-15),
+        (["-O2", "-march=native"], "float", 5e-7),
+    ],
+)
+def test_export_tanh_accuracy(tmp_path, flags, real, tol):
+    """The exported source's tanh (vectorised or libm) against numpy over [-26, 26]: one input,
+    pre-activations x + b_j, an identity output layer (network_c_source for any sizes)."""
+    from moth_ocp.inference import network_c_source
+
+    if "-march=native" in flags and real == "double" and not _has_avx512f():
+        pytest.skip("the AVX-512 double tanh needs an AVX-512 CPU")
+    n = 64
+    b1 = np.linspace(-25.0, 25.0, n)
+    src = network_c_source([np.ones((1, n)), np.eye(n)], [b1, np.zeros(n)], "tanh",
+                           np.array([1.0, 0.0]), np.concatenate([np.ones(n), np.zeros(n)]), real=real)
+    (tmp_path / "predict.c").write_text(src)
+    main_c = r"""#include <stdio.h>
+int predict(const double in[1], double out[N]);
+int main(void) {
+  double x, out[N];
+  int j;
+  while (scanf("%lf", &x) == 1) {
+    predict(&x, out);
+    for (j = 0; j < N; ++j) printf("%.17g\n", out[j]);
+  }
+  return 0;
+}
+"""
+    (tmp_path / "main.c").write_text(main_c.replace("N", str(n)))
+    exe = tmp_path / "run"
+    r = subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", *flags, str(tmp_path / "predict.c"),
+                        str(tmp_path / "main.c"), "-o", str(exe), "-lm"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    x = np.linspace(-1.0, 1.0, 401)
+    out = subprocess.run([str(exe)], input="\n".join(repr(float(v)) for v in x) + "\n", capture_output=True,
+                         text=True, check=True).stdout
+    Y = np.array(out.split(), np.float64).reshape(len(x), n)
+    assert np.abs(Y - np.tanh(x[:, None] + b1)).max() <= tol
