@@ -58,7 +58,9 @@ static inline V vrecip(V d) {
 /* float: Eigen's rational minimax tanh (numerator degree 13, denominator 6) on [-7.99881, 7.99881];
    |error| < 4e-7 in float arithmetic */
 static inline V vtanh(V x) {
-#if defined(__AVX512F__)
+#if defined(__AVX512DQ__) /* sign(x) min(|x|, c) in one vrangeps */
+  x = (V)_mm512_range_ps((__m512)x, _mm512_set1_ps(7.99881172180175781f), 0x02);
+#elif defined(__AVX512F__)
   x = (V)_mm512_min_ps(_mm512_max_ps((__m512)x, _mm512_set1_ps(-7.99881172180175781f)),
                        _mm512_set1_ps(7.99881172180175781f));
 #else
