@@ -216,7 +216,7 @@ class BlockedKernel:
             a = 0 if i == nl - 1 else _ACT[activation]
             meta += [wt.shape[1], wt.shape[0], roff, noff, boff, a, 0, doff]
             rowptr.append(rp)
-            col.append(c.astype(np.int32))
+            col.append((c * self.lanes).astype(np.int32))  # element offsets of the inputs' blocks
             val.append(wt[r, c])
             bias.append(np.asarray(b, np.float64))
             dense.append(wt.ravel())

@@ -8,6 +8,7 @@
  * applied to the accumulators before they are stored (tanh: exp-based, |error| < 1e-15 in double,
  * < 1e-7 in float; arctan: libm).  Query blocks are split over pthreads.
  *
+ * col holds each nonzero's input feature times B (its element offset in a block's activations).
  * meta, 8 ints per layer: n_in, n_out, rowptr offset, nnz offset, bias offset, activation
  * (0 linear, 1 tanh, 2 arctan), mode (0 sparse CSR, 1 dense), dense offset (into dense[]).
  * Dense weights of a layer: (n_out, n_in) row-major.
@@ -190,13 +191,13 @@ static void sparse_layer(const real *restrict h, real *restrict g, int no, int a
     const int e = rp[i + 1];
     for (; p + 2 <= e; p += 2) {
       const V w0 = splat(v[p]), w1 = splat(v[p + 1]);
-      const V *h0 = (const V *)(h + (long)ci[p] * B);
-      const V *h1 = (const V *)(h + (long)ci[p + 1] * B);
+      const V *h0 = (const V *)(h + ci[p]);
+      const V *h1 = (const V *)(h + ci[p + 1]);
       for (int q = 0; q < NV; ++q) { a[q] += w0 * h0[q]; c[q] += w1 * h1[q]; }
     }
     if (p < e) {
       const V w0 = splat(v[p]);
-      const V *h0 = (const V *)(h + (long)ci[p] * B);
+      const V *h0 = (const V *)(h + ci[p]);
       for (int q = 0; q < NV; ++q) a[q] += w0 * h0[q];
     }
     for (int q = 0; q < NV; ++q) a[q] += c[q];
