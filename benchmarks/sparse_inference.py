@@ -22,12 +22,13 @@ Figures (best of repeated timings; the machine may be shared, see machine.load_a
                                 depends less on the share of a loaded machine a timing gets
   sparse_queries_per_s, single_query_python_s (the faster dtype of
   SparseNetwork.predict_fast_one()(x, out): one vectorcall, no allocation; q(x) and predict_one
-  recorded too, with the kernel's own time measured inside C and the Python overhead, the
-  difference), single_query_c_s (the `moth-ocp export-c` source, double arithmetic, -O3
-  -march=native, timed in C by a harness compiled here; float arithmetic and -O2 -march=native /
-  plain -O2 recorded too), agreement_max_abs_scaled (against the JAX forward pass), compaction
-  (nonzeros, hidden widths, per-layer density and the kernel chosen per layer), speedup over the
-  optimizer per query.
+  recorded too, with the kernel's own time measured inside C, and python_call_overhead_s, the
+  same callable bound to a C function that does nothing), single_query_c_s (the `moth-ocp
+  export-c` source, double arithmetic, -O3 -march=native, timed in C by a harness compiled here;
+  float arithmetic and -O2 -march=native / plain -O2 recorded too), agreement_max_abs_scaled
+  (against the JAX forward pass), compaction (nonzeros, hidden widths, per-layer density and the
+  kernel chosen per layer), speedup over the optimizer per query, and gather_floor (the AVX-512
+  gather rate here x nonzeros: a lower bound of the gather-based single query).
 Writes JSON (default benchmarks/results/sparse_inference.json).
 """
 
@@ -133,6 +134,23 @@ def gather_floor(nnz: int) -> dict:
         t = float(lib.gather_s(d, 300))
         out[name] = {"per_element_s": t, "single_query_floor_s": t * nnz}
     return out
+
+
+def python_call_overhead(x, y, min_time: float) -> dict:
+    """Seconds per call of the single-query callable's machinery alone: a ``moth_one_ext.Query``
+    (the object predict_fast_one returns) bound to a C function that does nothing, q(x, out)."""
+    from moth_ocp._util import build_shared_library
+    from moth_ocp.inference._blocked import _one_ext
+
+    mod = _one_ext()
+    if mod is None:
+        return {"unavailable": "the CPython extension could not be built"}
+    lib = ctypes.CDLL(str(build_shared_library(
+        "int moth_noop(void *h, const double *x, double *y) { (void)h; (void)x; (void)y; return 0; }",
+        "moth_noop_bench", ["-O2"], link_flags=("-fPIC", "-shared"))))
+    fn = ctypes.cast(lib.moth_noop, ctypes.c_void_p).value
+    q = mod.Query(fn, 1, len(x), len(y), lib, np.empty)
+    return best_per_call(lambda: q(x, y), min_time=min_time)
 
 
 def best_time(fn, *, min_time: float, min_repeats: int = 5, max_repeats: int = 100_000) -> dict:
@@ -398,6 +416,7 @@ def measure(
     single: dict = {}
     x1 = X[0].copy()
     y1 = np.empty(7)
+    single["python_call_overhead_s"] = python_call_overhead(x1, y1, min_time)
     for dt, net in nets.items():
         q = net.predict_fast_one()
         r0 = best_per_call(lambda q=q: q(x1, y1), min_time=min_time)
@@ -407,11 +426,11 @@ def measure(
         agree[f"single_query_{dt}"] = float(np.abs(net.predict_serial(X[:200], path="c") - ref[:200]).max())
         k_s = r3["best_s"] / 200
         single[dt] = {
-            "python_predict_fast_one_into": r0,
+            "python_predict_fast_one_into": r0,  # q(x, out): the headline single_query_python_s
             "python_predict_fast_one": r1,
             "python_predict_one": r2,
             "kernel_serial_in_c_per_query_s": k_s,
-            "python_overhead_s": r0["best_s"] - k_s,
+            "python_overhead_s": r0["best_s"] - k_s,  # two timings' difference: noisy under load
         }
         log(
             f"  single query {sparsity} {dt}: python q(x, out) {r0['best_s'] * 1e6:.2f} us, q(x) "
