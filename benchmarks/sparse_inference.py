@@ -9,16 +9,26 @@ benchmarks/network_vs_optimizer.py; timing does not depend on the weight values,
 depends on where the zeros are.  Without --quick, also a sweep over S = 0.5 ... 0.98.
 
 Figures (best of repeated timings; the machine may be shared, see machine.load_average_*):
-  dense_flops_per_s             2 x 330,512 x queries/s of the best dense forward pass (JAX jit,
-                                torch, numpy BLAS; float32) at batch --batch (>= 10,000)
+  dense_flops_per_s_by_dtype    2 x 330,512 x queries/s of the best dense forward pass per dtype
+                                (JAX jit - float64 in a subprocess with jax_enable_x64 -, torch,
+                                numpy BLAS) at batch --batch (>= 10,000), the better of a
+                                measurement before and one after the sparse ones; dense_flops_per_s
+                                is the best of any dtype (float32)
   sparse_effective_flops_per_s  2 x nonzeros after compaction x queries/s (blocked kernel, float32
-                                and float64, all cores) at the same batch
-  sparse_queries_per_s, single_query_python_s (SparseNetwork.predict_fast_one and predict_one),
-  single_query_python_s (the faster of the float32 and float64 single-query kernels; both are
-  recorded), single_query_c_s (the `moth-ocp export-c` source, double arithmetic, timed in C by a
-  harness compiled here; the float-arithmetic variant is recorded too),
-  agreement_max_abs_scaled (against the JAX forward pass), compaction (nonzeros, hidden widths,
-  per-layer density and the kernel chosen per layer), speedup over the optimizer per query.
+                                and float64, all cores) at the same batch; sparse_over_dense_flops
+                                compares each dtype with the best dense pass of the same dtype
+                                (best wall times); sparse_over_dense_flops_per_cpu_s the same per
+                                CPU second (process time, all threads, median repeat), which
+                                depends less on the share of a loaded machine a timing gets
+  sparse_queries_per_s, single_query_python_s (the faster dtype of
+  SparseNetwork.predict_fast_one()(x, out): one vectorcall, no allocation; q(x) and predict_one
+  recorded too, with the kernel's own time measured inside C, and python_call_overhead_s, the
+  same callable bound to a C function that does nothing), single_query_c_s (the `moth-ocp
+  export-c` source, double arithmetic, -O3 -march=native, timed in C by a harness compiled here;
+  float arithmetic and -O2 -march=native / plain -O2 recorded too), agreement_max_abs_scaled
+  (against the JAX forward pass), compaction (nonzeros, hidden widths, per-layer density and the
+  kernel chosen per layer), speedup over the optimizer per query, and gather_floor (the AVX-512
+  gather rate here x nonzeros: a lower bound of the gather-based single query).
 Writes JSON (default benchmarks/results/sparse_inference.json).
 """
 
@@ -57,16 +67,120 @@ double bench_predict(long n, int reps, const double *x, long rows, double *y) {
 """
 
 
+_GATHER = r"""
+#include <immintrin.h>
+#include <time.h>
+#define GD(o) _mm512_i32gather_pd(_mm256_loadu_si256((const void *)(idx + 8 * j + (o))), h, 8)
+#define GF(o) _mm512_i32gather_ps(_mm512_loadu_si512((const void *)(idx + 16 * j + (o))), hf, 4)
+/* best seconds per gathered element (AVX-512 vgatherdpd, 8 doubles, or vgatherdps, 16 floats) from
+   a 400-value buffer in L1 with random indices, four independent accumulators */
+double gather_s(int is_double, int reps) {
+  static double h[512] __attribute__((aligned(64)));
+  static float hf[512] __attribute__((aligned(64)));
+  static int idx[4096 * 16];
+  unsigned s = 12345;
+  for (int i = 0; i < 4096 * 16; ++i) { s = s * 1103515245u + 12345u; idx[i] = (int)((s >> 8) % 400); }
+  for (int i = 0; i < 512; ++i) { h[i] = i * 1e-3; hf[i] = (float)(i * 1e-3); }
+  double best = 1e30, sink = 0;
+  for (int r = 0; r < reps; ++r) {
+    struct timespec t0, t1;
+    clock_gettime(CLOCK_MONOTONIC, &t0);
+    if (is_double) {
+      __m512d a0 = _mm512_setzero_pd(), a1 = a0, a2 = a0, a3 = a0;
+      for (int j = 0; j < 4096; j += 4) {
+        a0 = _mm512_add_pd(a0, GD(0));
+        a1 = _mm512_add_pd(a1, GD(8));
+        a2 = _mm512_add_pd(a2, GD(16));
+        a3 = _mm512_add_pd(a3, GD(24));
+      }
+      sink += _mm512_reduce_add_pd(_mm512_add_pd(_mm512_add_pd(a0, a1), _mm512_add_pd(a2, a3)));
+    } else {
+      __m512 a0 = _mm512_setzero_ps(), a1 = a0, a2 = a0, a3 = a0;
+      for (int j = 0; j < 4096; j += 4) {
+        a0 = _mm512_add_ps(a0, GF(0));
+        a1 = _mm512_add_ps(a1, GF(16));
+        a2 = _mm512_add_ps(a2, GF(32));
+        a3 = _mm512_add_ps(a3, GF(48));
+      }
+      sink += _mm512_reduce_add_ps(_mm512_add_ps(_mm512_add_ps(a0, a1), _mm512_add_ps(a2, a3)));
+    }
+    clock_gettime(CLOCK_MONOTONIC, &t1);
+    double t = ((t1.tv_sec - t0.tv_sec) + 1e-9 * (t1.tv_nsec - t0.tv_nsec)) / (4096.0 * (is_double ? 8 : 16));
+    if (t < best) best = t;
+  }
+  h[0] += sink * 1e-300;
+  return best;
+}
+"""
+
+
+def gather_floor(nnz: int) -> dict:
+    """The AVX-512 gather's rate on this machine (seconds per gathered element, from L1) and the
+    single-query time it implies for ``nnz`` nonzeros (each needs one gathered input); empty where
+    the CPU or compiler has no AVX-512."""
+    from moth_ocp._util import build_shared_library
+
+    try:
+        if "avx512f" not in Path("/proc/cpuinfo").read_text():
+            return {"unavailable": "no AVX-512F"}
+        lib = ctypes.CDLL(str(build_shared_library(_GATHER, "moth_gather_bench", ["-O2", "-march=native"],
+                                                   link_flags=("-fPIC", "-shared"))))
+    except (RuntimeError, OSError) as e:
+        return {"unavailable": str(e)[-300:]}
+    lib.gather_s.restype = ctypes.c_double
+    lib.gather_s.argtypes = [ctypes.c_int, ctypes.c_int]
+    out = {}
+    for name, d in (("double", 1), ("float", 0)):
+        t = float(lib.gather_s(d, 300))
+        out[name] = {"per_element_s": t, "single_query_floor_s": t * nnz}
+    return out
+
+
+def python_call_overhead(x, y, min_time: float) -> dict:
+    """Seconds per call of the single-query callable's machinery alone: a ``moth_one_ext.Query``
+    (the object predict_fast_one returns) bound to a C function that does nothing, q(x, out)."""
+    from moth_ocp._util import build_shared_library
+    from moth_ocp.inference._blocked import _one_ext
+
+    mod = _one_ext()
+    if mod is None:
+        return {"unavailable": "the CPython extension could not be built"}
+    lib = ctypes.CDLL(str(build_shared_library(
+        "int moth_noop(void *h, const double *x, double *y) { (void)h; (void)x; (void)y; return 0; }",
+        "moth_noop_bench", ["-O2"], link_flags=("-fPIC", "-shared"))))
+    fn = ctypes.cast(lib.moth_noop, ctypes.c_void_p).value
+    q = mod.Query(fn, 1, len(x), len(y), lib, np.empty)
+    return best_per_call(lambda: q(x, y), min_time=min_time)
+
+
 def best_time(fn, *, min_time: float, min_repeats: int = 5, max_repeats: int = 100_000) -> dict:
-    """Best and median wall time of fn() over repeats lasting at least min_time seconds."""
+    """Best and median wall time of fn() over repeats lasting at least min_time seconds, and the
+    process CPU time (all threads) of the median-CPU repeat (cpu_s: robust to a shared machine,
+    where wall time depends on the share of the cores the run gets)."""
+    fn()
+    ts, cs = [], []
+    t_end = time.perf_counter() + min_time
+    while len(ts) < max_repeats and (len(ts) < min_repeats or time.perf_counter() < t_end):
+        t0, c0 = time.perf_counter(), time.process_time()
+        fn()
+        ts.append(time.perf_counter() - t0)
+        cs.append(time.process_time() - c0)
+    return {"best_s": float(min(ts)), "median_s": float(np.median(ts)), "repeats": len(ts),
+            "cpu_s": float(np.median(cs))}
+
+
+def best_per_call(fn, *, min_time: float, calls: int = 50, min_rounds: int = 200) -> dict:
+    """Seconds per call of a fast fn(): the best and median over rounds of ``calls`` back-to-back
+    calls (the timer's own cost spread over the round), rounds lasting at least min_time."""
     fn()
     ts = []
     t_end = time.perf_counter() + min_time
-    while len(ts) < max_repeats and (len(ts) < min_repeats or time.perf_counter() < t_end):
+    while len(ts) < min_rounds or time.perf_counter() < t_end:
         t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return {"best_s": float(min(ts)), "median_s": float(np.median(ts)), "repeats": len(ts)}
+        for _ in range(calls):
+            fn()
+        ts.append((time.perf_counter() - t0) / calls)
+    return {"best_s": float(min(ts)), "median_s": float(np.median(ts)), "rounds": len(ts), "calls": calls}
 
 
 def pruned_paper_network(sparsity: float):
@@ -101,14 +215,69 @@ def jax_forward(mlp, params, masks):
     return lambda X: f(jnp.asarray(X, jnp.float32)).block_until_ready()
 
 
-def dense_rates(mlp, params, X, min_time: float, log) -> dict:
-    """The dense forward passes available (float32), queries/s and FLOP/s at batch len(X)."""
+_JAX_X64 = r"""
+import json, sys, time
+import numpy as np
+import jax
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp
+d = np.load(sys.argv[1])
+n = len(d.files) // 2
+ws = [jnp.asarray(d[f"w{i}"], jnp.float64) for i in range(n)]
+bs = [jnp.asarray(d[f"b{i}"], jnp.float64) for i in range(n)]
+X = jnp.asarray(d["X"], jnp.float64)
+
+@jax.jit
+def f(x):
+    for i in range(n):
+        x = x @ ws[i] + bs[i]
+        if i < n - 1:
+            x = jnp.tanh(x)
+    return x
+
+f(X).block_until_ready()
+ts, cs = [], []
+t_end = time.perf_counter() + float(sys.argv[2])
+while len(ts) < 5 or time.perf_counter() < t_end:
+    t0, c0 = time.perf_counter(), time.process_time()
+    f(X).block_until_ready()
+    ts.append(time.perf_counter() - t0)
+    cs.append(time.process_time() - c0)
+print(json.dumps({"best_s": min(ts), "median_s": float(np.median(ts)), "repeats": len(ts),
+                  "cpu_s": float(np.median(cs))}))
+"""
+
+
+def _jax_float64(params, X, min_time: float) -> dict:
+    """The JAX dense forward pass in float64 (jax_enable_x64 in a subprocess: the flag is global)."""
+    import subprocess
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        f = Path(tmp) / "net.npz"
+        arrs = {f"w{i}": np.asarray(w[0], np.float64) for i, w in enumerate(params.weights)}
+        arrs.update({f"b{i}": np.asarray(b[0], np.float64) for i, b in enumerate(params.biases)})
+        np.savez(f, X=np.asarray(X, np.float64), **arrs)
+        r = subprocess.run([sys.executable, "-c", _JAX_X64, str(f), str(min_time)], capture_output=True,
+                           text=True, timeout=600)
+    if r.returncode != 0:
+        return {"unavailable": r.stderr.strip()[-500:]}
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def dense_rates(mlp, params, X, min_time: float, log, dtype: str = "float32") -> dict:
+    """The dense forward passes available in ``dtype`` (JAX jit, numpy BLAS, torch), best and median
+    seconds per batch, queries/s and FLOP/s (2 x 330,512 per query) at batch len(X)."""
     out = {}
-    f = jax_forward(mlp, params, None)
-    Xj = np.asarray(X, np.float32)
-    out["jax_jit"] = best_time(lambda: f(Xj), min_time=min_time)
-    ws = [np.asarray(w[0], np.float32) for w in params.weights]
-    bs = [np.asarray(b[0], np.float32) for b in params.biases]
+    dt = np.dtype(dtype)
+    Xj = np.asarray(X, dt)
+    if dt == np.float32:
+        f = jax_forward(mlp, params, None)
+        out["jax_jit"] = best_time(lambda: f(Xj), min_time=min_time)
+    else:
+        out["jax_jit"] = _jax_float64(params, Xj, min_time)
+    ws = [np.asarray(w[0], dt) for w in params.weights]
+    bs = [np.asarray(b[0], dt) for b in params.biases]
 
     def np_forward():
         h = Xj
@@ -123,24 +292,50 @@ def dense_rates(mlp, params, X, min_time: float, log) -> dict:
     try:
         import torch
 
-        from nets.torch_backend import from_jax
-
         torch.set_grad_enabled(False)
-        tm = from_jax(params, None, mlp, index=0).eval()
+        tw = [torch.as_tensor(w) for w in ws]
+        tb = [torch.as_tensor(b) for b in bs]
         tX = torch.as_tensor(Xj)
-        out["torch"] = best_time(lambda: tm(tX), min_time=min_time)
+
+        def t_forward():
+            h = tX
+            for i, (w, b) in enumerate(zip(tw, tb, strict=True)):
+                h = torch.addmm(b, h, w)
+                if i < len(tw) - 1:
+                    h = torch.tanh(h)
+            return h
+
+        out["torch"] = best_time(t_forward, min_time=min_time)
+        out["torch"]["threads"] = torch.get_num_threads()
     except ImportError as e:
         out["torch"] = {"unavailable": str(e)}
     for k, v in out.items():
         if "best_s" in v:
             v["queries_per_s"] = len(X) / v["best_s"]
             v["flops_per_s"] = 2 * N_DENSE * v["queries_per_s"]
-            log(f"  dense {k}: {v['queries_per_s']:.3g} queries/s, {v['flops_per_s'] / 1e9:.1f} GFLOP/s")
+            v["flops_per_cpu_s"] = 2 * N_DENSE * len(X) / v["cpu_s"]
+            log(f"  dense {k} {dtype}: {v['queries_per_s']:.3g} queries/s, "
+                f"{v['flops_per_s'] / 1e9:.1f} GFLOP/s")
+    best = max((k for k in out if "flops_per_s" in out[k]), key=lambda k: out[k]["flops_per_s"])
+    out["best"] = best
+    out["best_flops_per_s"] = out[best]["flops_per_s"]
+    out["best_queries_per_s"] = out[best]["queries_per_s"]
+    out["best_flops_per_cpu_s"] = max(v["flops_per_cpu_s"] for v in out.values()
+                                      if isinstance(v, dict) and "flops_per_cpu_s" in v)
     return out
 
 
-def exported_c(ws, bs, activation, X, reps: int = 400, n: int = 200, real: str = "double"):
-    """single_query_c_s of the exported C source (identity scalers), timed in C; and its outputs."""
+EXPORT_FLAGS = {  # compiler flags of the exported C measured (the first: the README's recommendation)
+    "O3_march_native": ["-O3", "-march=native"],
+    "O2_march_native": ["-O2", "-march=native"],
+    "O2_portable": ["-O2"],  # baseline x86-64: the scalar CSR loops and libm's tanh
+}
+
+
+def exported_c(ws, bs, activation, X, reps: int = 400, n: int = 200, real: str = "double",
+               flags: tuple[str, ...] = ("-O3", "-march=native")):
+    """single_query_c_s of the exported C source (identity scalers) compiled with ``flags``, timed
+    in C (best of ``reps`` rounds of ``n`` queries); and its outputs."""
     from moth_ocp._util import build_shared_library
     from moth_ocp.inference import compact_layers, network_c_source
     from moth_ocp.inference._export import affine_maps
@@ -154,7 +349,7 @@ def exported_c(ws, bs, activation, X, reps: int = 400, n: int = 200, real: str =
             build_shared_library(
                 src,
                 "moth_export_bench",
-                ["-O3", "-march=native", "-std=gnu99"],
+                [*flags, "-std=gnu99"],
                 link_flags=("-fPIC", "-shared"),
             )
         )
@@ -178,6 +373,7 @@ def measure(
     log,
     dense: dict | None = None,
     mlp_params=None,
+    export_flags: tuple[str, ...] = tuple(EXPORT_FLAGS),
 ) -> dict:
     from moth_ocp.inference import SparseConfig, SparseNetwork, layers_from_params
 
@@ -209,6 +405,7 @@ def measure(
         r = best_time(lambda net=net, Xd=Xd: net.predict(Xd), min_time=min_time)
         r["queries_per_s"] = batch / r["best_s"]
         r["effective_flops_per_s"] = 2 * sp.nnz * r["queries_per_s"]
+        r["effective_flops_per_cpu_s"] = 2 * sp.nnz * batch / r["cpu_s"]
         batched[dt] = r
         log(
             f"  sparse {sparsity} {dt}: {r['queries_per_s']:.3g} queries/s, "
@@ -218,30 +415,41 @@ def measure(
     # single query from Python (one C call per query), in either dtype (float64 in and out)
     single: dict = {}
     x1 = X[0].copy()
+    y1 = np.empty(7)
+    single["python_call_overhead_s"] = python_call_overhead(x1, y1, min_time)
     for dt, net in nets.items():
-        one = net.predict_fast_one()
-        r1 = best_time(lambda one=one: one(x1), min_time=min_time, min_repeats=1000)
-        r2 = best_time(lambda net=net: net.predict_one(x1), min_time=min_time, min_repeats=1000)
+        q = net.predict_fast_one()
+        r0 = best_per_call(lambda q=q: q(x1, y1), min_time=min_time)
+        r1 = best_per_call(lambda q=q: q(x1), min_time=min_time)
+        r2 = best_per_call(lambda net=net: net.predict_one(x1), min_time=min_time)
         r3 = best_time(lambda net=net: net.predict_serial(X[:200], path="c"), min_time=min_time)
         agree[f"single_query_{dt}"] = float(np.abs(net.predict_serial(X[:200], path="c") - ref[:200]).max())
+        k_s = r3["best_s"] / 200
         single[dt] = {
+            "python_predict_fast_one_into": r0,  # q(x, out): the headline single_query_python_s
             "python_predict_fast_one": r1,
             "python_predict_one": r2,
-            "kernel_serial_in_c_per_query_s": r3["best_s"] / 200,
+            "kernel_serial_in_c_per_query_s": k_s,
+            "python_overhead_s": r0["best_s"] - k_s,  # two timings' difference: noisy under load
         }
         log(
-            f"  single query {sparsity} {dt}: python {r1['best_s'] * 1e6:.2f} us "
-            f"(median {r1['median_s'] * 1e6:.2f}),"
-            f" kernel in C {r3['best_s'] / 200 * 1e6:.2f} us"
+            f"  single query {sparsity} {dt}: python q(x, out) {r0['best_s'] * 1e6:.2f} us, q(x) "
+            f"{r1['best_s'] * 1e6:.2f} us, predict_one {r2['best_s'] * 1e6:.2f} us; kernel in C "
+            f"{k_s * 1e6:.2f} us"
         )
     for real in ("double", "float"):
-        t_c, Yc, comp = exported_c(ws, bs, mlp.activation, X[:200], real=real)
-        agree[f"exported_c_{real}"] = float(np.abs(Yc - ref[:200]).max())
-        single[f"exported_c_{real}_arithmetic"] = {"in_c_per_query_s": t_c, "compile_s": comp}
-        log(f"  exported C ({real} arithmetic), timed in C: {t_c * 1e6:.2f} us")
+        for fk in export_flags:
+            fl = EXPORT_FLAGS[fk]
+            t_c, Yc, comp = exported_c(ws, bs, mlp.activation, X[:200], real=real, flags=tuple(fl))
+            key = f"exported_c_{real}" + ("" if fk == "O3_march_native" else f"_{fk}")
+            agree[key] = float(np.abs(Yc - ref[:200]).max())
+            single[f"exported_c_{real}_arithmetic" + ("" if fk == "O3_march_native" else f"_{fk}")] = {
+                "in_c_per_query_s": t_c, "compile_s": comp, "flags": fl}
+            log(f"  exported C ({real} arithmetic, {' '.join(fl)}), timed in C: {t_c * 1e6:.2f} us")
+    single["gather_floor"] = gather_floor(sp.nnz)
     res["single_query"] = single
-    best_py = min(nets, key=lambda dt: single[dt]["python_predict_fast_one"]["best_s"])
-    r1 = single[best_py]["python_predict_fast_one"]
+    best_py = min(nets, key=lambda dt: single[dt]["python_predict_fast_one_into"]["best_s"])
+    r1 = single[best_py]["python_predict_fast_one_into"]
     t_c = single["exported_c_double_arithmetic"]["in_c_per_query_s"]
     res["single_query_python_dtype"] = best_py
     res["agreement_max_abs_scaled"] = agree
@@ -251,13 +459,31 @@ def measure(
     res["sparse_best_dtype"] = best_dt
     res["single_query_python_s"] = r1["best_s"]
     res["single_query_c_s"] = t_c
-    if dense is not None:
-        res["dense_flops_per_s"] = dense["best_flops_per_s"]
-        res["sparse_over_dense_flops"] = {
-            dt: batched[dt]["effective_flops_per_s"] / dense["best_flops_per_s"] for dt in batched
-        }
-        res["sparse_over_dense_queries"] = res["sparse_queries_per_s"] / dense["best_queries_per_s"]
+    if dense is not None:  # {"float32": dense_rates(...), "float64": ...}
+        compare(res, dense)
     return res
+
+
+def compare(res: dict, dense: dict) -> None:
+    """Each dtype's sparse rate against the best dense pass of the same dtype (and, for the record,
+    against the best dense pass of any dtype)."""
+    batched = res["batched"]
+    best_any = max(d["best_flops_per_s"] for d in dense.values())
+    res["dense_flops_per_s"] = best_any
+    res["dense_flops_per_s_by_dtype"] = {dt: dense[dt]["best_flops_per_s"] for dt in dense}
+    res["dense_best_by_dtype"] = {dt: dense[dt]["best"] for dt in dense}
+    res["sparse_over_dense_flops"] = {
+        dt: batched[dt]["effective_flops_per_s"] / dense[dt]["best_flops_per_s"] for dt in batched
+    }
+    res["sparse_over_dense_flops_vs_best_any_dtype"] = {
+        dt: batched[dt]["effective_flops_per_s"] / best_any for dt in batched
+    }
+    res["sparse_over_dense_flops_per_cpu_s"] = {  # per CPU second (median repeats): load-robust
+        dt: batched[dt]["effective_flops_per_cpu_s"] / dense[dt]["best_flops_per_cpu_s"] for dt in batched
+    }
+    res["sparse_over_dense_queries"] = {
+        dt: batched[dt]["queries_per_s"] / dense[dt]["best_queries_per_s"] for dt in batched
+    }
 
 
 def optimizer_latency() -> dict:
@@ -303,24 +529,22 @@ def main(argv=None) -> int:
     mp = pruned_paper_network(args.sparsity)
     X = np.random.default_rng(0).uniform(-0.5, 0.5, (args.batch, 10))
     log(f"dense 10-400-400-400-16-7, batch {args.batch}")
-    dense = dense_rates(mp[0], mp[1], X, args.min_time, log)
-    bestk = max((k for k in dense if "flops_per_s" in dense[k]), key=lambda k: dense[k]["flops_per_s"])
-    dense["best"] = bestk
-    dense["best_flops_per_s"] = dense[bestk]["flops_per_s"]
-    dense["best_queries_per_s"] = dense[bestk]["queries_per_s"]
+    dense = {dt: dense_rates(mp[0], mp[1], X, args.min_time, log, dt) for dt in ("float32", "float64")}
     out["dense"] = dense
     log(f"sparse at {args.sparsity}")
-    main_res = measure(args.sparsity, args.batch, args.min_time, args.threads, log, dense, mp)
-    # the dense rate again after the sparse measurement (load changes during the run)
-    d2 = dense_rates(mp[0], mp[1], X, args.min_time, log)
+    main_res = measure(args.sparsity, args.batch, args.min_time, args.threads, log, None, mp)
+    # the dense rates again after the sparse measurement (load changes during the run): the best of
+    # the two measurements per dtype is the comparison
+    d2 = {dt: dense_rates(mp[0], mp[1], X, args.min_time, log, dt) for dt in ("float32", "float64")}
     out["dense_after"] = d2
-    best2 = max(v["flops_per_s"] for v in d2.values() if "flops_per_s" in v)
-    out["dense_flops_per_s"] = max(dense["best_flops_per_s"], best2)
-    main_res["dense_flops_per_s"] = out["dense_flops_per_s"]
-    main_res["sparse_over_dense_flops"] = {
-        dt: main_res["batched"][dt]["effective_flops_per_s"] / out["dense_flops_per_s"]
-        for dt in main_res["batched"]
+    dense_best = {
+        dt: {**max((dense[dt], d2[dt]), key=lambda d: d["best_flops_per_s"]),
+             "best_flops_per_cpu_s": max(dense[dt]["best_flops_per_cpu_s"], d2[dt]["best_flops_per_cpu_s"])}
+        for dt in dense
     }
+    compare(main_res, dense_best)
+    out["dense_flops_per_s"] = main_res["dense_flops_per_s"]
+    out["dense_flops_per_s_by_dtype"] = main_res["dense_flops_per_s_by_dtype"]
     out["main"] = main_res
     opt = optimizer_latency()
     t_opt = opt.get("network_vs_optimizer_mean_s")
@@ -339,9 +563,13 @@ def main(argv=None) -> int:
     ):
         out[k] = main_res[k]
     agree = main_res["agreement_max_abs_scaled"]
+    out["sparse_over_dense_flops"] = main_res["sparse_over_dense_flops"]
+    out["sparse_over_dense_flops_per_cpu_s"] = main_res["sparse_over_dense_flops_per_cpu_s"]
     targets = {
-        "sparse_effective_flops_per_s >= 0.5 x dense_flops_per_s": out["sparse_effective_flops_per_s"]
-        >= 0.5 * out["dense_flops_per_s"],
+        "sparse_effective_flops_per_s >= 0.5 x dense_flops_per_s (float32 vs best float32 dense)":
+        main_res["sparse_over_dense_flops"]["float32"] >= 0.5,
+        "float64: sparse >= 0.5 x the best float64 dense pass": main_res["sparse_over_dense_flops"]["float64"]
+        >= 0.5,
         "single_query_python_s <= 2e-6": out["single_query_python_s"] <= 2e-6,
         "single_query_c_s <= 1e-6": out["single_query_c_s"] <= 1e-6,
         "agreement float32 and float64 <= 1e-5": max(agree.values()) <= 1e-5,
@@ -361,7 +589,8 @@ def main(argv=None) -> int:
             out["sweep"].append(
                 main_res
                 if s == args.sparsity
-                else measure(s, args.batch, args.min_time, args.threads, log, dense)
+                else measure(s, args.batch, args.min_time, args.threads, log, dense_best,
+                             export_flags=("O3_march_native",))
             )
     out["machine"]["load_average_at_end"] = os.getloadavg()
     out["seconds"] = time.perf_counter() - t0
@@ -372,6 +601,9 @@ def main(argv=None) -> int:
         k: out[k]
         for k in (
             "dense_flops_per_s",
+            "dense_flops_per_s_by_dtype",
+            "sparse_over_dense_flops",
+            "sparse_over_dense_flops_per_cpu_s",
             "sparse_effective_flops_per_s",
             "sparse_queries_per_s",
             "single_query_python_s",

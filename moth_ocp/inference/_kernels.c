@@ -8,6 +8,7 @@
  * applied to the accumulators before they are stored (tanh: exp-based, |error| < 1e-15 in double,
  * < 1e-7 in float; arctan: libm).  Query blocks are split over pthreads.
  *
+ * col holds each nonzero's input feature times B (its element offset in a block's activations).
  * meta, 8 ints per layer: n_in, n_out, rowptr offset, nnz offset, bias offset, activation
  * (0 linear, 1 tanh, 2 arctan), mode (0 sparse CSR, 1 dense), dense offset (into dense[]).
  * Dense weights of a layer: (n_out, n_in) row-major.
@@ -26,7 +27,8 @@
 typedef REAL real;
 #define VL ((int)(64 / sizeof(real)))
 #define B (NV * VL)
-#ifndef DEFER
+#ifndef DEFER /* 1: the activation in a pass over the whole layer after its FMAs (measured faster than
+                 per row, beside the next row's FMAs, in float and double) */
 #define DEFER 1
 #endif
 typedef real V __attribute__((vector_size(64)));
@@ -57,8 +59,15 @@ static inline V vrecip(V d) {
 /* float: Eigen's rational minimax tanh (numerator degree 13, denominator 6) on [-7.99881, 7.99881];
    |error| < 4e-7 in float arithmetic */
 static inline V vtanh(V x) {
+#if defined(__AVX512DQ__) /* sign(x) min(|x|, c) in one vrangeps */
+  x = (V)_mm512_range_ps((__m512)x, _mm512_set1_ps(7.99881172180175781f), 0x02);
+#elif defined(__AVX512F__)
+  x = (V)_mm512_min_ps(_mm512_max_ps((__m512)x, _mm512_set1_ps(-7.99881172180175781f)),
+                       _mm512_set1_ps(7.99881172180175781f));
+#else
   const VI lo = x < (real)-7.99881172180175781f, hi = x > (real)7.99881172180175781f;
   x = (V)(((VI)x & ~(lo | hi)) | ((VI)splat(-7.99881172180175781f) & lo) | ((VI)splat(7.99881172180175781f) & hi));
+#endif
   const V x2 = x * x;
   V p = splat(-2.76076847742355e-16f);
   p = p * x2 + 2.00018790482477e-13f;
@@ -74,16 +83,56 @@ static inline V vtanh(V x) {
   q = q * x2 + 4.89352518554385e-03f;
   return p * vrecip(q);
 }
+#elif defined(__AVX512F__)
+/* double, AVX-512 (19 vector operations and a division): tanh(x) = sign(x) (1 - 2 / (exp(2|x|) + 1)),
+   a = min(|x|, 19.5) (one vrangepd with AVX512DQ); exp(2a) = 2^u exp(2r), u = round(32 a / ln2) / 16
+   (read off t = 2a/ln2 + 1.5 * 2^48, whose last 4 mantissa bits are j = 16 u mod 16), r = a - u ln2/2,
+   |r| <= ln2/64; 2^u = 2^(j/16) 2^floor(u): a 16-entry table in two registers (vpermt2pd) and
+   vscalefpd; exp(2r) by its Taylor polynomial of degree 6 (relative error < 5e-16); one division
+   (the divider runs beside the FMA unit); the sign put back by one vpternlogq.  |error| < 5e-16
+   (measured on 3.6 M points in [-25, 25]: 4.2e-16) */
+static inline V vtanh(V x) {
+  const __m512d sgn = _mm512_castsi512_pd(_mm512_set1_epi64((long long)0x8000000000000000ULL));
+  const __m512d t0 = _mm512_setr_pd(1.0, 1.0442737824274138, 1.0905077326652577, 1.1387886347566916,
+                                    1.1892071150027210, 1.2418578120734840, 1.2968395546510096,
+                                    1.3542555469368927);
+  const __m512d t1 = _mm512_setr_pd(1.4142135623730951, 1.4768261459394993, 1.5422108254079407,
+                                    1.6104903319492543, 1.6817928305074290, 1.7562521603732995,
+                                    1.8340080864093424, 1.9152065613971474);
+  const __m512d magic = _mm512_set1_pd(422212465065984.0); /* 1.5 * 2^48: t - magic in 1/16 steps */
+  const __m512d xv = (__m512d)x;
+#if defined(__AVX512DQ__)
+  __m512d a = _mm512_range_pd(xv, _mm512_set1_pd(19.5), 0x0a); /* min(|x|, 19.5), sign cleared */
+#else
+  __m512d a = _mm512_min_pd((__m512d)((VI)x & ~(VI)sgn), _mm512_set1_pd(19.5)); /* AVX512F only */
+#endif
+  /* u = k / 16 = round(2 a / ln2 * 16) / 16; its low 4 mantissa bits in t are j = k mod 16 */
+  __m512d t = _mm512_fmadd_pd(a, _mm512_set1_pd(2.8853900817779268), magic); /* 2 / ln2 */
+  __m512d u = _mm512_sub_pd(t, magic);
+  __m512d r = _mm512_fnmadd_pd(u, _mm512_set1_pd(0.6931471803691238 / 2), a);
+  r = _mm512_fnmadd_pd(u, _mm512_set1_pd(1.9082149292705877e-10 / 2), r);
+  /* exp(2r) = sum (2r)^i / i! */
+  __m512d p = _mm512_set1_pd(64.0 / 720.0);
+  p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(32.0 / 120.0));
+  p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(16.0 / 24.0));
+  p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(8.0 / 6.0));
+  p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(2.0));
+  p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(2.0));
+  p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(1.0));
+  const __m512i j = _mm512_and_si512(_mm512_castpd_si512(t), _mm512_set1_epi64(15));
+  const __m512d tj = _mm512_scalef_pd(_mm512_permutex2var_pd(t0, j, t1), u); /* 2^(j/16) 2^floor(u) */
+  const __m512d d = _mm512_fmadd_pd(p, tj, _mm512_set1_pd(1.0));
+  const __m512d two = _mm512_set1_pd(2.0);
+  const __m512d th = _mm512_sub_pd(_mm512_set1_pd(1.0), _mm512_div_pd(two, d));
+  /* th | (x & sign) */
+  return (V)_mm512_castsi512_pd(_mm512_ternarylogic_epi64(_mm512_castpd_si512(th), _mm512_castpd_si512(xv),
+                                                          _mm512_castpd_si512(sgn), 0xf8));
+}
 #else
 /* tanh(x) = sign(x) (1 - 2 / (exp(2|x|) + 1)); exp(y) = 2^n p(r), |r| <= ln2/2 */
 static inline V vtanh(V x) {
-#if REAL_IS_DOUBLE
   const real clampv = 19.5, magic = 6755399441055744.0; /* 1.5 * 2^52 */
   const VI sgn = (VI){0} + (long long)0x8000000000000000ULL;
-#else
-  const real clampv = 9.0f, magic = 12582912.0f; /* 1.5 * 2^23 */
-  const VI sgn = (VI){0} + (int)0x80000000U;
-#endif
   const VI xs = (VI)x & sgn;
   V ax = (V)((VI)x ^ xs);
   const VI lt = ax < clampv;
@@ -92,7 +141,6 @@ static inline V vtanh(V x) {
   V t = y * (real)1.4426950408889634 + magic;
   V nf = t - magic;
   V r = y - nf * (real)0.6931471803691238 - nf * (real)1.9082149292705877e-10;
-#if REAL_IS_DOUBLE
   V p = splat(1.0 / 479001600.0);
   p = p * r + 1.0 / 39916800.0;
   p = p * r + 1.0 / 3628800.0;
@@ -108,18 +156,6 @@ static inline V vtanh(V x) {
   p = p * r + 1.0;
   VI n = __builtin_convertvector(nf, VI);
   V sc = (V)((n + 1023) << 52);
-#else
-  V p = splat(1.0f / 5040.0f);
-  p = p * r + 1.0f / 720.0f;
-  p = p * r + 1.0f / 120.0f;
-  p = p * r + 1.0f / 24.0f;
-  p = p * r + 1.0f / 6.0f;
-  p = p * r + 0.5f;
-  p = p * r + 1.0f;
-  p = p * r + 1.0f;
-  VI n = __builtin_convertvector(nf, VI);
-  V sc = (V)((n + 127) << 23);
-#endif
   V e = p * sc;
   V th = 1 - 2 * vrecip(e + 1);
   return (V)((VI)th | xs);
@@ -155,13 +191,13 @@ static void sparse_layer(const real *restrict h, real *restrict g, int no, int a
     const int e = rp[i + 1];
     for (; p + 2 <= e; p += 2) {
       const V w0 = splat(v[p]), w1 = splat(v[p + 1]);
-      const V *h0 = (const V *)(h + (long)ci[p] * B);
-      const V *h1 = (const V *)(h + (long)ci[p + 1] * B);
+      const V *h0 = (const V *)(h + ci[p]);
+      const V *h1 = (const V *)(h + ci[p + 1]);
       for (int q = 0; q < NV; ++q) { a[q] += w0 * h0[q]; c[q] += w1 * h1[q]; }
     }
     if (p < e) {
       const V w0 = splat(v[p]);
-      const V *h0 = (const V *)(h + (long)ci[p] * B);
+      const V *h0 = (const V *)(h + ci[p]);
       for (int q = 0; q < NV; ++q) a[q] += w0 * h0[q];
     }
     for (int q = 0; q < NV; ++q) a[q] += c[q];
