@@ -17,7 +17,7 @@ from collections.abc import Callable
 import casadi as ca
 import numpy as np
 
-__all__ = ["sx_to_lane_c", "sx_to_python", "python_function"]
+__all__ = ["sx_to_lane_c", "sx_to_vector_c", "VECTOR_C_PRELUDE", "sx_to_python", "python_function"]
 
 
 def _binary(sym: str):
@@ -100,6 +100,129 @@ def sx_to_lane_c(f: ca.Function, name: str, lanes_macro: str = "LANES") -> str:
             raise ValueError(f"sx_to_lane_c: unsupported CasADi operation code {op} in {f.name()}")
     lines.append("}")
     return "\n".join(lines).replace("= inf;", "= INFINITY;").replace("= nan;", "= NAN;")
+
+
+# Helpers that ``sx_to_vector_c``'s output calls: ``vd`` is a GCC vector of LANES doubles (one
+# SIMD register on AVX-512 with LANES = 8, two on AVX2), ``vl`` the matching integer mask type.
+# Element-wise functions without a vector instruction go through a lane loop, which the
+# compiler turns into libmvec calls for sin/cos when ``MOTH_USE_MVEC`` declares them SIMD.
+VECTOR_C_PRELUDE = r"""
+typedef double vd __attribute__((vector_size(LANES * 8)));
+typedef long vl __attribute__((vector_size(LANES * 8)));
+#define VLANEFN(NAME, EXPR)                                                   \
+  static inline vd NAME(vd a) {                                               \
+    double x[LANES] __attribute__((aligned(64))), r[LANES] __attribute__((aligned(64))); \
+    int j;                                                                    \
+    __builtin_memcpy(x, &a, sizeof a);                                        \
+    for (j = 0; j < LANES; ++j) r[j] = EXPR;                                  \
+    __builtin_memcpy(&a, r, sizeof a);                                        \
+    return a;                                                                 \
+  }
+#define VLANEFN2(NAME, EXPR)                                                  \
+  static inline vd NAME(vd a, vd b) {                                         \
+    int j;                                                                    \
+    vd r;                                                                     \
+    for (j = 0; j < LANES; ++j) r[j] = EXPR;                                  \
+    return r;                                                                 \
+  }
+VLANEFN(v_sin, sin(x[j]))
+VLANEFN(v_cos, cos(x[j]))
+VLANEFN(v_sqrt, sqrt(x[j]))
+VLANEFN(v_tan, tan(x[j]))
+VLANEFN(v_exp, exp(x[j]))
+VLANEFN(v_log, log(x[j]))
+VLANEFN(v_atan, atan(x[j]))
+VLANEFN(v_tanh, tanh(x[j]))
+VLANEFN2(v_atan2, atan2(a[j], b[j]))
+VLANEFN2(v_pow, pow(a[j], b[j]))
+VLANEFN2(v_fmin, fmin(a[j], b[j]))
+VLANEFN2(v_fmax, fmax(a[j], b[j]))
+static inline vd vb(double c) { vd r; int j; for (j = 0; j < LANES; ++j) r[j] = c; return r; }
+static inline vd v_fabs(vd a) { return (vd)((vl)a & ((vl){} + 0x7fffffffffffffffL)); }
+static inline vd v_bool(vl m) { return (vd)(m & (vl)vb(1.0)); } /* mask -> 1.0 / 0.0 */
+static inline vd v_sel0(vd c, vd a) { return (vd)((vl)a & (c != 0.0)); } /* c != 0 ? a : 0 */
+"""
+
+_VOPS: dict[int, tuple[int, Callable[..., str]]] = {
+    ca.OP_ASSIGN: (1, lambda a: a),
+    ca.OP_ADD: (2, _binary("+")),
+    ca.OP_SUB: (2, _binary("-")),
+    ca.OP_MUL: (2, _binary("*")),
+    ca.OP_DIV: (2, _binary("/")),
+    ca.OP_NEG: (1, lambda a: f"-{a}"),
+    ca.OP_TWICE: (1, lambda a: f"2.0 * {a}"),
+    ca.OP_SQ: (1, lambda a: f"{a} * {a}"),
+    ca.OP_INV: (1, lambda a: f"1.0 / {a}"),
+    ca.OP_SQRT: (1, lambda a: f"v_sqrt({a})"),
+    ca.OP_SIN: (1, lambda a: f"v_sin({a})"),
+    ca.OP_COS: (1, lambda a: f"v_cos({a})"),
+    ca.OP_TAN: (1, lambda a: f"v_tan({a})"),
+    ca.OP_EXP: (1, lambda a: f"v_exp({a})"),
+    ca.OP_LOG: (1, lambda a: f"v_log({a})"),
+    ca.OP_ATAN: (1, lambda a: f"v_atan({a})"),
+    ca.OP_TANH: (1, lambda a: f"v_tanh({a})"),
+    ca.OP_ATAN2: (2, lambda a, b: f"v_atan2({a}, {b})"),
+    ca.OP_POW: (2, lambda a, b: f"v_pow({a}, {b})"),
+    ca.OP_CONSTPOW: (2, lambda a, b: f"v_pow({a}, {b})"),
+    ca.OP_FABS: (1, lambda a: f"v_fabs({a})"),
+    ca.OP_SIGN: (1, lambda a: f"(v_bool({a} > 0.0) - v_bool({a} < 0.0))"),
+    ca.OP_FMIN: (2, lambda a, b: f"v_fmin({a}, {b})"),
+    ca.OP_FMAX: (2, lambda a, b: f"v_fmax({a}, {b})"),
+    ca.OP_LT: (2, lambda a, b: f"v_bool({a} < {b})"),
+    ca.OP_LE: (2, lambda a, b: f"v_bool({a} <= {b})"),
+    ca.OP_EQ: (2, lambda a, b: f"v_bool({a} == {b})"),
+    ca.OP_NE: (2, lambda a, b: f"v_bool({a} != {b})"),
+    ca.OP_NOT: (1, lambda a: f"v_bool({a} == 0.0)"),
+    ca.OP_AND: (2, lambda a, b: f"v_bool(({a} != 0.0) & ({b} != 0.0))"),
+    ca.OP_OR: (2, lambda a, b: f"v_bool(({a} != 0.0) | ({b} != 0.0))"),
+    ca.OP_IF_ELSE_ZERO: (2, lambda c, a: f"v_sel0({c}, {a})"),
+}
+
+
+def sx_to_vector_c(f: ca.Function, name: str) -> str:
+    """C source of ``static inline void name(const vd *in..., vd *out...)`` for SX Function ``f``.
+
+    The same translation as :func:`sx_to_lane_c` (each instruction applied to LANES lanes, the
+    same IEEE operations in the same order per lane, so the same numbers), written with GCC
+    vector types: every work value is one ``vd`` local that the compiler keeps in registers,
+    instead of a loop over a memory array per instruction.  Input ``i`` element ``k`` is
+    ``in_i[k]`` (a vector of LANES lanes); outputs likewise (dense, column-major).  Needs
+    :data:`VECTOR_C_PRELUDE` and ``LANES`` defined before it.
+    """
+    if not f.is_a("SXFunction"):
+        raise TypeError(f"sx_to_vector_c: {f.name()} is not an SX function")
+    for k in range(f.n_in()):
+        if not f.sparsity_in(k).is_dense():
+            raise ValueError(f"sx_to_vector_c: input {f.name_in(k)} of {f.name()} is not dense")
+    for k in range(f.n_out()):
+        if not f.sparsity_out(k).is_dense():
+            raise ValueError(f"sx_to_vector_c: output {f.name_out(k)} of {f.name()} is not dense")
+    args = [f"const vd *restrict in{i}" for i in range(f.n_in())]
+    args += [f"vd *restrict out{i}" for i in range(f.n_out())]
+    nw = f.sz_w()
+    lines = [f"/* {f.name()}: {f.n_instructions()} SX instructions, generated from the CasADi graph */",
+             f"static inline void {name}({', '.join(args)}) {{"]
+    if nw:
+        lines.append("  vd " + ", ".join(f"w{k}" for k in range(nw)) + ";")
+    for k in range(f.n_instructions()):
+        op = f.instruction_id(k)
+        o = f.instruction_output(k)
+        i = f.instruction_input(k)
+        if op == ca.OP_INPUT:
+            lines.append(f"  w{o[0]} = in{i[0]}[{i[1]}];")
+        elif op == ca.OP_OUTPUT:
+            lines.append(f"  out{o[0]}[{o[1]}] = w{i[0]};")
+        elif op == ca.OP_CONST:
+            c = float(f.instruction_constant(k))
+            lit = repr(c) if np.isfinite(c) else ("NAN" if np.isnan(c) else ("INFINITY" if c > 0 else "-INFINITY"))
+            lines.append(f"  w{o[0]} = vb({lit});")
+        elif op in _VOPS:
+            nin, build = _VOPS[op]
+            lines.append(f"  w{o[0]} = {build(*[f'w{a}' for a in i[:nin]])};")
+        else:
+            raise ValueError(f"sx_to_vector_c: unsupported CasADi operation code {op} in {f.name()}")
+    lines.append("}")
+    return "\n".join(lines)
 
 
 _PY_FUNCS = {ca.OP_SQRT: "math.sqrt", ca.OP_SIN: "math.sin", ca.OP_COS: "math.cos",

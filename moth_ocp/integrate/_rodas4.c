@@ -3,9 +3,10 @@
  * model.  The right-hand side and its Jacobian are generated from the CasADi graph (see
  * _codegen.py) and prepended to this file as moth_f and moth_fj.
  *
- * LANES trajectories advance side by side in structure-of-arrays layout so that the compiler
- * vectorises every operation; each lane has its own time, step size and error control, and a
- * lane that finishes is refilled with the next trajectory.  No arithmetic mixes lanes, so each
+ * LANES trajectories advance side by side: every state component, Jacobian entry and LU factor
+ * is one GCC vector ``vd`` of LANES doubles (a zmm register on AVX-512), so each operation below
+ * is one SIMD instruction; each lane has its own time, step size and error control, and a lane
+ * that finishes is refilled with the next trajectory.  No arithmetic mixes lanes, so each
  * trajectory's result is bit-identical whatever the batch, lane or thread it ran in.
  *
  * W = I/(h gamma) - J is solved through its structure: with positions p and velocities v,
@@ -15,6 +16,7 @@
  * positive damping/stiffness terms; a tiny or non-finite pivot rejects the step).
  */
 #include <math.h>
+#include <string.h>
 
 #define NX 8
 #define NU 3
@@ -33,117 +35,111 @@ static const double C51 = 7.496443313967647, C52 = -10.24680431464352, C53 = -33
 static const double C61 = 8.083246795921522, C62 = -7.981132988064893, C63 = -31.52159432874371,
                     C64 = 16.31930543123136, C65 = -6.058818238834054;
 
+/* a > b ? a : b per lane (as the scalar code: NaN a gives b) */
+static inline vd v_fmax2(vd a, vd b) {
+  vl m = a > b;
+  return (vd)(((vl)a & m) | ((vl)b & ~m));
+}
+
 /* status codes shared with _rosenbrock.py */
 #define ST_RUNNING -1
 #define ST_OK 0
 #define ST_UNCERTIFIED 1
 
 typedef struct {
-  double x[NX][LANES], u[NU][LANES];
-  double f[NX][LANES], J[4 * NX][LANES];
-  double S[16][LANES];          /* LU factors of the 4x4 system, row-major */
-  double k[6][NX][LANES];
-  double y[NX][LANES], r[NX][LANES];
-  double he[LANES], fac[LANES], hg[LANES], err[LANES];
-  int singular[LANES];
+  vd x[NX], u[NU];
+  vd f[NX], J[4 * NX];
+  vd S[16];          /* LU factors of the 4x4 system, row-major, inverse pivots on the diagonal */
+  vd k[6][NX];
+  vd y[NX], r[NX];
+  vd he, fac, hg, err;
+  vl singular;
 } Work;
 
 /* Ap[q][c] = d(accel q)/d(pos c) = J[(2c)*4 + q], Av[q][c] = J[(2c+1)*4 + q] (column-major 4x8) */
 #define AP(q, c) J[(2 * (c)) * 4 + (q)]
 #define AV(q, c) J[(2 * (c) + 1) * 4 + (q)]
 
-static void factorise(Work *w) {
-  int q, c, i, j;
+static inline void factorise(Work *w) {
+  int q, c, i;
+  vd fac2 = w->fac * w->fac, tiny = 1e-12 * fac2;
   for (q = 0; q < 4; ++q)
     for (c = 0; c < 4; ++c)
-      for (j = 0; j < LANES; ++j)
-        w->S[q * 4 + c][j] = (q == c ? w->fac[j] * w->fac[j] : 0.0) - w->fac[j] * w->AV(q, c)[j]
-                             - w->AP(q, c)[j];
-  for (j = 0; j < LANES; ++j) w->singular[j] = 0;
+      w->S[q * 4 + c] = (q == c ? fac2 : vb(0.0)) - w->fac * w->AV(q, c) - w->AP(q, c);
+  w->singular = (vl){};
   for (i = 0; i < 4; ++i) {
-    for (j = 0; j < LANES; ++j) {
-      double piv = w->S[i * 4 + i][j];
-      double scale = w->fac[j] * w->fac[j];
-      if (!(fabs(piv) > 1e-12 * scale)) w->singular[j] = 1;
-      w->S[i * 4 + i][j] = 1.0 / piv; /* store the inverse pivot */
-    }
+    vd piv = w->S[i * 4 + i];
+    w->singular |= ~(v_fabs(piv) > tiny); /* also true for a NaN pivot */
+    w->S[i * 4 + i] = 1.0 / piv;
     for (q = i + 1; q < 4; ++q) {
-      for (j = 0; j < LANES; ++j) {
-        double l = w->S[q * 4 + i][j] * w->S[i * 4 + i][j];
-        w->S[q * 4 + i][j] = l;
-        for (c = i + 1; c < 4; ++c) w->S[q * 4 + c][j] -= l * w->S[i * 4 + c][j];
-      }
+      vd l = w->S[q * 4 + i] * w->S[i * 4 + i];
+      w->S[q * 4 + i] = l;
+      for (c = i + 1; c < 4; ++c) w->S[q * 4 + c] -= l * w->S[i * 4 + c];
     }
   }
 }
 
 /* k = W^{-1} r */
-static void solve(Work *w, double r[NX][LANES], double k[NX][LANES]) {
-  double b[4][LANES];
-  int q, c, j;
-  for (q = 0; q < 4; ++q)
-    for (j = 0; j < LANES; ++j) {
-      double s = w->fac[j] * r[2 * q + 1][j];
-      for (c = 0; c < 4; ++c) s += w->AP(q, c)[j] * r[2 * c][j];
-      b[q][j] = s;
-    }
-  for (q = 1; q < 4; ++q)
-    for (c = 0; c < q; ++c)
-      for (j = 0; j < LANES; ++j) b[q][j] -= w->S[q * 4 + c][j] * b[c][j];
-  for (q = 3; q >= 0; --q) {
-    for (c = q + 1; c < 4; ++c)
-      for (j = 0; j < LANES; ++j) b[q][j] -= w->S[q * 4 + c][j] * b[c][j];
-    for (j = 0; j < LANES; ++j) b[q][j] *= w->S[q * 4 + q][j];
+static inline void solve(const Work *w, const vd *r, vd *k) {
+  vd b[4];
+  int q, c;
+  for (q = 0; q < 4; ++q) {
+    vd s = w->fac * r[2 * q + 1];
+    for (c = 0; c < 4; ++c) s += w->AP(q, c) * r[2 * c];
+    b[q] = s;
   }
-  for (q = 0; q < 4; ++q)
-    for (j = 0; j < LANES; ++j) {
-      k[2 * q + 1][j] = b[q][j];
-      k[2 * q][j] = (r[2 * q][j] + b[q][j]) * w->hg[j];
-    }
+  for (q = 1; q < 4; ++q)
+    for (c = 0; c < q; ++c) b[q] -= w->S[q * 4 + c] * b[c];
+  for (q = 3; q >= 0; --q) {
+    for (c = q + 1; c < 4; ++c) b[q] -= w->S[q * 4 + c] * b[c];
+    b[q] *= w->S[q * 4 + q];
+  }
+  for (q = 0; q < 4; ++q) {
+    k[2 * q + 1] = b[q];
+    k[2 * q] = (r[2 * q] + b[q]) * w->hg;
+  }
 }
 
 /* One Rodas4 step of size he on every lane: y = new state, err = scaled max-norm error. */
 static void rodas_step(Work *w, const double *atol, double rtol) {
-  int i, j;
-  double (*k)[NX][LANES] = w->k;
-  for (j = 0; j < LANES; ++j) {
-    w->hg[j] = w->he[j] * GAM;
-    w->fac[j] = 1.0 / w->hg[j];
-  }
-  moth_fj(&w->x[0][0], &w->u[0][0], &w->f[0][0], &w->J[0][0]);
+  int i;
+  vd (*k)[NX] = w->k;
+  vd cg;
+  w->hg = w->he * GAM;
+  w->fac = 1.0 / w->hg;
+  cg = w->fac * GAM; /* c_ij / h = c_ij * fac * gamma */
+  moth_fj(w->x, w->u, w->f, w->J);
   factorise(w);
   solve(w, w->f, k[0]);
-#define STAGE(expr_y, expr_r, kk)                                                     \
-  for (i = 0; i < NX; ++i)                                                             \
-    for (j = 0; j < LANES; ++j) w->y[i][j] = w->x[i][j] + (expr_y);                    \
-  moth_f(&w->y[0][0], &w->u[0][0], &w->r[0][0]);                                       \
-  for (i = 0; i < NX; ++i)                                                             \
-    for (j = 0; j < LANES; ++j) w->r[i][j] += (expr_r) * w->fac[j] * GAM;              \
+#define STAGE(expr_y, expr_r, kk)                                  \
+  for (i = 0; i < NX; ++i) w->y[i] = w->x[i] + (expr_y);           \
+  moth_f(w->y, w->u, w->r);                                        \
+  for (i = 0; i < NX; ++i) w->r[i] += (expr_r) * cg;               \
   solve(w, w->r, k[kk]);
-  /* c_ij / h = c_ij * fac * gamma */
-  STAGE(A21 * k[0][i][j], C21 * k[0][i][j], 1)
-  STAGE(A31 * k[0][i][j] + A32 * k[1][i][j], C31 * k[0][i][j] + C32 * k[1][i][j], 2)
-  STAGE(A41 * k[0][i][j] + A42 * k[1][i][j] + A43 * k[2][i][j],
-        C41 * k[0][i][j] + C42 * k[1][i][j] + C43 * k[2][i][j], 3)
-  STAGE(A51 * k[0][i][j] + A52 * k[1][i][j] + A53 * k[2][i][j] + A54 * k[3][i][j],
-        C51 * k[0][i][j] + C52 * k[1][i][j] + C53 * k[2][i][j] + C54 * k[3][i][j], 4)
-  STAGE(A51 * k[0][i][j] + A52 * k[1][i][j] + A53 * k[2][i][j] + A54 * k[3][i][j] + k[4][i][j],
-        C61 * k[0][i][j] + C62 * k[1][i][j] + C63 * k[2][i][j] + C64 * k[3][i][j] + C65 * k[4][i][j], 5)
+  STAGE(A21 * k[0][i], C21 * k[0][i], 1)
+  STAGE(A31 * k[0][i] + A32 * k[1][i], C31 * k[0][i] + C32 * k[1][i], 2)
+  STAGE(A41 * k[0][i] + A42 * k[1][i] + A43 * k[2][i],
+        C41 * k[0][i] + C42 * k[1][i] + C43 * k[2][i], 3)
+  STAGE(A51 * k[0][i] + A52 * k[1][i] + A53 * k[2][i] + A54 * k[3][i],
+        C51 * k[0][i] + C52 * k[1][i] + C53 * k[2][i] + C54 * k[3][i], 4)
+  STAGE(A51 * k[0][i] + A52 * k[1][i] + A53 * k[2][i] + A54 * k[3][i] + k[4][i],
+        C61 * k[0][i] + C62 * k[1][i] + C63 * k[2][i] + C64 * k[3][i] + C65 * k[4][i], 5)
 #undef STAGE
   /* y (the stage-6 point) + k6 is the order-4 solution; k6 is the error estimate */
-  for (j = 0; j < LANES; ++j) w->err[j] = 0.0;
-  for (i = 0; i < NX; ++i)
-    for (j = 0; j < LANES; ++j) {
-      double ynew = w->y[i][j] + k[5][i][j];
-      double ax = fabs(w->x[i][j]), ay = fabs(ynew);
-      double sc = atol[i] + rtol * (ax > ay ? ax : ay);
-      double e = fabs(k[5][i][j]) / sc;
-      w->y[i][j] = ynew;
-      w->err[j] = e > w->err[j] ? e : w->err[j];
-      if (e != e) w->err[j] = INFINITY;
+  {
+    vd err = vb(0.0);
+    vl bad = w->singular;
+    for (i = 0; i < NX; ++i) {
+      vd ynew = w->y[i] + k[5][i];
+      vd ax = v_fabs(w->x[i]), ay = v_fabs(ynew);
+      vd sc = atol[i] + rtol * v_fmax2(ax, ay);
+      vd e = v_fabs(k[5][i]) / sc;
+      w->y[i] = ynew;
+      err = v_fmax2(e, err);
+      bad |= (e != e);
     }
-  for (j = 0; j < LANES; ++j)
-    if (w->singular[j]) w->err[j] = INFINITY;
+    w->err = (vd)(((vl)err & ~bad) | ((vl)vb(INFINITY) & bad));
+  }
 }
 
 /* Integrate trajectories [0, n): X0 (n, 8), U (n, 3), output grid tg (nt,) increasing, tg[nt-1] > 0.
@@ -153,7 +149,7 @@ static void rodas_step(Work *w, const double *atol, double rtol) {
 long moth_rodas4(long n, const double *X0, const double *U, int nt, const double *tg,
                  const double *atol, double rtol, double h0, double hmin, long max_steps,
                  double *XS, double *ERRSUM, double *ERRMAX, long *NSTEPS, long *NREJ, int *STATUS) {
-  static __thread Work w;
+  Work w;
   double t[LANES], h[LANES];
   long traj[LANES], nst[LANES], nrj[LANES];
   double esum[LANES], emax[LANES];
@@ -161,6 +157,7 @@ long moth_rodas4(long n, const double *X0, const double *U, int nt, const double
   long next = 0, nbad = 0;
   int i, j, nactive = 0;
 
+  memset(&w, 0, sizeof w); /* lanes never loaded compute on a harmless zero state */
   for (j = 0; j < LANES; ++j) active[j] = 0;
 #define LOAD(j)                                                                 \
   do {                                                                          \

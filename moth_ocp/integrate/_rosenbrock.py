@@ -24,7 +24,7 @@ import numpy as np
 
 from .._util import build_shared_library
 from ..model import NX, VELOCITY_INDEX, MothParams, build_model
-from ._codegen import sx_to_lane_c
+from ._codegen import VECTOR_C_PRELUDE, sx_to_vector_c
 from ._reference import REFERENCE_ATOL, REFERENCE_RTOL, reference_integrate
 from ._types import Status
 
@@ -62,8 +62,9 @@ def _source(params: MothParams) -> str:
         "#include <math.h>",
         _VECTOR_MATH,
         f"#define LANES {LANES}",
-        sx_to_lane_c(f, "moth_f"),
-        sx_to_lane_c(fj, "moth_fj"),
+        VECTOR_C_PRELUDE,
+        sx_to_vector_c(f, "moth_f"),
+        sx_to_vector_c(fj, "moth_fj"),
         _C_DRIVER.read_text(),
     ])
 
