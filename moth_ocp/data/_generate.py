@@ -81,7 +81,7 @@ from ._spec import (
     _int_field,
     sample_inputs,
 )
-from ._worker import _chunk_rows, _job_setup, _work, _worker_init
+from ._worker import _chunk_rows, _job_setup, _work, _work_with_inputs, _worker_init
 
 __all__ = ["GenerateResult", "generate_dataset"]
 
@@ -220,17 +220,29 @@ def generate_dataset(path: str | os.PathLike[str], spec: DatasetSpec, *,
         if progress and todo:
             done_rows = sum(b - a for a, b in (_chunk_rows(i, chunk_size, spec.n) for i in done))
             bar = progress_bar(spec.n, "integrating", "traj", initial=int(done_rows))
-        try:
-            _run_chunks(todo, identity, chunk_size, workers, threads, journal, mhash, spec.n, bar,
-                        scheduler)
-        except OSError as e:
-            if e.errno == 28:
-                raise OSError(28, disk_full_message(journal, "writing the journal")) from None
-            raise
-        finally:
-            if bar is not None:
-                bar.close()
-        counts = _assemble(path, journal, spec, identity, chunk_size, nchunks, mhash, progress)
+        if scheduler is None and todo:
+            # local run: the final file is written while the chunks are integrated (a writer
+            # process takes the chunks in row order); the journal is written as before
+            check_free_space(os.path.dirname(path), spec.n * FILE_BYTES_PER_ROW + 2**20,
+                             f"the final file {path}")
+            try:
+                counts = _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, done,
+                                 workers, threads, bar, progress)
+            finally:
+                if bar is not None:
+                    bar.close()
+        else:
+            try:
+                _run_chunks(todo, identity, chunk_size, workers, threads, journal, mhash, spec.n, bar,
+                            scheduler)
+            except OSError as e:
+                if e.errno == 28:
+                    raise OSError(28, disk_full_message(journal, "writing the journal")) from None
+                raise
+            finally:
+                if bar is not None:
+                    bar.close()
+            counts = _assemble(path, journal, spec, identity, chunk_size, nchunks, mhash, progress)
         shutil.rmtree(journal, ignore_errors=True)
     finally:
         lock.release()
@@ -283,6 +295,204 @@ def _run_chunks(todo, identity, chunk_size, workers, threads, journal, mhash, n,
             for p in list((getattr(ex, "_processes", None) or {}).values()):
                 p.terminate()
         ex.shutdown(wait=clean, cancel_futures=True)
+
+
+def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, done, workers, threads,
+            bar, progress) -> dict:
+    """Integrate the chunks ``todo`` (local processes, or here with ``workers`` = 1) and write the
+    final file at the same time; returns the status counts.
+
+    Each finished chunk goes to the journal first (atomically, as in :func:`_run_chunks`), then to
+    a writer process (:func:`_stream_child`, forked like :func:`_write_isolated`) in row order,
+    with the inputs the worker sampled (no second sampling); chunks finished by an earlier run are
+    read from the journal by the writer.  Out-of-order results wait in a window of a few chunks,
+    so memory stays bounded whatever N is.  On any failure or interruption the temp file is
+    removed and the journal kept: the same command resumes.
+    """
+    import multiprocessing as mp
+
+    tmp = make_temp(path)
+    threaded = any(m in sys.modules for m in ("jax", "torch"))  # forking them can deadlock
+    ctx = mp.get_context("spawn") if threaded else mp.get_context("fork")
+    data_r, data_w = ctx.Pipe(duplex=False)
+    stat_r, stat_w = ctx.Pipe(duplex=False)
+    writer = ctx.Process(target=_stream_child, name="moth-ocp-write",
+                         args=(data_r, stat_w, tmp, journal, spec, identity, chunk_size, nchunks, mhash,
+                               (data_w, stat_r)))
+    writer.start()
+    data_r.close()
+    stat_w.close()
+    state: dict = {"next": 0, "final": None}
+    ready: dict[int, tuple] = {}
+    wbar = progress_bar(spec.n, "writing", "row") if progress else None
+
+    def drain(block: bool) -> None:
+        """Take the writer's messages: progress, then its final ("ok", counts) or error."""
+        while state["final"] is None and (block or stat_r.poll()):
+            try:
+                msg = stat_r.recv()
+            except (EOFError, OSError):
+                state["final"] = ("gone",)
+                return
+            if msg[0] == "progress":
+                if wbar is not None:
+                    wbar.update(msg[1])
+            else:
+                state["final"] = msg
+        if state["final"] is not None and state["final"][0] != "ok":
+            writer.join(5)
+            if state["final"][0] == "gone":
+                raise RuntimeError(f"writing {tmp} failed: the writer process ended with status "
+                                   f"{writer.exitcode}")
+            raise _child_error(state["final"], tmp)
+
+    def send(msg) -> None:
+        drain(False)
+        try:
+            data_w.send(msg)
+        except (BrokenPipeError, EOFError, OSError):
+            drain(True)  # raises the writer's error
+            raise RuntimeError(f"writing {tmp} failed: the writer stopped reading") from None
+
+    def advance() -> None:
+        while state["next"] < nchunks:
+            i = state["next"]
+            if i in done:
+                send(("journal", i))
+            elif i in ready:
+                send(("chunk", i, *ready.pop(i)))
+            else:
+                return
+            state["next"] = i + 1
+
+    def store(res) -> None:
+        index, xf, status, digest, x0, u = res
+        rows = _chunk_rows(index, chunk_size, spec.n)
+        try:
+            _write_part(journal, index, rows, xf, status, digest, mhash)
+        except OSError as e:
+            if e.errno == 28:
+                raise OSError(28, disk_full_message(journal, "writing the journal")) from None
+            raise
+        if bar is not None:
+            bar.update(rows[1] - rows[0])
+        ready[index] = (x0, u, xf, status)
+        advance()
+
+    committed = False
+    try:
+        advance()
+        _run_chunks_ordered(todo, identity, chunk_size, workers, threads, store,
+                            lambda: state["next"], window=4 * workers + 2)
+        advance()
+        if state["next"] != nchunks or ready:
+            raise RuntimeError(f"internal error: {state['next']} of {nchunks} chunks sent to the writer")
+        data_w.close()
+        drain(True)
+        writer.join()
+        counts = state["final"][1]
+        commit_file(tmp, path)
+        committed = True
+        return counts
+    except BaseException as e:
+        if writer.is_alive():
+            writer.kill()
+        writer.join()
+        if _is_disk_full(e) and not (isinstance(e, OSError) and "journal" in str(e)):
+            raise OSError(28, disk_full_message(path, "writing the final file")) from None
+        raise
+    finally:
+        data_w.close()
+        stat_r.close()
+        if wbar is not None:
+            wbar.close()
+        if not committed:
+            remove_quietly(tmp)
+
+
+def _run_chunks_ordered(todo, identity, chunk_size, workers, threads, store, next_needed, window) -> None:
+    """Compute the chunks ``todo`` (ascending) and call ``store`` with each result
+    (index, xf, status, digest, x0, u); a chunk more than ``window`` chunks ahead of
+    ``next_needed()`` (the writer's next chunk) waits, so results held out of order stay few."""
+    if workers == 1 or len(todo) == 1:
+        _job_setup(identity, chunk_size, threads)
+        for i in todo:
+            store(_work_with_inputs(i))
+        return
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    ex = ProcessPoolExecutor(min(workers, len(todo)), mp_context=mp.get_context("spawn"),
+                             initializer=_worker_init, initargs=(identity, chunk_size, threads, os.getpid()))
+    clean = False
+    try:
+        pending: set[Future] = set()
+        queue = list(reversed(todo))
+        while queue or pending:
+            while queue and len(pending) < 2 * workers and queue[-1] - next_needed() < window:
+                pending.add(ex.submit(_work_with_inputs, queue.pop()))
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in sorted(finished, key=lambda f: f.result()[0]):
+                store(fut.result())
+        clean = True
+    except BrokenProcessPool:
+        raise ChildProcessError("a worker process died (killed, or out of memory?); the finished chunks "
+                                "are kept: run the same command again to resume") from None
+    finally:
+        if not clean:  # interrupted or failed: stop the workers now, not after their current chunk
+            for p in list((getattr(ex, "_processes", None) or {}).values()):
+                p.terminate()
+        ex.shutdown(wait=clean, cancel_futures=True)
+
+
+def _stream_child(data_conn, stat_conn, tmp, journal, spec, identity, chunk_size, nchunks, mhash,
+                  parent_ends=()) -> None:
+    """The writer process of :func:`_stream`: chunks arrive in row order on ``data_conn``.
+
+    parent_ends: the parent's ends of the two pipes, closed here first (a forked child inherits
+    them): then a parent that dies (SIGKILL) gives EOF here and this process exits, the temp
+    file being left for the next run to remove."""
+    for c in parent_ends:
+        try:
+            c.close()
+        except OSError:
+            pass
+    def source(i, rows):
+        msg = data_conn.recv()
+        if msg[0] == "journal" and msg[1] == i:
+            return None  # read from the journal, checked against the seed's sample
+        if msg[0] != "chunk" or msg[1] != i:
+            raise RuntimeError(f"writer: expected chunk {i}, got {msg[:2]!r}")
+        return msg[2:]
+
+    try:
+        stat_conn.send(("ok", _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash,
+                                          lambda m: stat_conn.send(("progress", m)), source)))
+    except BaseException as e:  # noqa: BLE001 - reported to the parent
+        errno_ = getattr(e, "errno", None)
+        kind = "disk" if _is_disk_full(e) else type(e).__name__
+        try:
+            stat_conn.send((kind, errno_, str(e)))
+        except BaseException:  # noqa: BLE001
+            pass
+    finally:
+        stat_conn.close()
+        os._exit(0)  # skip interpreter teardown (see _write_child)
+
+
+def _child_error(msg, tmp) -> BaseException:
+    """The exception for a writer process's error message (kind, errno, text)."""
+    kind, errno_, text = msg
+    if kind == "disk":
+        return OSError(28, text)
+    if kind == "KeyboardInterrupt":
+        return KeyboardInterrupt()
+    exc = {"ValueError": ValueError, "TypeError": TypeError, "FileNotFoundError": FileNotFoundError,
+           "OSError": OSError}.get(kind, RuntimeError)
+    if exc is OSError or exc is FileNotFoundError:
+        return exc(errno_, text) if errno_ is not None else exc(text)
+    return exc(f"writing {tmp}: {text}" if exc is RuntimeError else text)
 
 
 def _root_attrs(spec: DatasetSpec, identity: dict) -> dict:
@@ -424,15 +634,21 @@ def _release_space(f) -> None:
         pass
 
 
-def _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash, report=None) -> dict:
-    """Write the dataset file ``tmp`` from the journal; ``report(rows)`` after each slab."""
+def _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash, report=None, source=None) -> dict:
+    """Write the dataset file ``tmp`` from the journal; ``report(rows)`` after each slab.
+
+    source(i, rows): the chunk's (x0, u, xf, status) when it is given (the streaming writer), or
+    None to read it from the journal and check it against the seed's sample (the default)."""
     n = spec.n
     H = min(n, H5_CHUNK_ROWS)
     counts = np.zeros(3, dtype=np.int64)
     with h5py.File(tmp, "w") as f:
         try:
+            # floats are stored chunked but not compressed: shuffle + gzip saves only 10-20 % on
+            # these random numbers and costs more CPU than the integration's 10 % (issue 12)
+            fkw = dict(track_times=False)
             kw = dict(compression="gzip", compression_opts=1, shuffle=True, track_times=False)
-            dsets = {k: f.create_dataset(k, shape=(n, c), dtype=np.float64, chunks=(H, c), **kw)
+            dsets = {k: f.create_dataset(k, shape=(n, c), dtype=np.float64, chunks=(H, c), **fkw)
                      for k, c in _DATASETS.items()}
             dsets["status"] = f.create_dataset("status", shape=(n,), dtype=np.int8, chunks=(H,), **kw)
             for k, (names, units) in {"x0": (STATE_NAMES, STATE_UNITS), "xf": (STATE_NAMES, STATE_UNITS),
@@ -461,14 +677,22 @@ def _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash, report
                     buffered -= m
                     if report is not None:
                         report(m)
+                    if source is not None and written % (8 * H) < m:
+                        # streaming: push the data to disk as it comes (the final fsync is short)
+                        os.fdatasync(f.id.get_vfd_handle())
 
             for i in range(nchunks):
                 rows = _chunk_rows(i, chunk_size, n)
-                d = _read_part(journal, i, rows, mhash)
-                x0, u = sample_inputs(spec.seed, spec.ranges, *rows)
-                if not np.array_equal(_digest(x0, u), d["digest"]):
-                    raise ValueError(f"journal part {_part_path(journal, i)}: its inputs differ from the "
-                                     "seed's sample (was the journal written by another numpy?)")
+                given = None if source is None else source(i, rows)
+                if given is None:
+                    d = _read_part(journal, i, rows, mhash)
+                    x0, u = sample_inputs(spec.seed, spec.ranges, *rows)
+                    if not np.array_equal(_digest(x0, u), d["digest"]):
+                        raise ValueError(f"journal part {_part_path(journal, i)}: its inputs differ from "
+                                         "the seed's sample (was the journal written by another numpy?)")
+                else:
+                    x0, u, xf, st = given
+                    d = {"xf": xf, "status": st}
                 st = d["status"]
                 bad_status = ~np.isin(st, list(_STATUS_NAMES))
                 if bad_status.any():

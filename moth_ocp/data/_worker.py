@@ -14,7 +14,7 @@ from ._spec import (
     sample_inputs,
 )
 
-__all__ = ["_job_setup", "_worker_init", "_chunk_rows", "_integrate", "_work"]
+__all__ = ["_job_setup", "_worker_init", "_chunk_rows", "_integrate", "_work", "_work_with_inputs"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -62,3 +62,14 @@ def _work(index: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
     xf, status = _integrate(x0, u, _JOB["params"], ident["method"], ident["rtol"], ident["atol"],
                             _JOB["threads"])
     return index, xf, status, _digest(x0, u)
+
+
+def _work_with_inputs(index: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_work` plus the chunk's sampled inputs (x0 (n, 8), u (n, 3)), so that the writer
+    need not sample them a second time."""
+    ident, cs = _JOB["identity"], _JOB["chunk_size"]
+    start, stop = _chunk_rows(index, cs, ident["n_rows"])
+    x0, u = sample_inputs(ident["seed"], _JOB["ranges"], start, stop)
+    xf, status = _integrate(x0, u, _JOB["params"], ident["method"], ident["rtol"], ident["atol"],
+                            _JOB["threads"])
+    return index, xf, status, _digest(x0, u), x0, u

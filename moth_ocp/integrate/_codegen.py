@@ -179,15 +179,51 @@ _VOPS: dict[int, tuple[int, Callable[..., str]]] = {
 }
 
 
-def sx_to_vector_c(f: ca.Function, name: str) -> str:
+def _divisor_plan(f: ca.Function) -> tuple[dict[int, float], dict[int, int]]:
+    """Which divisions of ``f`` can become multiplications.
+
+    Returns (const_div, shared): ``const_div[k]`` = 1/c for a division instruction ``k`` by a
+    finite non-zero constant c; ``shared[d]`` = reciprocal slot for the instruction ``d`` whose
+    value is the divisor of two or more divisions (or an inversion), so that 1/value is computed
+    once.  Values are identified by their defining instruction (CasADi reuses work slots).
+    """
+    last: dict[int, int] = {}
+    consts: dict[int, float] = {}
+    uses: dict[int, int] = {}
+    const_div: dict[int, float] = {}
+    for k in range(f.n_instructions()):
+        op, o, i = f.instruction_id(k), f.instruction_output(k), f.instruction_input(k)
+        if op == ca.OP_DIV:
+            d = last[i[1]]
+            c = consts.get(d)
+            if c is not None and np.isfinite(c) and c != 0.0 and np.isfinite(1.0 / c):
+                const_div[k] = 1.0 / c
+            else:
+                uses[d] = uses.get(d, 0) + 1
+        elif op == ca.OP_INV:
+            d = last[i[0]]
+            uses[d] = uses.get(d, 0) + 1
+        if op != ca.OP_OUTPUT:
+            last[o[0]] = k
+            if op == ca.OP_CONST:
+                consts[k] = float(f.instruction_constant(k))
+    shared = {d: m for m, d in enumerate(sorted(d for d, n in uses.items() if n >= 2))}
+    return const_div, shared
+
+
+def sx_to_vector_c(f: ca.Function, name: str, *, reciprocals: bool = True) -> str:
     """C source of ``static inline void name(const vd *in..., vd *out...)`` for SX Function ``f``.
 
-    The same translation as :func:`sx_to_lane_c` (each instruction applied to LANES lanes, the
-    same IEEE operations in the same order per lane, so the same numbers), written with GCC
-    vector types: every work value is one ``vd`` local that the compiler keeps in registers,
-    instead of a loop over a memory array per instruction.  Input ``i`` element ``k`` is
-    ``in_i[k]`` (a vector of LANES lanes); outputs likewise (dense, column-major).  Needs
-    :data:`VECTOR_C_PRELUDE` and ``LANES`` defined before it.
+    The same translation as :func:`sx_to_lane_c` (each instruction applied to LANES lanes, no
+    arithmetic across lanes), written with GCC vector types: every work value is one ``vd``
+    local that the compiler keeps in registers, instead of a loop over a memory array per
+    instruction.  Input ``i`` element ``k`` is ``in_i[k]`` (a vector of LANES lanes); outputs
+    likewise (dense, column-major).  Needs :data:`VECTOR_C_PRELUDE` and ``LANES`` before it.
+
+    reciprocals: divisions are the slowest vector instruction (a zmm division costs about as
+    much as 16 multiplications), so a division by a constant becomes a multiplication by its
+    reciprocal, and a value that divides two or more times is inverted once.  Each such division
+    then differs from the exact quotient by up to one more unit in the last place.
     """
     if not f.is_a("SXFunction"):
         raise TypeError(f"sx_to_vector_c: {f.name()} is not an SX function")
@@ -197,13 +233,19 @@ def sx_to_vector_c(f: ca.Function, name: str) -> str:
     for k in range(f.n_out()):
         if not f.sparsity_out(k).is_dense():
             raise ValueError(f"sx_to_vector_c: output {f.name_out(k)} of {f.name()} is not dense")
+    const_div, shared = _divisor_plan(f) if reciprocals else ({}, {})
     args = [f"const vd *restrict in{i}" for i in range(f.n_in())]
     args += [f"vd *restrict out{i}" for i in range(f.n_out())]
     nw = f.sz_w()
-    lines = [f"/* {f.name()}: {f.n_instructions()} SX instructions, generated from the CasADi graph */",
+    lines = [f"/* {f.name()}: {f.n_instructions()} SX instructions, generated from the CasADi graph"
+             + (f"; {len(const_div)} divisions by constants and {len(shared)} shared divisors as "
+                "multiplications by reciprocals" if reciprocals else "") + " */",
              f"static inline void {name}({', '.join(args)}) {{"]
     if nw:
         lines.append("  vd " + ", ".join(f"w{k}" for k in range(nw)) + ";")
+    if shared:
+        lines.append("  vd " + ", ".join(f"r{m}" for m in range(len(shared))) + ";")
+    last: dict[int, int] = {}
     for k in range(f.n_instructions()):
         op = f.instruction_id(k)
         o = f.instruction_output(k)
@@ -216,11 +258,21 @@ def sx_to_vector_c(f: ca.Function, name: str) -> str:
             c = float(f.instruction_constant(k))
             lit = repr(c) if np.isfinite(c) else ("NAN" if np.isnan(c) else ("INFINITY" if c > 0 else "-INFINITY"))
             lines.append(f"  w{o[0]} = vb({lit});")
+        elif op == ca.OP_DIV and k in const_div:
+            lines.append(f"  w{o[0]} = w{i[0]} * vb({const_div[k]!r});")
+        elif op == ca.OP_DIV and last.get(i[1]) in shared:
+            lines.append(f"  w{o[0]} = w{i[0]} * r{shared[last[i[1]]]};")
+        elif op == ca.OP_INV and last.get(i[0]) in shared:
+            lines.append(f"  w{o[0]} = r{shared[last[i[0]]]};")
         elif op in _VOPS:
             nin, build = _VOPS[op]
             lines.append(f"  w{o[0]} = {build(*[f'w{a}' for a in i[:nin]])};")
         else:
             raise ValueError(f"sx_to_vector_c: unsupported CasADi operation code {op} in {f.name()}")
+        if op != ca.OP_OUTPUT:
+            last[o[0]] = k
+            if k in shared:
+                lines.append(f"  r{shared[k]} = 1.0 / w{o[0]};")
     lines.append("}")
     return "\n".join(lines)
 

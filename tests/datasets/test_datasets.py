@@ -70,7 +70,8 @@ def test_layout_and_attrs(base):
         assert list(f["state"].asstr()[:]) == list(f["x0"].attrs["columns"])
         for k, shape in (("x0", (N, 8)), ("u", (N, 3)), ("xf", (N, 8))):
             assert f[k].shape == shape and f[k].dtype == np.float64
-            assert f[k].chunks is not None and f[k].compression == "gzip"
+            assert f[k].chunks is not None and f[k].compression is None  # floats: not worth gzip
+        assert f["status"].chunks is not None and f["status"].compression == "gzip"
         assert f["status"].shape == (N,) and f["status"].dtype == np.int8
         assert list(f["x0"].attrs["columns"]) == list(STATE_NAMES)
         assert list(f["u"].attrs["columns"]) == list(CONTROL_NAMES)
@@ -249,11 +250,12 @@ class _Stop(KeyboardInterrupt):
 
 
 def _partial_journal(monkeypatch, out, s, chunk=100):
-    """Run a job up to (not including) assembly, leaving its full journal."""
+    """Run a job up to (not including) the final rename of the file, leaving its full journal
+    (the file is written while the chunks are integrated; the rename is the last step)."""
     def boom(*a, **k):
         raise _Stop
 
-    monkeypatch.setattr(D, "_assemble", boom)
+    monkeypatch.setattr(D, "commit_file", boom)
     with pytest.raises(_Stop):
         generate_dataset(out, s, chunk_size=chunk)
     monkeypatch.undo()
