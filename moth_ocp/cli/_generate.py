@@ -35,7 +35,8 @@ def add_arguments_generate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rtol", type=float, default=None, help="relative tolerance (default per method)")
     p.add_argument("--atol", type=float, default=None, help="absolute tolerance (default per method)")
     p.add_argument("--workers", type=_count, default=None,
-                   help="worker processes (default: all cores; 1 = in this process)")
+                   help="chunks integrated at once (default: all cores): threads for the fast method, "
+                        "worker processes for the reference method; 1 = one at a time in this process")
     p.add_argument("--threads", type=_count, default=1, help="integrator threads per worker (default 1)")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
                    help="run the chunks on this Dask scheduler's cluster (the file is the same)")

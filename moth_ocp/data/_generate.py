@@ -111,7 +111,9 @@ def generate_dataset(path: str | os.PathLike[str], spec: DatasetSpec, *,
     """Sample, integrate and write (or resume writing) the dataset ``spec`` to ``path`` (HDF5).
 
     chunk_size: rows per work chunk (journal granularity; does not change the file).
-    workers: processes integrating chunks (1: in this process); threads: threads per worker.
+    workers: chunks integrated at once: threads of this process for the fast method, spawned
+    processes for the reference method (1: one at a time, in this process); threads: integrator
+    threads per worker.
     scheduler: a Dask scheduler address (``tcp://HOST:8786``) or Client: chunks run on that cluster
     instead (``workers`` is then unused; see ``_dask``); the file is the same.
     overwrite: replace an existing output and discard a journal of a different job.
@@ -413,18 +415,29 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
 def _run_chunks_ordered(todo, identity, chunk_size, workers, threads, store, next_needed, window) -> None:
     """Compute the chunks ``todo`` (ascending) and call ``store`` with each result
     (index, xf, status, digest, x0, u); a chunk more than ``window`` chunks ahead of
-    ``next_needed()`` (the writer's next chunk) waits, so results held out of order stay few."""
+    ``next_needed()`` (the writer's next chunk) waits, so results held out of order stay few.
+
+    The fast method runs its chunks in ``workers`` threads of this process (the compiled kernel,
+    the sampling and the digest release the GIL): no process to spawn, no second import of the
+    package, no copies between processes.  The reference method (CVODES through CasADi) uses
+    spawned worker processes."""
     if workers == 1 or len(todo) == 1:
         _job_setup(identity, chunk_size, threads)
         for i in todo:
             store(_work_with_inputs(i))
         return
     import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+    from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
-    ex = ProcessPoolExecutor(min(workers, len(todo)), mp_context=mp.get_context("spawn"),
-                             initializer=_worker_init, initargs=(identity, chunk_size, threads, os.getpid()))
+    ex: ProcessPoolExecutor | ThreadPoolExecutor
+    if identity["method"] == "fast":
+        _job_setup(identity, chunk_size, threads)
+        ex = ThreadPoolExecutor(min(workers, len(todo)), thread_name_prefix="moth-ocp-generate")
+    else:
+        ex = ProcessPoolExecutor(min(workers, len(todo)), mp_context=mp.get_context("spawn"),
+                                 initializer=_worker_init,
+                                 initargs=(identity, chunk_size, threads, os.getpid()))
     clean = False
     try:
         pending: set[Future] = set()
@@ -440,7 +453,8 @@ def _run_chunks_ordered(todo, identity, chunk_size, workers, threads, store, nex
         raise ChildProcessError("a worker process died (killed, or out of memory?); the finished chunks "
                                 "are kept: run the same command again to resume") from None
     finally:
-        if not clean:  # interrupted or failed: stop the workers now, not after their current chunk
+        if not clean and isinstance(ex, ProcessPoolExecutor):
+            # interrupted or failed: stop the workers now, not after their current chunk
             for p in list((getattr(ex, "_processes", None) or {}).values()):
                 p.terminate()
         ex.shutdown(wait=clean, cancel_futures=True)

@@ -256,7 +256,8 @@ def sx_to_vector_c(f: ca.Function, name: str, *, reciprocals: bool = True) -> st
             lines.append(f"  out{o[0]}[{o[1]}] = w{i[0]};")
         elif op == ca.OP_CONST:
             c = float(f.instruction_constant(k))
-            lit = repr(c) if np.isfinite(c) else ("NAN" if np.isnan(c) else ("INFINITY" if c > 0 else "-INFINITY"))
+            lit = (repr(c) if np.isfinite(c)
+                   else "NAN" if np.isnan(c) else "INFINITY" if c > 0 else "-INFINITY")
             lines.append(f"  w{o[0]} = vb({lit});")
         elif op == ca.OP_DIV and k in const_div:
             lines.append(f"  w{o[0]} = w{i[0]} * vb({const_div[k]!r});")

@@ -16,6 +16,7 @@ import h5py
 import numpy as np
 import pytest
 
+from moth_ocp import simulate
 from moth_ocp.cli import main
 from moth_ocp.data import (
     DatasetSpec,
@@ -118,6 +119,55 @@ def test_same_seed_identical_file_whatever_workers_and_chunks(base, tmp_path):
     with h5py.File(short, "r") as s, h5py.File(base, "r") as b:
         for k in ("x0", "u", "xf", "status"):
             assert np.array_equal(s[k][:], b[k][:150])
+
+
+def test_fast_method_identical_file_whatever_threads_and_chunks(tmp_path):
+    """The fast method's workers are threads and the file is written while the chunks are
+    integrated: still the same bytes for any worker count and chunk size (chunks that do and do
+    not line up with the HDF5 chunks, a window of out-of-order results)."""
+    n = 40000
+    files = []
+    for i, (workers, chunk) in enumerate(((1, 40000), (2, 4096), (2, 7000), (3, 16384))):
+        out = tmp_path / f"fast{i}.h5"
+        generate_dataset(out, DatasetSpec(n=n, seed=11), chunk_size=chunk, workers=workers)
+        files.append(sha(out))
+    assert len(set(files)) == 1
+    with h5py.File(tmp_path / "fast0.h5", "r") as f:
+        x0, u, xf = f["x0"][:], f["u"][:], f["xf"][:]
+    rx0, ru = sample_inputs(11, None, 0, n)
+    assert np.array_equal(x0, rx0) and np.array_equal(u, ru)
+    assert np.array_equal(xf, simulate(rx0, ru).xf)
+
+
+def test_fast_method_resume_after_sigkill_with_threads(tmp_path):
+    n, chunk = 300_000, 8192
+    out = tmp_path / "out.h5"
+    args = ["generate", "--n", str(n), "--seed", "5", "--out", str(out), "--chunk-size", str(chunk),
+            "--workers", "2", "--quiet"]
+    journal = Path(str(out) + ".parts")
+    p = subprocess.Popen([sys.executable, "-m", "moth_ocp.cli", *args], cwd=tmp_path, env=_env(),
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and p.poll() is None:
+            if journal.is_dir() and len(list(journal.glob("part-*.npz"))) >= 3:
+                break
+            time.sleep(0.01)
+        assert p.poll() is None, f"finished before it could be interrupted: {p.communicate()}"
+        p.kill()
+        p.communicate(timeout=60)  # the writer process exits with its parent (its pipes close)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert not out.exists() and journal.is_dir()
+    r = subprocess.run([sys.executable, "-m", "moth_ocp.cli", *args[:-2], "1", "--quiet"], cwd=tmp_path,
+                       env=_env(), capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    direct = tmp_path / "direct.h5"
+    generate_dataset(direct, DatasetSpec(n=n, seed=5), chunk_size=50000, workers=2)
+    assert sha(out) == sha(direct)
+    assert not journal.exists() and not list(tmp_path.glob(".out.h5.*.tmp"))
 
 
 # ----------------------------------------------------------------------------- resume
