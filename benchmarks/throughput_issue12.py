@@ -249,8 +249,9 @@ def main(argv=None) -> int:
         res["generate"] = {**best, "all_wall_s": [g["wall_s"] for g in gens],
                            "simulate_same_rows_s_best": min(sims), "simulate_traj_per_s": sim_rate,
                            "wall_fraction_of_simulate": best["rows_per_s_wall"] / sim_rate,
-                           "library_fraction_of_simulate": (a.n_generate / best["library_elapsed_s"] / sim_rate
-                                                            if best["library_elapsed_s"] else None)}
+                           "library_fraction_of_simulate":
+                               (a.n_generate / best["library_elapsed_s"] / sim_rate
+                                if best["library_elapsed_s"] else None)}
     d = res["fast_default_3e-7"]
     res["physical_limit_default"] = kernel_model(d["steps_mean"], d["rejected_per_traj"], d["traj_per_s"],
                                                  W, a.ghz)
@@ -265,7 +266,8 @@ def main(argv=None) -> int:
         f = res[f"fast_{k}"]
         print(f"fast {k}: {f['traj_per_s']:.0f} traj/s, {f['steps_mean']:.1f} steps + "
               f"{f['rejected_per_traj']:.2f} rejected per traj, held-out max scaled error "
-              f"{f['max_scaled_error_held_out']:.2e} (ref-set grid {f['max_scaled_error_reference_set_time_grid']:.2e}), "
+              f"{f['max_scaled_error_held_out']:.2e} "
+              f"(ref-set grid {f['max_scaled_error_reference_set_time_grid']:.2e}), "
               f"uncertified {f['uncertified']} + {f['uncertified_held_out']}; "
               f"{res['ratios'][f'fast_{k}_over_seed_independent']:.0f}x the independent seed, "
               f"{res['ratios'][f'fast_{k}_over_seed_casadi_graph_rhs']:.0f}x the graph-RHS seed")
@@ -275,11 +277,13 @@ def main(argv=None) -> int:
         g = res["generate"]
         print(f"generate {a.n_generate}: {g['wall_s']:.2f} s wall ({g['rows_per_s_wall']:.0f} rows/s, "
               f"{g['wall_fraction_of_simulate']:.0%} of simulate's {g['simulate_traj_per_s']:.0f}/s; library "
-              f"{g['library_elapsed_s']} s), peak RSS {g['peak_rss_tree_mb']:.0f} MB, file {g['file_mb']:.0f} MB")
+              f"{g['library_elapsed_s']} s), peak RSS {g['peak_rss_tree_mb']:.0f} MB, "
+              f"file {g['file_mb']:.0f} MB")
     for k in ("physical_limit_default", "physical_limit_rtol_1e-6"):
         m = res[k]
         print(f"{k}: {m['vector_ops_per_step_total']} vector ops per 8-lane step, "
-              f"{m['lane_steps_per_trajectory']:.1f} steps/traj -> limit {m['limit_traj_per_s_full_simd']:.0f}/s; "
+              f"{m['lane_steps_per_trajectory']:.1f} steps/traj -> "
+              f"limit {m['limit_traj_per_s_full_simd']:.0f}/s; "
               f"measured {m['fraction_of_limit']:.0%} of it")
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(res, indent=2))
