@@ -78,13 +78,20 @@ def odeint_pool(mod, x0, u, workers: int, pool) -> np.ndarray:
     return np.concatenate(pool.map(mod.integrate_rows, [(x0[p], u[p], 0.02) for p in parts]))
 
 
+_CVODES: dict = {}
+
+
 def accuracy(rtol) -> dict:
     X, U, parts = held_out()
-    cv = mo.simulate(X, U, method="reference")
-    assert np.all(cv.status == mo.Status.OK)
-    scale = np.abs(cv.xf).max(axis=0)
+    if "xf" not in _CVODES:  # the reference once for both tolerances
+        cv = mo.simulate(X, U, method="reference")
+        if not np.all(cv.status == mo.Status.OK):
+            raise RuntimeError("CVODES failed on a held-out state")
+        _CVODES["xf"] = cv.xf
+    cv_xf = _CVODES["xf"]
+    scale = np.abs(cv_xf).max(axis=0)
     f = mo.simulate(X, U, rtol=rtol, atol=rtol)
-    e = (np.abs(f.xf - cv.xf) / scale).max(axis=1)
+    e = (np.abs(f.xf - cv_xf) / scale).max(axis=1)
     ref = np.load(REF, allow_pickle=False)
     r = mo.simulate(ref["x0"], ref["u"], rtol=rtol, atol=rtol, t_eval=ref["t"])
     out = {f"max_scaled_error_{k}": float(e[s].max()) for k, s in parts.items()}

@@ -52,7 +52,7 @@ typedef struct {
   vd S[16];          /* LU factors of the 4x4 system, row-major, inverse pivots on the diagonal */
   vd k[6][NX];
   vd y[NX], r[NX];
-  vd he, fac, hg, err;
+  vd he, fac, hg, err, fct;
   vl singular;
 } Work;
 
@@ -192,6 +192,8 @@ long moth_rodas4(long n, const double *X0, const double *U, int nt, const double
       }
     }
     rodas_step(&w, atol, rtol);
+    /* the step-size factor 0.9 e^(-1/4) of every lane at once (used only where e is finite, > 0) */
+    w.fct = 0.9 / v_sqrt(v_sqrt(w.err));
     for (j = 0; j < LANES; ++j) {
       double e, fct;
       int accept, done = 0, bad = 0;
@@ -217,7 +219,7 @@ long moth_rodas4(long n, const double *X0, const double *U, int nt, const double
       }
       /* step-size control, exponent 1/4 for the order-3 estimate */
       if (e == e && e < INFINITY) {
-        fct = e > 0.0 ? 0.9 / sqrt(sqrt(e)) : 6.0; /* 0.9 e^(-1/4) */
+        fct = e > 0.0 ? w.fct[j] : 6.0; /* 0.9 e^(-1/4) */
         if (fct > (accept ? 6.0 : 1.0)) fct = accept ? 6.0 : 1.0;
         if (fct < 0.2) fct = 0.2;
       } else {
