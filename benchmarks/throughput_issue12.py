@@ -164,15 +164,14 @@ def kernel_model(steps_per_traj: float, rejected_per_traj: float, traj_per_s: fl
     divs = {name: len(re.findall(r"= [^;]*/ ", body)) for name, body in
             re.findall(r"static inline void (moth_f|moth_fj)\(.*?\n(.*?)\n}", src, re.S)}
     # linear algebra and stage arithmetic per step, counted from _rodas4.c (vector operations):
-    # W (48) + LU of the 4x4 (about 30), 6 solves of about 70, stage combinations about 480,
-    # the error norm about 64
-    la = 48 + 30 + 6 * 70 + 480 + 64
+    # W and its LU (about 100), 6 solves of 72, the stage combinations (520), the error norm (88)
+    la = 100 + 6 * 72 + 520 + 88 + 3
     per_step = {"jacobian_eval_ops": cj["arith"], "rhs_evals": 5, "rhs_ops_each": cf["arith"],
                 "linear_algebra_and_stages_ops": la, "trig_calls": cj["trig"] + 5 * cf["trig"],
                 "divisions_after_reciprocals": divs.get("moth_fj", 0) + 5 * divs.get("moth_f", 0) + 14,
                 "sqrt": cj["sqrt"] + 5 * cf["sqrt"]}
     arith = cj["arith"] + 5 * cf["arith"] + la
-    trig_ops = 40 * per_step["trig_calls"]  # libmvec's 8-lane sin/cos: about 40 vector ops each
+    trig_ops = 30 * per_step["trig_calls"]  # libmvec's 8-lane sin/cos: about 30 vector ops each
     # assumption: 2 zmm add/mul/FMA per cycle per core (two 512-bit FMA units), 8 lanes per op,
     # divider and square root overlapping with them
     cycles_per_block_step = (arith + trig_ops) / 2.0

@@ -9,8 +9,9 @@ File layout (``format = "moth_ocp.dataset"``, ``format_version = 1``)::
     /xf      (N, 8) float64   states after one wing stroke (params.dt); NaN where FAILED
     /status  (N,)   int8      Status.OK = 0, FALLBACK = 1, FAILED = 2 (FAILED rows are kept)
 
-Every dataset is chunked (``H5_CHUNK_ROWS`` rows), shuffled and gzip-compressed (level 1: about
-as small as level 4 on these floats, twice as fast); root attributes hold the format, column
+Every dataset is chunked (``H5_CHUNK_ROWS`` rows); ``status`` is shuffled and gzip-compressed, the
+float datasets are not compressed (shuffle + gzip level 1 saved only 10-20 % on these random
+numbers and cost more CPU than a tenth of the integration, issue 12); root attributes hold the format, column
 names and units, params and ranges (JSON), seed, n_rows, the integrator method and tolerances
 (``atol`` is in units of ``atol_scale`` per state), the sampler, the status counts and the package
 version.  No timestamps are
@@ -23,14 +24,16 @@ spawn_key=(b,))))`` (the ``b``-th child of ``SeedSequence(seed).spawn``) as ``U 
 draw numbers too, so changing one range never shifts another column).  Row ``i`` of a seed is the
 same for every N, chunk size and worker count: a dataset of N rows is the prefix of any larger one.
 
-Generation is split into work chunks of ``chunk_size`` rows.  Each finished chunk is written
+Generation is split into work chunks of ``chunk_size`` rows, integrated by ``workers`` threads
+(fast method) or spawned processes (reference method).  Each finished chunk is written
 atomically (temp file, fsync, ``os.replace``) into a journal directory ``FILE.h5.parts/`` next to
-the output, beside a manifest of the job's settings.  Run again after an interruption (Ctrl-C,
-SIGKILL, power loss), the job checks the manifest, skips finished chunks, and once all are done
-assembles a fresh temp file ``.FILE.h5.XXXXXXXX.tmp`` (mkstemp: never a planted symlink) slab by
-slab, fsyncs it, renames it to ``FILE.h5`` and removes the
-journal.  The file never exists half-written under its final name.  Peak memory is a few work
-chunks, whatever N is.
+the output, beside a manifest of the job's settings, and handed to a writer process that fills a
+fresh temp file ``.FILE.h5.XXXXXXXX.tmp`` (mkstemp: never a planted symlink) in row order while
+the other chunks are integrated.  When all are done the temp file is fsynced, renamed to
+``FILE.h5`` and the journal removed.  Run again after an interruption (Ctrl-C, SIGKILL, power
+loss), the job checks the manifest, skips finished chunks (the writer reads them from the
+journal) and computes the rest.  The file never exists half-written under its final name.  Peak
+memory is a few work chunks, whatever N is.
 
 Inputs outside the sampling box (``--range`` overrides) are integrated all the same: the model is
 valid for any finite state and every trajectory carries the integrator's status.
