@@ -6,16 +6,17 @@
 
 Semi-public (for the other subpackages and tests): ``fast_integrate``, ``reference_integrate``,
 ``compile_kernel``, ``check_batch``, the tolerance constants, ``TOLERANCE_SCALE`` (the unit of the
-fast method's atol per state), ``STATUS_NAMES`` and the code generators ``sx_to_lane_c`` /
-``python_function``.
+fast method's atol per state), ``STATUS_NAMES`` and the code generators ``sx_to_lane_c``,
+``sx_to_vector_c`` (with ``VECTOR_C_PRELUDE``) and ``python_function``.
 """
 
-from ._codegen import python_function, sx_to_lane_c, sx_to_python
+from ._codegen import VECTOR_C_PRELUDE, python_function, sx_to_lane_c, sx_to_python, sx_to_vector_c
 from ._reference import REFERENCE_ATOL, REFERENCE_RTOL, reference_integrate
 from ._rosenbrock import FAST_ATOL, FAST_RTOL, TOLERANCE_SCALE, compile_kernel, fast_integrate
 from ._simulate import check_batch, simulate
 from ._types import STATUS_NAMES, SimResult, Status
 
-__all__ = ["FAST_ATOL", "FAST_RTOL", "REFERENCE_ATOL", "REFERENCE_RTOL", "STATUS_NAMES", "TOLERANCE_SCALE",
+__all__ = ["VECTOR_C_PRELUDE", "FAST_ATOL", "FAST_RTOL", "REFERENCE_ATOL", "REFERENCE_RTOL", "STATUS_NAMES",
+           "TOLERANCE_SCALE",
            "SimResult", "Status", "check_batch", "compile_kernel", "fast_integrate", "python_function",
-           "reference_integrate", "simulate", "sx_to_lane_c", "sx_to_python"]
+           "reference_integrate", "simulate", "sx_to_lane_c", "sx_to_python", "sx_to_vector_c"]
