@@ -6,6 +6,11 @@ Prints trajectories per second, the ratios, and each method's max scaled error a
 project reference set (tests/data/reference_trajectories.npz; errors per state scaled by that
 state's largest magnitude in the set), plus the fast method's uncertified count and its error
 against CVODES at 1e-12 on fresh samples.  Writes benchmarks/results/throughput.json.
+
+Its seed pipeline's right-hand side is our compiled CasADi graph translated to numba
+(``_odeint_seed``), which is faster than a rebuild typed from the equations;
+``benchmarks.throughput_issue12`` times that independent rebuild (``_odeint_seed_independent``)
+in the same run as the fast method (issue 12).
 """
 
 from __future__ import annotations

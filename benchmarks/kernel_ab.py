@@ -1,0 +1,67 @@
+"""A/B of two compiled Rodas4 kernel libraries (e.g. main's and this branch's), one core,
+interleaved, on the same trajectories: trajectories/s, steps, and how far the results differ.
+
+    .venv/bin/python -m benchmarks.kernel_ab OLD.so NEW.so [--n 40000] [--rounds 3] [--rtol 3e-7]
+
+The libraries are the cached ``moth_rodas4_*.so`` files of ``$MOTH_OCP_CACHE`` (``~/.cache/moth_ocp``);
+``moth_ocp.integrate.compile_kernel()`` prints the current one's path.  Loaded machines give noisy
+absolute rates; the ratio of interleaved rounds is the figure to read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import time
+
+import numpy as np
+
+from benchmarks.throughput import samples
+from moth_ocp.integrate import TOLERANCE_SCALE
+
+
+def load(path: str):
+    k = ctypes.CDLL(path)
+    dp, lp, ip = (np.ctypeslib.ndpointer(t, flags="C_CONTIGUOUS") for t in (np.float64, np.int64, np.int32))
+    k.moth_rodas4.restype = ctypes.c_long
+    k.moth_rodas4.argtypes = [ctypes.c_long, dp, dp, ctypes.c_int, dp, dp, ctypes.c_double, ctypes.c_double,
+                              ctypes.c_double, ctypes.c_long, dp, dp, dp, lp, lp, ip]
+    return k
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("libs", nargs="+", help="kernel shared libraries")
+    ap.add_argument("--n", type=int, default=40000)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--rtol", type=float, default=3e-7)
+    a = ap.parse_args(argv)
+    x0, u = samples(a.n, 1)
+    at = a.rtol * TOLERANCE_SCALE
+    tg = np.array([0.02])
+    kernels = [load(p) for p in a.libs]
+    best = [np.inf] * len(kernels)
+    first = []
+    for r in range(a.rounds):
+        for i, k in enumerate(kernels):
+            xs = np.empty((a.n, 1, 8))
+            es, em = np.empty(a.n), np.empty(a.n)
+            ns, nr = np.empty(a.n, np.int64), np.empty(a.n, np.int64)
+            st = np.empty(a.n, np.int32)
+            t = time.perf_counter()
+            k.moth_rodas4(a.n, x0, u, 1, tg, at, a.rtol, 2e-6, 1e-12, 20000, xs, es, em, ns, nr, st)
+            dt = time.perf_counter() - t
+            best[i] = min(best[i], dt)
+            print(f"round {r} {a.libs[i]}: {a.n / dt:.0f} traj/s, {ns.mean():.2f} steps, "
+                  f"{nr.mean():.3f} rejected, {(st != 0).sum()} uncertified", flush=True)
+            if r == 0:
+                first.append(xs[:, 0])
+    for i in range(1, len(kernels)):
+        diff = float((np.abs(first[i] - first[0]) / np.abs(first[0]).max(axis=0)).max())
+        print(f"{a.libs[i]} vs {a.libs[0]}: {best[0] / best[i]:.2f}x faster (best of {a.rounds}), "
+              f"max scaled difference {diff:.1e}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
