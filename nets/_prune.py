@@ -71,6 +71,12 @@ class PruneConfig:
     substeps: gradual pruning: reach each level's target in this many equal steps spread over the
         level's budget (step j at batch j * budget / substeps, rounded down to a multiple of the
         training block); 1 = prune once at the start of the level (paper).
+    min_output_inputs: every network output keeps at least this many incoming weights of the last
+        matrix (its largest |w| among the entries the rule may keep), on top of the count; 0 (paper)
+        sets no floor.  Layer-wise pruning of the paper's 16 x 7 output matrix leaves 6 weights for
+        7 outputs at 0.94, so one output is cut off and becomes a constant
+        (docs/networks_and_pruning.md); a floor of 1 keeps every output connected at the cost of
+        at most 7 weights more than the count.
     """
 
     schedule: tuple[float, ...] = DEFAULT_SCHEDULE  # the paper's absolute targets
@@ -83,6 +89,7 @@ class PruneConfig:
     count_rule: str = "round"  # authors: "paper" (int(s*N) + 1)
     mask_rule: str = "monotone"  # authors: "rebuild" (ghost weights can return)
     substeps: int = 1  # gradual pruning sub-steps per level (1: one-shot, paper)
+    min_output_inputs: int = 0  # floor on each output's incoming weights (0: none, paper)
 
     def __post_init__(self) -> None:
         sched = tuple(float(s) for s in self.schedule)
@@ -105,6 +112,8 @@ class PruneConfig:
             raise ValueError(f"PruneConfig.mask_rule: one of {_MASK_RULES}, got {self.mask_rule!r}")
         if int(self.substeps) < 1:
             raise ValueError(f"PruneConfig.substeps: must be >= 1, got {self.substeps}")
+        if int(self.min_output_inputs) < 0:
+            raise ValueError(f"PruneConfig.min_output_inputs: must be >= 0, got {self.min_output_inputs}")
         if self.mode == "manual" and (self.mask_rule != "monotone" or self.substeps != 1):
             raise ValueError("PruneConfig: mask_rule and substeps apply to mode='masked' only")
 
@@ -149,6 +158,19 @@ def _prune_groups(arrays, masks, sparsity: float, scope: str, keep_pruned: bool,
     return tuple(jnp.reshape(o, a.shape) for o, a in zip(out, arrays, strict=False))
 
 
+def _output_floor(w: jax.Array, new: jax.Array, old: jax.Array, k: int) -> jax.Array:
+    """w, new mask, allowed mask (P, n_in, n_out) -> new mask with >= min(k, allowed) entries kept
+    per output column: each column's k largest |w| among the allowed entries are added back."""
+    key = jnp.where(old > 0, jnp.abs(w), -1.0)
+    top = jnp.argsort(-key, axis=1, stable=True)[:, :k, :]  # (P, k, n_out) row indices
+    keep = jnp.zeros_like(new)
+    P, _, n_out = w.shape
+    pi = jnp.arange(P)[:, None, None]
+    ci = jnp.arange(n_out)[None, None, :]
+    keep = keep.at[pi, top, ci].set(1.0) * (old > 0)
+    return jnp.maximum(new, keep)
+
+
 def magnitude_masks(
     params: MLPParams,
     masks: MLPParams | None,
@@ -158,6 +180,7 @@ def magnitude_masks(
     scope: str = "layer",
     keep_pruned: bool = True,
     count_rule: str = "round",
+    min_output_inputs: int = 0,
 ) -> MLPParams:
     """Masks for P stacked networks at an absolute sparsity.
 
@@ -166,6 +189,8 @@ def magnitude_masks(
         on |w| alone (manual paradigm and mask_rule "rebuild", where masks are recomputed from the
         current weights).
     count_rule: "round" or "paper" (see :func:`prune_count`).
+    min_output_inputs: each column of the last weight matrix keeps at least this many entries (its
+        largest |w|; with keep_pruned only among entries still unmasked), see PruneConfig.
     Returns float32 0/1 masks; bias masks are all ones unless prune_biases.
     """
     if scope not in _SCOPES:
@@ -175,6 +200,12 @@ def magnitude_masks(
     if masks is None:
         masks = jax.tree_util.tree_map(jnp.ones_like, params)
     wm = _prune_groups(list(params.weights), list(masks.weights), sparsity, scope, keep_pruned, count_rule)
+    if min_output_inputs > 0:
+        last = params.weights[-1]
+        allowed = masks.weights[-1] if keep_pruned else jnp.ones_like(last)
+        floor = _output_floor(jnp.asarray(last, jnp.float32), wm[-1], jnp.asarray(allowed, jnp.float32),
+                              min(int(min_output_inputs), last.shape[1]))
+        wm = (*wm[:-1], floor)
     if prune_biases:
         bm = _prune_groups(list(params.biases), list(masks.biases), sparsity, scope, keep_pruned, count_rule)
     else:

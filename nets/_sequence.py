@@ -163,10 +163,12 @@ def run_sequence(
     def masked_prune(st: TrainState, s: float) -> TrainState:
         if pc.mask_rule == "rebuild":  # authors: from the raw |w| each time; raw weights kept
             m = magnitude_masks(st.params, None, s, prune_biases=pc.prune_biases, scope=pc.scope,
-                                keep_pruned=False, count_rule=pc.count_rule)
+                                keep_pruned=False, count_rule=pc.count_rule,
+                                min_output_inputs=pc.min_output_inputs)
             return st._replace(masks=m)
         m = magnitude_masks(st.params, st.masks, s, prune_biases=pc.prune_biases, scope=pc.scope,
-                            keep_pruned=True, count_rule=pc.count_rule)
+                            keep_pruned=True, count_rule=pc.count_rule,
+                            min_output_inputs=pc.min_output_inputs)
         return st._replace(params=apply_masks(st.params, m), masks=m)
 
     nb = len(splits.X_train) // tc.batch_size
@@ -196,7 +198,7 @@ def run_sequence(
             def zero(st: TrainState, s=s) -> TrainState:
                 m = magnitude_masks(
                     st.params, None, s, prune_biases=pc.prune_biases, scope=pc.scope, keep_pruned=False,
-                    count_rule=pc.count_rule,
+                    count_rule=pc.count_rule, min_output_inputs=pc.min_output_inputs,
                 )
                 return st._replace(params=apply_masks(st.params, m))
 

@@ -145,3 +145,31 @@ def test_prune_config_validation():
         PruneConfig(schedule=(0.5, 1.0))
     with pytest.raises(ValueError, match="PruneConfig.mode"):
         PruneConfig(mode="lottery")
+
+
+def test_output_floor_keeps_every_output_connected():
+    # the paper's 16 x 7 output matrix at 0.95 with the authors' count keeps 5 weights for 7 outputs;
+    # min_output_inputs=k adds back each output's k largest (allowed) weights and nothing else
+    rng = np.random.default_rng(3)
+    p = MLPParams((jnp.asarray(rng.normal(size=(2, 10, 16)), jnp.float32),
+                   jnp.asarray(rng.normal(size=(2, 16, 7)), jnp.float32)),
+                  (jnp.zeros((2, 16)), jnp.zeros((2, 7))))
+    base = magnitude_masks(p, None, 0.95, count_rule="paper", keep_pruned=False)
+    assert np.asarray(base.weights[1]).sum(axis=(1, 2)).tolist() == [5, 5]
+    for k in (1, 2):
+        m = magnitude_masks(p, None, 0.95, count_rule="paper", keep_pruned=False, min_output_inputs=k)
+        last = np.asarray(m.weights[1])
+        assert (last.sum(axis=1) >= k).all()
+        assert np.array_equal(np.asarray(m.weights[0]), np.asarray(base.weights[0]))  # other layers as before
+        assert ((last - np.asarray(base.weights[1])) >= 0).all()  # only additions
+        w = np.abs(np.asarray(p.weights[1]))
+        for j in range(2):
+            for c in range(7):  # the added ones are the column's largest
+                top = set(np.argsort(-w[j, :, c], kind="stable")[:k])
+                assert top <= set(np.flatnonzero(last[j, :, c]))
+    # with keep_pruned the floor only picks entries that are still unmasked
+    prev = magnitude_masks(p, None, 0.9, count_rule="paper")
+    m = magnitude_masks(p, prev, 0.95, count_rule="paper", min_output_inputs=3)
+    assert (np.asarray(m.weights[1]) <= np.asarray(prev.weights[1])).all()
+    with pytest.raises(ValueError, match="min_output_inputs"):
+        PruneConfig(min_output_inputs=-1)
