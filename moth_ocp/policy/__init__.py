@@ -6,6 +6,7 @@ controller through the sparse inference path.
 * ``_data.py``: :class:`PolicyDataSpec`, :func:`policy_rollout` (one chunk), :func:`generate_policy_data`.
 * ``_train.py``: :func:`train_policy` (nets: dense training, prune-and-retrain), :func:`build_policy`.
 * ``_controller.py``: the policy file (:func:`save_policy`, :func:`load_policy`), :class:`PolicyController`.
+* ``_teacher.py``: :class:`SQPTeacher` (the MPC problem by converged SQP: a fast labeller).
 * ``_fly.py``: :func:`fly` (one flight with the summary and divergence check).
 """
 
@@ -20,10 +21,11 @@ from ._data import (
 )
 from ._features import controls_from_labels, labels_from_controls, policy_input_names, policy_inputs
 from ._fly import DIVERGENCE_LIMITS, flight_summary, fly
+from ._teacher import SQPTeacher
 from ._train import BuildConfig, PolicyTrainConfig, build_policy, top_up_sparsity, train_policy
 
 __all__ = ["BuildConfig", "DIVERGENCE_LIMITS", "NOISE_UNIT", "POLICY_FORMAT", "Policy", "PolicyController",
-           "PolicyDataSpec", "PolicyTrainConfig", "build_policy", "controls_from_labels", "flight_summary",
+           "PolicyDataSpec", "PolicyTrainConfig", "SQPTeacher", "build_policy", "controls_from_labels", "flight_summary",
            "fly", "generate_policy_data", "initial_w_prev", "labels_from_controls", "load_policy",
            "plant_params", "policy_input_names", "policy_inputs", "policy_rollout", "read_policy_data",
            "save_policy", "top_up_sparsity", "train_policy"]
