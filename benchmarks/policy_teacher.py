@@ -84,7 +84,8 @@ def compare(policy_path: str, rollouts: int, duration: float, seed: int, beta: f
                                         for s in status_ipopt)),
             "abs_diff_scaled_controls": {
                 "median": np.median(D, axis=0).tolist(), "p99": np.percentile(D, 99, axis=0).tolist(),
-                "max": D.max(axis=0).tolist(), "columns": ["Fx_over_Fmax", "Fy_over_Fmax", "tau_over_taumax"]},
+                "max": D.max(axis=0).tolist(),
+                "columns": ["Fx_over_Fmax", "Fy_over_Fmax", "tau_over_taumax"]},
             "share_within_1e-4": float(np.mean(m < 1e-4)), "share_within_1e-3": float(np.mean(m < 1e-3)),
             "share_within_1e-2": float(np.mean(m < 1e-2)),
             "sqp_iterations": {"median": float(np.median(iters)), "max": int(np.max(iters))},
@@ -105,9 +106,11 @@ def main(argv=None) -> int:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     t0 = time.perf_counter()
     res = compare(a.policy, a.rollouts, a.duration, a.seed, a.beta)
-    out = {"issue": 11, "what": "SQPTeacher labels vs the Ipopt MPC's first-stroke controls on the same states",
-           "policy": a.policy, "rollouts": a.rollouts, "duration_s": a.duration, "seed": a.seed, "beta": a.beta,
-           "command": "python -m benchmarks.policy_teacher " + " ".join(argv if argv is not None else sys.argv[1:]),
+    cmd = "python -m benchmarks.policy_teacher " + " ".join(argv if argv is not None else sys.argv[1:])
+    out = {"issue": 11,
+           "what": "SQPTeacher labels vs the Ipopt MPC's first-stroke controls on the same states",
+           "policy": a.policy, "rollouts": a.rollouts, "duration_s": a.duration, "seed": a.seed,
+           "beta": a.beta, "command": cmd,
            "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
                        "note": "2 cores shared with other jobs: timings are upper bounds"},
            "wall_s": time.perf_counter() - t0, **res}

@@ -19,17 +19,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     b.add_argument("--rollouts", type=int, default=100, help="MPC rollouts (one flower phase seed each)")
     b.add_argument("--duration", type=float, default=1.5, help="s per rollout")
     b.add_argument("--dagger-rounds", type=int, default=2)
-    b.add_argument("--dagger-rollouts", type=int, default=80)
+    b.add_argument("--dagger-rollouts", type=int, default=60)
     b.add_argument("--dagger-duration", type=float, default=1.5)
+    b.add_argument("--dagger-nominal-fraction", type=float, default=0.5,
+                   help="share of the DAgger rollouts with the nominal moth and no noise")
+    b.add_argument("--prev-control-input", action="store_true",
+                   help="give the network the previous control as an input (the first policies did; "
+                   "the MPC's label hardly depends on it)")
     b.add_argument("--beta", type=float, default=0.5,
                    help="DAgger: round r applies the MPC's control with probability beta**r per stroke")
     b.add_argument("--hidden", default="128,128", help="hidden widths, comma-separated")
-    b.add_argument("--final-hidden", default="",
+    b.add_argument("--final-hidden", default="256,256",
                    help="also train a policy of these hidden widths on all data after the last round")
     b.add_argument("--sparsity", type=float, default=0.9, help="final sparsity (fraction of weights pruned)")
     b.add_argument("--networks", type=int, default=2,
                    help="networks trained at once; the best on validation kept")
     b.add_argument("--level-epochs", type=int, default=10, help="retraining epochs per pruning level")
+    b.add_argument("--batch-size", type=int, default=256, help="training batch size (rows)")
+    b.add_argument("--max-epochs", type=int, default=100, help="epochs of the dense training (at most)")
+    b.add_argument("--select-seeds", default="500-505",
+                   help="phase seeds of the closed-loop flights that choose among the candidate policies "
+                   "(neither data, 0..99, nor the benchmark's 1000..), e.g. 500-505; empty: the last one")
+    b.add_argument("--select-duration", type=float, default=2.0, help="s per selection flight")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--workers", type=int, default=2, help="processes for the rollouts")
     b.add_argument("--copy-to", default=None, help="also copy the final policy to this path")
@@ -44,22 +55,32 @@ def run(args: argparse.Namespace) -> int:
     from ..policy import BuildConfig, PolicyTrainConfig, build_policy
 
     hidden = tuple(int(h) for h in args.hidden.split(",") if h.strip())
+    select: list[int] = []
+    for part in args.select_seeds.split(","):
+        if "-" in part.strip()[1:]:
+            lo, hi = part.split("-", 1)
+            select += list(range(int(lo), int(hi) + 1))
+        elif part.strip():
+            select.append(int(part))
     if not 0.0 < args.sparsity < 1.0:
         raise ValueError(f"--sparsity must be in (0, 1), got {args.sparsity}")
     base = (0.5, 0.7, 0.8, 0.86)
     schedule = tuple(s for s in base if s < args.sparsity) + (args.sparsity,)
     cfg = BuildConfig(rollouts=args.rollouts, duration=args.duration, dagger_rounds=args.dagger_rounds,
                       dagger_rollouts=args.dagger_rollouts, dagger_duration=args.dagger_duration,
-                      beta=args.beta,
-                      seed=args.seed, workers=args.workers,
+                      dagger_nominal_fraction=args.dagger_nominal_fraction, beta=args.beta,
+                      seed=args.seed, workers=args.workers, select_seeds=tuple(select),
+                      select_duration=args.select_duration,
                       final_hidden=tuple(int(h) for h in args.final_hidden.split(",") if h.strip()),
                       train=PolicyTrainConfig(hidden=hidden, n_networks=args.networks, seed=args.seed,
-                                              schedule=schedule, level_epochs=args.level_epochs))
+                                              schedule=schedule, level_epochs=args.level_epochs,
+                                              max_epochs=args.max_epochs, batch_size=args.batch_size,
+                                              prev_control_input=args.prev_control_input))
     command = "moth-ocp " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["policy"] \
         else "moth-ocp policy build " + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items()
                                                  if k in ("out", "rollouts", "duration", "dagger_rounds",
                                                           "dagger_rollouts", "dagger_duration", "beta",
-                                                          "hidden",
+                                                          "dagger_nominal_fraction", "hidden", "final_hidden",
                                                           "sparsity", "networks", "level_epochs", "seed"))
     final = build_policy(args.out, cfg, command=command)
     if args.copy_to:

@@ -24,7 +24,7 @@ from ..control import PredictionModel
 from ..data import MinMaxScaler
 from ..inference import SparseConfig, SparseNetwork
 from ..model import MothParams
-from ._features import _STATE_IDX, F_MAX, TAU_MAX
+from ._features import _STATE_IDX, F_MAX, TAU_MAX, n_inputs
 
 _GOAL_COLS = [0, 2, 1, 3, 4]  # x_g, y_g, xdot_g, ydot_g, theta_g (minus x, y, 0, 0, theta)
 
@@ -48,6 +48,11 @@ class Policy:
     @property
     def horizon(self) -> int:
         return int(self.meta["horizon"])
+
+    @property
+    def prev_control_input(self) -> bool:
+        """Whether the inputs include the previous control (files before this key: yes)."""
+        return bool(self.meta.get("prev_control_input", True))
 
     @property
     def n_weights(self) -> int:
@@ -125,8 +130,10 @@ def load_policy(path: str | os.PathLike[str]) -> Policy:
         if w.shape != (meta["sizes"][i], meta["sizes"][i + 1]) or bs[i].shape != (meta["sizes"][i + 1],):
             raise ValueError(f"{path}: layer {i} has shape {w.shape}, expected "
                              f"({meta['sizes'][i]}, {meta['sizes'][i + 1]})")
-    if meta["sizes"][0] != 9 + 5 * int(meta["horizon"]) or meta["sizes"][-1] != 3:
-        raise ValueError(f"{path}: sizes {meta['sizes']} do not match a horizon-{meta['horizon']} policy")
+    prev = bool(meta.get("prev_control_input", True))
+    if meta["sizes"][0] != n_inputs(int(meta["horizon"]), prev) or meta["sizes"][-1] != 3:
+        raise ValueError(f"{path}: sizes {meta['sizes']} do not match a horizon-{meta['horizon']} policy "
+                         f"({'with' if prev else 'without'} the previous control among its inputs)")
     return Policy(ws, bs, str(meta["activation"]), xs, ys, meta)
 
 
@@ -140,7 +147,8 @@ def initial_w_prev(x, params) -> np.ndarray:
 class PolicyController:
     """A policy network as a closed-loop controller (the :class:`moth_ocp.control.Controller`
     protocol): once per stroke, inputs from the state, the goal states at the next ``H`` stroke
-    ends and the previous control (:func:`policy_inputs`) -> the stroke's controls.
+    ends and (if the policy takes it) the previous control (:func:`policy_inputs`) -> the stroke's
+    controls (F g*cm/s^2, alpha rad, tau g*cm^2/s^2).
 
     policy: a :class:`Policy` or a path.  sparse: run through the compiled sparse path
     (``SparseNetwork.predict_one``, CasADi SX code generation) - else the numpy reference.
@@ -155,9 +163,11 @@ class PolicyController:
         self.label = label
         self.sparse = bool(sparse)
         self.net: SparseNetwork | None = None
-        d_in = 9 + 5 * self.H
+        self._prev = self.policy.prev_control_input
+        g0 = 9 if self._prev else 6
+        d_in = n_inputs(self.H, self._prev)
         self._z = np.zeros(d_in)  # input buffer, filled in place each step
-        self._zr = self._z[9:].reshape(self.H, 5)
+        self._zr = self._z[g0:].reshape(self.H, 5)
         self._y = np.zeros(3)
         self._off = np.zeros(5)
         if self.sparse:
@@ -179,7 +189,8 @@ class PolicyController:
         the same values as :func:`policy_inputs`)."""
         z = self._z
         z[:6] = x[_STATE_IDX]
-        z[6:9] = self._w_prev
+        if self._prev:
+            z[6:9] = self._w_prev
         off = self._off
         off[0], off[1], off[4] = x[0], x[2], x[4]
         np.subtract(goal[:, _GOAL_COLS], off, out=self._zr)

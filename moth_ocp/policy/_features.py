@@ -2,10 +2,19 @@
 horizon and the previous control, in a translation-invariant frame; labels are the MPC's
 first-stroke controls, scaled.
 
-Inputs (``9 + 5 H``): xdot, ydot, theta, thetadot, phi, phidot (the state without its position),
-the previous control scaled as the MPC scales it (Fx / F_max, Fy / F_max, tau / tau_max), and per
-stroke k = 1..H ahead: x_g - x, y_g - y (goal position relative to the current position), xdot_g,
-ydot_g, theta_g - theta.  Labels (3): Fx / F_max, Fy / F_max, tau / tau_max of the first stroke.
+Inputs (``9 + 5 H`` as stored in the data): xdot, ydot, theta, thetadot, phi, phidot (the state
+without its position), the previous control scaled as the MPC scales it (Fx / F_max, Fy / F_max,
+tau / tau_max), and per stroke k = 1..H ahead: x_g - x, y_g - y (goal position relative to the
+current position), xdot_g, ydot_g, theta_g - theta.  Labels (3): Fx / F_max, Fy / F_max,
+tau / tau_max of the first stroke.
+
+A policy may leave the previous control out (``prev_control=False``, ``6 + 5 H`` inputs,
+:func:`input_columns`): the MPC's rate weight (1 per scaled control squared) is tiny next to its
+tracking weights (1e4 per cm^2), so its first-stroke controls hardly depend on the previous one
+(finite differences on flower states: |d label / d w_prev| < 5e-4), while along any smooth closed
+loop the previous control correlates with the label; a network given it learns that shortcut
+(d/d w_prev up to 0.45 in the first policy), a spurious feedback from its own output that the MPC
+does not have.
 """
 
 from __future__ import annotations
@@ -15,7 +24,8 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
-__all__ = ["policy_input_names", "policy_input_units", "policy_inputs", "LABEL_NAMES", "LABEL_UNITS",
+__all__ = ["input_columns", "n_inputs", "policy_input_names", "policy_input_units", "policy_inputs",
+           "LABEL_NAMES", "LABEL_UNITS",
            "F_MAX", "TAU_MAX", "controls_from_labels", "labels_from_controls"]
 
 F_MAX = 44300.0  # g cm/s^2, MPCSettings.F[1]
@@ -27,20 +37,33 @@ _STATE_NAMES = ("xdot", "ydot", "theta", "thetadot", "phi", "phidot")
 _STATE_UNITS = ("cm/s", "cm/s", "rad", "rad/s", "rad", "rad/s")
 
 
-def policy_input_names(horizon: int) -> tuple[str, ...]:
+def n_inputs(horizon: int, prev_control: bool = True) -> int:
+    """Number of policy inputs: 6 state + (3 previous control) + 5 per horizon stroke."""
+    return (9 if prev_control else 6) + 5 * int(horizon)
+
+
+def input_columns(horizon: int, prev_control: bool = True) -> np.ndarray:
+    """Indices into the stored ``9 + 5 H`` input columns of a policy's inputs (all, or without the
+    previous control's three)."""
+    cols = np.arange(9 + 5 * int(horizon))
+    return cols if prev_control else np.delete(cols, [6, 7, 8])
+
+
+def policy_input_names(horizon: int, prev_control: bool = True) -> tuple[str, ...]:
     names = list(_STATE_NAMES) + ["Fx_prev_over_Fmax", "Fy_prev_over_Fmax", "tau_prev_over_taumax"]
     for k in range(1, horizon + 1):
         names += [f"dx_g{k}", f"dy_g{k}", f"xdot_g{k}", f"ydot_g{k}", f"dtheta_g{k}"]
-    return tuple(names)
+    return tuple(names[i] for i in input_columns(horizon, prev_control))
 
 
-def policy_input_units(horizon: int) -> tuple[str, ...]:
-    return tuple(list(_STATE_UNITS) + ["1"] * 3 + ["cm", "cm", "cm/s", "cm/s", "rad"] * horizon)
+def policy_input_units(horizon: int, prev_control: bool = True) -> tuple[str, ...]:
+    units = list(_STATE_UNITS) + ["1"] * 3 + ["cm", "cm", "cm/s", "cm/s", "rad"] * horizon
+    return tuple(units[i] for i in input_columns(horizon, prev_control))
 
 
-def policy_inputs(x: ArrayLike, goal: ArrayLike, w_prev: ArrayLike) -> np.ndarray:
+def policy_inputs(x: ArrayLike, goal: ArrayLike, w_prev: ArrayLike, prev_control: bool = True) -> np.ndarray:
     """x (8,) state, goal (H, 8) goal states at the next H stroke ends, w_prev (3,) scaled previous
-    control -> inputs (9 + 5 H,)."""
+    control -> inputs (9 + 5 H,), or (6 + 5 H,) without the previous control."""
     x = np.asarray(x, np.float64)
     g = np.asarray(goal, np.float64).reshape(-1, 8)
     rel = np.empty((len(g), 5))
@@ -49,6 +72,8 @@ def policy_inputs(x: ArrayLike, goal: ArrayLike, w_prev: ArrayLike) -> np.ndarra
     rel[:, 2] = g[:, 1]
     rel[:, 3] = g[:, 3]
     rel[:, 4] = g[:, 4] - x[4]
+    if not prev_control:
+        return np.concatenate([x[_STATE_IDX], rel.ravel()])
     return np.concatenate([x[_STATE_IDX], np.asarray(w_prev, np.float64).ravel(), rel.ravel()])
 
 

@@ -17,7 +17,7 @@ import numpy as np
 from ..data import MinMaxScaler
 from ._controller import Policy, load_policy, save_policy
 from ._data import PolicyDataSpec, _sha256, generate_policy_data, read_policy_data
-from ._features import policy_input_names
+from ._features import input_columns, policy_input_names
 
 __all__ = ["PolicyTrainConfig", "train_policy", "BuildConfig", "build_policy"]
 
@@ -30,7 +30,9 @@ class PolicyTrainConfig:
     level; learning_rate, batch_size, max_epochs (dense phase); val_fraction: rollouts held out for
     validation (the choice of network); input_scaling: "spread" maps mean -/+ 2 std of each input
     onto [-0.5, 0.5] (the closed loop lives in a small part of the data's range: the min-max scaling
-    of the inverse networks leaves it little resolution), "minmax" the training range."""
+    of the inverse networks leaves it little resolution), "minmax" the training range.
+    prev_control_input: give the network the previous control (see :mod:`._features`: the MPC's
+    label hardly depends on it, and a network given it learns a spurious feedback)."""
 
     hidden: tuple[int, ...] = (128, 128)
     activation: str = "tanh"
@@ -43,6 +45,7 @@ class PolicyTrainConfig:
     max_epochs: int = 100
     val_fraction: float = 0.1
     input_scaling: str = "spread"
+    prev_control_input: bool = False
 
     def __post_init__(self) -> None:
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
@@ -61,7 +64,7 @@ class PolicyTrainConfig:
         return d
 
 
-def _load_rows(data_paths) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+def _load_rows(data_paths, prev_control: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     Xs, Ys, groups = [], [], []
     horizon = None
     for j, p in enumerate(data_paths):
@@ -71,7 +74,7 @@ def _load_rows(data_paths) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
             raise ValueError(f"{p}: horizon {h} differs from the other datasets' {horizon}")
         horizon = h
         ok = d["mpc_ok"].astype(bool) & np.all(np.isfinite(d["inputs"]), axis=1)
-        Xs.append(d["inputs"][ok])
+        Xs.append(d["inputs"][ok][:, input_columns(h, prev_control)])
         Ys.append(d["labels"][ok])
         groups.append(d["rollout"][ok].astype(np.int64) + 100000 * j)
     X, Y, g = np.concatenate(Xs), np.concatenate(Ys), np.concatenate(groups)
@@ -89,7 +92,8 @@ def train_policy(data_paths: Iterable[str | os.PathLike[str]], out_path: str | o
     import nets
 
     cfg = PolicyTrainConfig() if cfg is None else cfg
-    X, Y, groups, H = _load_rows(data_paths)
+    data_paths = list(data_paths)
+    X, Y, groups, H = _load_rows(data_paths, cfg.prev_control_input)
     rng = np.random.default_rng(cfg.seed)
     ug = np.unique(groups)
     val_g = rng.choice(ug, max(1, int(round(cfg.val_fraction * len(ug)))), replace=False)
@@ -126,7 +130,8 @@ def train_policy(data_paths: Iterable[str | os.PathLike[str]], out_path: str | o
     ws = [np.asarray(w[best], np.float64) * (np.asarray(mk[best]) > 0) for w, mk in zip(p.weights, m.weights,
                                                                                       strict=True)]
     bs = [np.asarray(b[best], np.float64) for b in p.biases]
-    meta = {"horizon": H, "input_names": list(policy_input_names(H)),
+    meta = {"horizon": H, "input_names": list(policy_input_names(H, cfg.prev_control_input)),
+            "prev_control_input": bool(cfg.prev_control_input),
             "label_names": ["Fx_over_Fmax", "Fy_over_Fmax", "tau_over_taumax"], "command": command,
             "train_config": cfg.to_dict(), "chosen_network": best,
             "val_loss_per_level": res.val_loss[best].tolist(), "levels": res.sparsity.tolist(),
@@ -144,8 +149,10 @@ def train_policy(data_paths: Iterable[str | os.PathLike[str]], out_path: str | o
 class BuildConfig:
     """The whole build: rollouts / duration of the MPC data and of each DAgger round, dagger_rounds,
     beta (DAgger mixing: round r applies the MPC's control with probability beta**r per stroke),
-    seed, workers (processes), train (PolicyTrainConfig).  final_hidden: also train a policy of
-    these hidden widths on all the data after the last round (a candidate).
+    seed, workers (processes), train (PolicyTrainConfig).  dagger_nominal_fraction: share of the
+    DAgger rollouts with the nominal moth and no noise (the learner's own noise-free flights, where
+    the first policies diverged).  final_hidden: also train a policy of these hidden widths on all
+    the data after the last round (a candidate).
     select_seeds / select_duration: the
     rounds' policies fly flower tasks with these phase seeds (neither data, 0..99, nor the
     benchmark's 1000..) with the nominal moth and with mass 1.2 / noise 1; the one with the fewest
@@ -154,13 +161,14 @@ class BuildConfig:
     rollouts: int = 100
     duration: float = 1.5
     dagger_rounds: int = 2
-    dagger_rollouts: int = 80
+    dagger_rollouts: int = 60
     dagger_duration: float = 1.5
+    dagger_nominal_fraction: float = 0.5
     beta: float = 0.5
     seed: int = 0
     workers: int = 2
     train: PolicyTrainConfig = PolicyTrainConfig()
-    final_hidden: tuple[int, ...] = ()
+    final_hidden: tuple[int, ...] = (256, 256)
     select_seeds: tuple[int, ...] = (500, 501, 502, 503, 504, 505)
     select_duration: float = 2.0
 
@@ -176,7 +184,7 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
     settings = {"final_hidden": list(cfg.final_hidden), "select_seeds": list(cfg.select_seeds),
                 "rollouts": cfg.rollouts, "duration": cfg.duration, "dagger_rounds": cfg.dagger_rounds,
                 "dagger_rollouts": cfg.dagger_rollouts, "dagger_duration": cfg.dagger_duration,
-                "beta": cfg.beta,
+                "dagger_nominal_fraction": cfg.dagger_nominal_fraction, "beta": cfg.beta,
                 "seed": cfg.seed, "train": cfg.train.to_dict()}
     extra = {"build_settings": settings, "data_phase_seeds": [0, 99]}
     data = [os.path.join(out_dir, "data", "mpc.h5")]
@@ -194,7 +202,8 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
         dpath = os.path.join(out_dir, "data", f"dagger{r}.h5")
         log(f"[{step}/{2 + 2 * cfg.dagger_rounds}] DAgger round {r}: learner {pol_path} -> {dpath}")
         spec = PolicyDataSpec(kind="dagger", n_rollouts=cfg.dagger_rollouts, duration=cfg.dagger_duration,
-                              seed=cfg.seed + r, beta=cfg.beta ** r, policy_sha256=_sha256(pol_path))
+                              seed=cfg.seed + r, beta=cfg.beta ** r, policy_sha256=_sha256(pol_path),
+                              nominal_fraction=cfg.dagger_nominal_fraction)
         generate_policy_data(spec, dpath, policy_path=pol_path, workers=cfg.workers, command=command)
         data.append(dpath)
         step += 1

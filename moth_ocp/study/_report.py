@@ -5,6 +5,7 @@ Inputs found in RESULTS_DIR (each optional; a missing one leaves its section out
     compare.json, predictions.npz                     :func:`moth_ocp.study.compare`
     closed_loop.json, closed_loop.npz                 :func:`moth_ocp.study.run_closed_loop_study`
     policy.json                                       `python -m benchmarks.policy` (issue 11)
+    one_stroke.json                                   `python -m benchmarks.one_stroke` (issue 11)
     commands.json                                     the command that produced each file
 Every number in the report is read from these files; each section names its file and command.
 """
@@ -729,6 +730,38 @@ def _policy_section(doc: _Doc, res: Path) -> None:
                "rms x from 1 s [cm]", "rms theta from 1 s [rad]", "compute per stroke [s]"], rows)
 
 
+def _one_stroke_section(doc: _Doc, res: Path) -> None:
+    """The one-stroke diagnosis (issue 11): the one-stroke scheme with the exact optimizer and with
+    the inverse network, next to the MPC and the policy, from one_stroke.json
+    (``python -m benchmarks.one_stroke``)."""
+    jp = res / "one_stroke.json"
+    if not jp.exists():
+        return
+    s = json.loads(jp.read_text())
+    doc.h(2, "Why the one-stroke inverse map is not a controller")
+    net = s.get("network") or {}
+    doc.p(
+        f"Source: {jp}, from `{s.get('command', '?')}`.  Flower task of {s.get('duration_s')} s "
+        "(zero phases), "
+        "nominal plant.  The one-stroke scheme asks, every stroke, for the constant controls that bring the "
+        "moth from its state to the flower's position one stroke ahead (four target coordinates, three "
+        "controls): with the exact optimizer (`solve_inverse`) as with the inverse network"
+        + (f" ({net.get('label')}, from {net.get('demo')})" if net else "")
+        + ".  A run stops where the moth leaves the divergence limits "
+        f"({s.get('divergence_limits')}); its RMS figures cover the flight up to there.  Even the exact "
+        "optimizer diverges: the scheme, not the network, is the problem; what flies is a policy over a "
+        "horizon (the MPC, and the pruned network that imitates it)."
+    )
+    rows = []
+    for r in s["runs"]:
+        oc = r.get("inverse_outcomes")
+        rows.append([r["row"], f"yes, at {r['diverged_at_s']:.2f} s" if r["diverged"] else "no",
+                     r["strokes_flown"], r["rms_y_cm"], r["rms_theta_rad"], r["stroke_time_median_s"],
+                     ", ".join(f"{k} {v}" for k, v in oc.items()) if oc else "-"])
+    doc.table(["controller", "diverged", "strokes flown", "rms y [cm]", "rms theta [rad]",
+               "compute per stroke [s]", "inverse outcomes"], rows)
+
+
 def _stages_section(doc: _Doc, res: Path) -> None:
     """What was actually run: the settings recorded with each stage's outputs (demo's stages.json)."""
     sp = res / "stages.json"
@@ -752,7 +785,8 @@ def build_report(results_dir: str | os.PathLike[str], out_dir: str | os.PathLike
     res = Path(results_dir)
     if not res.is_dir():
         raise FileNotFoundError(f"no such results folder: {res}")
-    expected = ("montecarlo/analysis.json", "compare.json", "closed_loop.json", "policy.json")
+    expected = ("montecarlo/analysis.json", "compare.json", "closed_loop.json", "policy.json",
+                "one_stroke.json")
     usable = [p for p in expected if (res / p).exists()]
     if not usable:
         hint = ""
@@ -761,8 +795,9 @@ def build_report(results_dir: str | os.PathLike[str], out_dir: str | os.PathLike
                     "for its summary, or pass the folder that holds it as montecarlo/.")
         raise FileNotFoundError(
             f"{res} is not a results folder: expected montecarlo/analysis.json (with montecarlo/batch_*.h5), "
-            f"compare.json, closed_loop.json (as `moth-ocp demo --out DIR` writes them) or policy.json "
-            f"(`python -m benchmarks.policy`); found none.{hint}")
+            f"compare.json, closed_loop.json (as `moth-ocp demo --out DIR` writes them) policy.json "
+            f"(`python -m benchmarks.policy`) or one_stroke.json (`python -m benchmarks.one_stroke`); "
+            f"found none.{hint}")
     out = Path(out_dir) if out_dir else res / "report"
     fig = out / "figures"
     fig.mkdir(parents=True, exist_ok=True)
@@ -774,12 +809,14 @@ def build_report(results_dir: str | os.PathLike[str], out_dir: str | os.PathLike
     from .._util import progress_bar
 
     _stages_section(doc, res)
-    with progress_bar(4, "report", "section", quiet=not progress) as bar:
+    with progress_bar(5, "report", "section", quiet=not progress) as bar:
         m = _montecarlo_section(doc, res, fig, cmds)
         bar.update(1)
         c = _compare_section(doc, res, fig, cmds)
         bar.update(1)
         _closed_loop_section(doc, res, fig, cmds)
+        bar.update(1)
+        _one_stroke_section(doc, res)
         bar.update(1)
         _policy_section(doc, res)
         bar.update(1)

@@ -96,15 +96,64 @@ def test_train_prune_and_fly(tiny_data, tmp_path):
     out = str(tmp_path / "p.npz")
     pol = policy.train_policy([tiny_data], out, cfg, command="test", log=lambda s: None)
     assert pol.sparsity >= 0.9 - 1e-9 and pol.horizon == 2 and pol.meta["command"] == "test"
+    assert not pol.prev_control_input and pol.meta["sizes"][0] == 6 + 5 * 2  # the default: no w_prev
     ctl = policy.PolicyController(out)
     x = control.flower_task(phase_seed=3).x0
-    z = policy.policy_inputs(x, np.tile(x, (2, 1)), policy.initial_w_prev(x, ctl.model.params))
+    z = policy.policy_inputs(x, np.tile(x, (2, 1)), policy.initial_w_prev(x, ctl.model.params),
+                             prev_control=False)
     assert np.allclose(ctl.net.predict_one(z), pol.predict_dense(z[None])[0], atol=1e-9)
     task = control.flower_task(duration=0.1, phase_seed=7)
     res, s = policy.fly(task, ctl)
     assert s["strokes"] == 5 and res.u.shape[1] == 3
     assert s["stroke_time_median_s"] < 1e-3  # a sparse network, not an optimiser
     assert isinstance(s["diverged"], bool)
+
+
+@pytest.mark.parametrize("prev", [True, False])
+def test_controller_inputs_match_features(prev):
+    """The controller's in-place input buffer equals policy_inputs, with and without the previous
+    control; a file without the 'prev_control_input' key (the first policies) takes it."""
+    pol = _tiny_policy()
+    if not prev:
+        pol.weights[0] = np.delete(pol.weights[0], [6, 7, 8], axis=0)
+        pol.x_scaler = MinMaxScaler(np.full(16, -10.0), np.full(16, 10.0))
+        pol.meta["prev_control_input"] = False
+    ctl = policy.PolicyController(pol, sparse=False)
+    assert ctl.policy.prev_control_input is prev
+    task = control.flower_task(duration=0.1, phase_seed=11)
+    x = task.x0 + np.arange(8) * 0.01
+    goal = task.goal(0.02 * np.arange(1, 3))
+    ctl._w_prev = np.array([0.1, 0.2, -0.3])
+    z = ctl.inputs(x, goal).copy()
+    assert np.array_equal(z, policy.policy_inputs(x, goal, ctl._w_prev, prev_control=prev))
+    assert len(z) == (19 if prev else 16) == len(policy.policy_input_names(2, prev))
+
+
+def test_policy_build_end_to_end(tmp_path):
+    """`moth-ocp policy build` on tiny settings: MPC data, train + prune, one DAgger round, the
+    selection flights, the final file with its command and settings; a rerun resumes (nothing is
+    recomputed) and gives the same policy."""
+    out = str(tmp_path / "b")
+    argv = ["policy", "build", "--out", out, "--rollouts", "2", "--duration", "0.06", "--dagger-rounds", "1",
+            "--dagger-rollouts", "2", "--dagger-duration", "0.06", "--hidden", "8", "--final-hidden", "",
+            "--networks", "1", "--level-epochs", "1", "--max-epochs", "2", "--batch-size", "2",
+            "--workers", "1",
+            "--select-seeds", "500", "--select-duration", "0.06", "--copy-to", str(tmp_path / "p.npz")]
+    assert main(argv) == 0
+    pol = policy.load_policy(str(tmp_path / "p.npz"))
+    assert pol.sparsity >= 0.9 and pol.meta["command"].startswith("moth-ocp policy build")
+    assert pol.meta["build_settings"]["dagger_rounds"] == 1 and not pol.prev_control_input
+    assert pol.meta["selection"]["candidates"] == ["policy_round0.npz", "policy_round1.npz"]
+    names = sorted(os.listdir(out))
+    assert {"data", "policy_round0.npz", "policy_round1.npz", "flower_policy.npz"} <= set(names)
+    d = policy.read_policy_data(os.path.join(out, "data", "dagger1.h5"))
+    assert d["inputs"].shape == (6, 29) and json.loads(d["attrs"]["spec"])["kind"] == "dagger"
+    stamp = {n: os.path.getmtime(os.path.join(out, n)) for n in ("policy_round0.npz", "policy_round1.npz")}
+    assert main(argv) == 0  # resumes: the rounds are not retrained
+    assert stamp == {n: os.path.getmtime(os.path.join(out, n)) for n in stamp}
+    again = policy.load_policy(os.path.join(out, "flower_policy.npz"))
+    for a, b in zip(pol.weights + pol.biases, again.weights + again.biases, strict=True):
+        assert np.array_equal(a, b)
 
 
 def test_flower_phase_seed():
@@ -168,6 +217,15 @@ def test_report_shows_the_policy(tmp_path):
           "duration_s": 4.0, "seeds": {"data_phase_seeds": [0, 99]},
           "results": {"nominal": {"policy": r, "mpc": dict(r, stroke_time_median_s=0.08), "sampler": {}}}}
     (tmp_path / "policy.json").write_text(json.dumps(js))
+    run = {"rms_y_cm": 64.0, "rms_theta_rad": 17.6, "stroke_time_median_s": 1.8, "strokes_flown": 30}
+    one = {"command": "python -m benchmarks.one_stroke", "duration_s": 2.0, "divergence_limits": {},
+           "network": None,
+           "runs": [dict(run, row="exact optimizer, one stroke", diverged=True, diverged_at_s=0.6,
+                         inverse_outcomes={"unreachable": 30}),
+                    dict(run, row="pruned policy network", diverged=False, diverged_at_s=None)]}
+    (tmp_path / "one_stroke.json").write_text(json.dumps(one))
     out = build_report(tmp_path)
     md = (out.parent / "index.md").read_text()
     assert "pruned policy network vs MPC vs sampler" in md and "2047 of 20480" in md
+    assert "Why the one-stroke inverse map is not a controller" in md
+    assert "yes, at 0.60 s" in md and "unreachable 30" in md
