@@ -18,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     b.add_argument("--out", required=True, help="output folder (data/, policy_round*.npz, flower_policy.npz)")
     b.add_argument("--rollouts", type=int, default=100, help="MPC rollouts (one flower phase seed each)")
     b.add_argument("--duration", type=float, default=1.5, help="s per rollout")
-    b.add_argument("--dagger-rounds", type=int, default=2)
+    b.add_argument("--dagger-rounds", type=int, default=4)
     b.add_argument("--dagger-rollouts", type=int, default=60)
     b.add_argument("--dagger-duration", type=float, default=1.5)
     b.add_argument("--dagger-nominal-fraction", type=float, default=0.5,

@@ -20,7 +20,6 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..control import MPCController, MPCSettings, PredictionModel, RTIController, RTISettings
-from ..control._mpc import _to_controls
 from ..model import NU, NX
 from ..ocp import NLP_STATE_SCALE
 
@@ -80,6 +79,7 @@ class SQPTeacher:
         for it in range(1, self.max_iter + 1):
             W0 = r._W.copy()
             r._sqp_step(x, goal)
+            assert r._S is not None and r._K is not None  # the SQP step keeps an iterate
             if not (np.all(np.isfinite(r._W)) and np.all(np.isfinite(r._S)) and np.all(np.isfinite(r._K))):
                 return False
             self.last_iterations = it
@@ -132,10 +132,11 @@ class SQPTeacher:
             self.last_status = "sqp"
         else:
             self.last_status = "ipopt:" + self._ipopt_solve(x, goal)
+        r._w_prev = r._W[:, 0].copy()
         w = r._W[:, 0].copy()
         nrm = math.hypot(w[0], w[1])
-        if nrm > 1.0:
+        if nrm > 1.0:  # |(Fx, Fy)| <= F_max, as the RTI controller applies it
             w[:2] /= nrm
-        r._w_prev = r._W[:, 0].copy()
+        v = w * r.vscale
         self.last_solve_time = time.perf_counter() - t0
-        return _to_controls(w * r.vscale)
+        return np.array([math.hypot(v[0], v[1]), math.atan2(v[1], v[0]) % (2 * math.pi), v[2]])

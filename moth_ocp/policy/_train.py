@@ -160,7 +160,7 @@ class BuildConfig:
 
     rollouts: int = 100
     duration: float = 1.5
-    dagger_rounds: int = 2
+    dagger_rounds: int = 4
     dagger_rollouts: int = 60
     dagger_duration: float = 1.5
     dagger_nominal_fraction: float = 0.5
@@ -215,7 +215,7 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
     rounds = [os.path.join(out_dir, f"policy_round{r}.npz") for r in range(cfg.dagger_rounds + 1)]
     if cfg.final_hidden:
         fh = "x".join(str(h) for h in cfg.final_hidden)
-        pol_path = os.path.join(out_dir, f"policy_all_{fh}.npz")
+        pol_path = os.path.join(out_dir, f"policy_all_{fh}_{len(data)}data.npz")  # keyed by the data
         log(f"[final] train + prune a {fh} policy on all {len(data)} datasets -> {pol_path}")
         if not os.path.exists(pol_path):
             from dataclasses import replace

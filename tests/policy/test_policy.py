@@ -132,7 +132,7 @@ def test_controller_inputs_match_features(prev):
 def test_policy_build_end_to_end(tmp_path):
     """`moth-ocp policy build` on tiny settings: MPC data, train + prune, one DAgger round, the
     selection flights, the final file with its command and settings; a rerun resumes (nothing is
-    recomputed) and gives the same policy."""
+    recomputed) and gives the same policy, and so does a build from scratch."""
     out = str(tmp_path / "b")
     argv = ["policy", "build", "--out", out, "--rollouts", "2", "--duration", "0.06", "--dagger-rounds", "1",
             "--dagger-rollouts", "2", "--dagger-duration", "0.06", "--hidden", "8", "--final-hidden", "",
@@ -153,6 +153,13 @@ def test_policy_build_end_to_end(tmp_path):
     assert stamp == {n: os.path.getmtime(os.path.join(out, n)) for n in stamp}
     again = policy.load_policy(os.path.join(out, "flower_policy.npz"))
     for a, b in zip(pol.weights + pol.biases, again.weights + again.biases, strict=True):
+        assert np.array_equal(a, b)
+    # a build from scratch with the same settings is bit-identical (data, training, selection)
+    fresh = str(tmp_path / "fresh")
+    assert main([fresh if a == out else a for a in argv[:-2]]) == 0
+    other = policy.load_policy(os.path.join(fresh, "flower_policy.npz"))
+    for a, b in zip(pol.weights + pol.biases + [pol.x_scaler.lo, pol.y_scaler.hi],
+                    other.weights + other.biases + [other.x_scaler.lo, other.y_scaler.hi], strict=True):
         assert np.array_equal(a, b)
 
 
@@ -229,3 +236,30 @@ def test_report_shows_the_policy(tmp_path):
     assert "pruned policy network vs MPC vs sampler" in md and "2047 of 20480" in md
     assert "Why the one-stroke inverse map is not a controller" in md
     assert "yes, at 0.60 s" in md and "unreachable 30" in md
+
+
+def test_sqp_teacher_matches_the_ipopt_mpc():
+    """The fast teacher converges to the Ipopt MPC's first-stroke controls on a few closed-loop
+    strokes (both warm-started along the same MPC flight; benchmarks/policy_teacher.py measures it
+    on learner states)."""
+    task = control.flower_task(duration=0.1, phase_seed=3)
+    mpc = control.MPCController()
+    teacher = policy.SQPTeacher()
+    sim = control.PlantSimulator()
+    x, dt = task.x0.copy(), mpc.period
+    statuses = []
+    for k in range(5):
+        goal = task.goal(k * dt + dt * np.arange(1, mpc.H + 1))
+        if k:
+            teacher._w_prev = mpc._w_prev
+        u = mpc.step(x, k * dt, goal)
+        u_t = teacher.step(x, k * dt, goal)
+        assert np.max(np.abs(teacher.first_controls_scaled - mpc._w_prev)) < 1e-4, k
+        statuses.append(teacher.last_status)
+        assert np.allclose(u_t[[0, 2]], u[[0, 2]], rtol=1e-3, atol=1.0)
+        x = sim.advance(x, u, dt)
+    # the first decision is Ipopt's; later ones converge by SQP or, slow at the start-up, fall back
+    assert statuses[0] == "ipopt:Solve_Succeeded" and "sqp" in statuses[1:]
+    assert set(statuses) <= {"sqp", "ipopt:Solve_Succeeded"}
+    with pytest.raises(ValueError, match="tol"):
+        policy.SQPTeacher(tol=0)
