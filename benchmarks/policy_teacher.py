@@ -16,6 +16,7 @@ seeds (0..99; never the benchmark's held-out 1000..) and the data's perturbation
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import platform
@@ -109,7 +110,8 @@ def main(argv=None) -> int:
     cmd = "python -m benchmarks.policy_teacher " + " ".join(argv if argv is not None else sys.argv[1:])
     out = {"issue": 11,
            "what": "SQPTeacher labels vs the Ipopt MPC's first-stroke controls on the same states",
-           "policy": a.policy, "rollouts": a.rollouts, "duration_s": a.duration, "seed": a.seed,
+           "policy": a.policy, "policy_sha256": hashlib.sha256(open(a.policy, "rb").read()).hexdigest(),
+           "rollouts": a.rollouts, "duration_s": a.duration, "seed": a.seed,
            "beta": a.beta, "command": cmd,
            "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
                        "note": "2 cores shared with other jobs: timings are upper bounds"},

@@ -3,7 +3,9 @@ through the sparse inference path (:class:`moth_ocp.inference.SparseNetwork`).
 
 File format (``numpy.savez_compressed``, read with ``allow_pickle=False``): ``meta`` (a JSON string:
 format ``moth_ocp.policy``, version, sizes, activation, horizon, input names/units, label names,
-sparsity, the command and settings that made it), ``W0.. W{L-1}`` (n_in, n_out) float64 with zeros
+``prev_control_input`` (whether the previous control is an input: ``6 + 5 H`` inputs without it,
+``9 + 5 H`` with it; files without the key have it), sparsity, the command and settings that made
+it), ``W0.. W{L-1}`` (n_in, n_out) float64 with zeros
 where pruned, ``b0..``, and the min-max scalers ``x_lo, x_hi, y_lo, y_hi``.
 """
 
