@@ -35,15 +35,26 @@ paper's schedule 0.15 ... 0.98, evaluation on whole splits, per-epoch reshufflin
 a fixed order; ``TrainConfig.shuffle=False`` restores it).
 
 ``improved`` - this project's recipe for the same question (what is the sparsest network under the
-threshold), chosen by measurement on a 300k-row dataset (see ``IMPROVED_NOTES``): LeCun
-initialisation N(0, 1/n_in), per-network budgets (no coupling between networks, so results do not
-depend on the grouping), a fixed batch budget per phase (dense 20,000 batches, 3,000 per level)
-with a cosine learning-rate decay inside each phase (5e-4 to 1e-5) instead of the early stop, one
-Adam state kept across levels, monotone masks (pruned weights stay pruned) with the project's
-round-half-up count, gradual pruning in 3 sub-steps inside each level, and optimality judged on the
-validation split (held-out rows; training loss evaluated on 200k rows, reported only).
-It is the best of the recipes measured so far by the 1e-3 criterion, not yet a proven improvement
-at high sparsity: see IMPROVED_NOTES.
+threshold).  The paper-scale study showed that the paper's procedure trains and prunes the big
+layers well up to 0.93 and that its limit there is the 112-weight output matrix: layer-wise pruning
+leaves 6 weights for 7 outputs at 0.94, so one output is cut off (docs/networks_and_pruning.md).
+``improved`` keeps the paper's training (N(0,1)/5 init, Adam 5e-4, batch 128, one epoch with the
+early stop per phase, one Adam state for the sequence) and changes:
+
+1. ``PruneConfig.min_output_inputs=1``: no output loses its last connection (at most 7 weights above
+   the count).  Screened on the paper protocol's finished networks, continued from 0.93 on the same
+   8M rows (``benchmarks/results/paper_study/continue_floor_from_0.93.json``): optimal sparsity
+   0.96 / 0.95 / 0.96 / 0.95 against 0.93 x 4 under the paper's rule; one global ranking over all
+   matrices instead, continued from 0.90, gave 0.94 / 0.93 / 0.94 / 0.95 and higher losses at every
+   level (``continue_global_from_0.90.json``), so the ranking stays layer-wise.
+2. Networks are independent: ``stop_rule="network"`` and no 1/P gradient scale, so a network's
+   result does not depend on the networks it was batched with.
+3. ``mask_rule="monotone"`` with the exact round-half-up count: pruned weights stay pruned (no ghost
+   weights), so the stored mask is the network.
+4. Optimality on the validation split (held-out rows; the training loss is evaluated on 200k rows
+   and reported): at 8M rows the two differ by < 1 % (the screening above gives the same levels).
+The full 16-network study under ``improved`` is the measurement; see ``IMPROVED_NOTES`` for the
+recipes tried before (a LeCun-init, cosine-schedule recipe chosen on 300k rows broke down from 0.75).
 """
 
 from __future__ import annotations
@@ -62,27 +73,35 @@ __all__ = ["Protocol", "PROTOCOLS", "get_protocol", "IMPROVED_NOTES"]
 _SPLITS = ("train", "val", "test")
 
 IMPROVED_NOTES = """\
-Measured on a 300k-row dataset (moth-ocp generate --n 300000 --seed 7; 216k train / 54k val rows),
-2 networks (seed 0, ids 0 and 1) per recipe, the paper's architecture and schedule, on the 2-core CPU
-under load (benchmarks/paper_study_compare.py; raw numbers in
-benchmarks/results/paper_study_small_compare.jsonl).  Val loss of network 0 / network 1:
+v3 (the current improved, chosen at paper scale): the paper's training and layer-wise ranking, a
+floor of one incoming weight per output (PruneConfig.min_output_inputs=1), independent networks,
+monotone masks, validation split.  Screening on the paper protocol's first finished piece (4
+networks, 8M training rows of moth-ocp generate --n 10000000 --seed 101; python -m
+benchmarks.paper_study_continue), training loss x 1e-3 at 0.93 / 0.94 / 0.95 / 0.96 / 0.97:
+
+rule, from the piece's 0.93 networks      net 0                     net 1                     optimal
+paper (layer-wise, no floor; the piece)  0.31/4.54/9.01/15.7/-     0.73/5.04/8.99/14.5/-     0.93 x 4
+layer-wise + a floor of 1 per output     0.31/0.46/0.74/0.88/1.54  0.73/0.88/0.96/1.15/1.54  .96/.95/.96/.95
+global ranking (continued from 0.90)     0.80/0.93/1.19/1.47/2.04  0.99/1.13/1.16/1.21/1.60  .94/.93/.94/.95
+
+(continue_floor_from_0.93.json, continue_global_from_0.90.json in benchmarks/results/paper_study/;
+1618 s and 3757 s on the loaded machine.)  The floor, not more capacity, is what the paper's networks
+need past 0.93; global ranking prunes the 10 x 400 and 400 x 16 matrices harder and loses accuracy.
+
+Earlier recipes, measured on a 300k-row dataset (moth-ocp generate --n 300000 --seed 7; 216k train /
+54k val rows), 2 networks each, the paper's architecture and schedule, on the loaded 2-core CPU
+(raw numbers in benchmarks/results/paper_study_small_compare.jsonl).  Val loss of net 0 / net 1:
 
 recipe                                   dense           0.65            0.93            opt. sparsity
-                                                                                         at 1e-3 (val)
 paper (Protocol.paper())                 1.0e-2/2.7e-2   7.8e-4/1.3e-3   1.6e-3/2.0e-3   0.75 / none
 v1: N(0,1)/5 init, lr 1e-3 cosine, fresh 9.9e-4/1.1e-2   1.8e-3/5.1e-3   1.7e-3/9.0e-3   0.45 / none
     Adam per level, 8000 dense + 1500
     batches per level, 3 sub-steps
-v2 = improved: LeCun init, lr 5e-4       5.2e-4/8.0e-4   5.7e-4/9.1e-4   1.7e-2/1.3e-2   0.65 / 0.65
-    cosine, Adam kept, same budgets
+v2: LeCun init, lr 5e-4 cosine, Adam     5.2e-4/8.0e-4   5.7e-4/9.1e-4   1.7e-2/1.3e-2   0.65 / 0.65
+    kept, same budgets
 
-Wall time per recipe: 816 s (paper), 1236 s (v1), 1259 s (v2).  Kept: v2 (best dense loss, the only
-recipe with every network under 1e-3; best median optimal sparsity counting "none" as 0).  Not
-kept: v1 (a fresh Adam at lr 1e-3 at every level spikes the loss, e.g. 1.5e-2 at 0.85).  Open:
-v2 breaks down from 0.75 on, earlier than the paper's N(0,1)/5 networks (which hold ~1.6e-3 up to
-0.93); a longer budget near 0.85-0.95 or the paper's init with v2's budgets are the next things to
-measure.  Not measured for lack of time: the substeps (3 vs 1), cosine vs constant lr, and
-early stop vs fixed budget one at a time."""
+v2 had the best dense loss but broke down from 0.75 on, earlier than the paper's N(0,1)/5 networks;
+at 8M rows the paper's own procedure already reaches 0.93 (4 of 4), so v3 keeps its training."""
 
 
 @dataclass(frozen=True)
@@ -133,29 +152,23 @@ class Protocol:
     @classmethod
     def improved(cls, *, train: dict | None = None, prune: dict | None = None, **kw: Any) -> Protocol:
         """The project's recipe (module docstring; measurements in IMPROVED_NOTES)."""
-        mlp = MLPConfig(init="lecun")  # N(0, 1/n_in): dense loss 5e-4..8e-4 vs 1e-2..2.7e-2 (notes)
         tc = TrainConfig(
             learning_rate=5e-4,
             batch_size=128,
-            early_stopping=False,  # fixed budgets instead
-            stop_rule="network",
-            joint_grad_scale=False,
-            lr_schedule="cosine",
-            lr_final=0.02,
-            max_epochs=100,
-            dense_batches=20_000,
+            early_stopping=True,
+            stop_rule="network",  # 2. each network stops on its own loss
+            joint_grad_scale=False,  # 2. each network's own gradient
+            max_epochs=1,  # the paper's dense phase: one epoch with the early stop
         )
         pc = PruneConfig(
-            reset_optimizer=False,  # a fresh Adam at a high lr shocks the pruned net (notes: v1)
-            level_epochs=100,
-            level_batches=3_000,
-            count_rule="round",
-            mask_rule="monotone",
-            substeps=3,
+            reset_optimizer=False,  # one Adam state for the sequence (as the paper)
+            level_epochs=1,  # one epoch with the early stop per level (as the paper)
+            count_rule="round",  # 3. exact round-half-up count
+            mask_rule="monotone",  # 3. pruned weights stay pruned
+            min_output_inputs=1,  # 1. no output is cut off (the paper's limit at 0.93)
         )
-        kw.setdefault("split", "val")
+        kw.setdefault("split", "val")  # 4. held-out rows decide
         kw.setdefault("eval_train_rows", 200_000)  # reported only: the validation split decides
-        kw.setdefault("mlp", mlp)
         return cls("improved", train=_replace(tc, train), prune=_replace(pc, prune), **kw)
 
     def montecarlo(self, n_networks: int, parallel: int, seed: int = 0, **kw: Any) -> MonteCarloConfig:

@@ -316,8 +316,9 @@ def add_arguments_montecarlo(p: argparse.ArgumentParser) -> None:
         default=None,
         help="a named procedure (nets.Protocol): 'paper' = the authors' published procedure (joint "
         "early stop, one Adam for the whole sequence, int(cN)+1 counts with masks rebuilt each level, "
-        "optimality on the training split); 'improved' = this project's recipe (fixed budgets, cosine "
-        "learning rate, monotone masks, gradual pruning, validation split).  Network, training and "
+        "optimality on the training split); 'improved' = this project's recipe (the paper's training, "
+        "a floor of one weight per output so no output is cut off, per-network stop, monotone masks, "
+        "validation split).  Network, training and "
         "pruning flags that differ from their defaults override the protocol's values.  Without "
         "--protocol the flags alone define the study (default: none)",
     )

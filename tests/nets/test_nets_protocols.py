@@ -72,9 +72,11 @@ def test_protocol_defaults_say_which_is_which():
     assert p.train.stop_rule == "joint" and p.train.joint_grad_scale and p.train.max_epochs == 1
     assert not p.prune.reset_optimizer and p.prune.count_rule == "paper" and p.prune.mask_rule == "rebuild"
     assert p.split == "train" and p.eval_train_rows == 1_000_000 and p.threshold == 1e-3
-    assert i.train.stop_rule == "network" and not i.train.joint_grad_scale and i.train.lr_schedule == "cosine"
+    assert i.train.stop_rule == "network" and not i.train.joint_grad_scale and i.train.early_stopping
     assert i.prune.mask_rule == "monotone" and i.prune.count_rule == "round" and i.split == "val"
-    assert i.mlp.init == "lecun" and p.mlp.init == "normal" and p.mlp.init_scale == 0.2
+    assert i.prune.min_output_inputs == 1 and p.prune.min_output_inputs == 0
+    assert i.prune.scope == p.prune.scope == "layer" and not i.prune.reset_optimizer
+    assert i.mlp == p.mlp and p.mlp.init == "normal" and p.mlp.init_scale == 0.2  # the paper's init
     assert nets.PROTOCOLS["paper"]() == p and nets.get_protocol("improved") == i
     assert Protocol.paper(train={"max_epochs": 2}).train.max_epochs == 2
     with pytest.raises(ValueError, match="protocol: one of"):
@@ -236,7 +238,10 @@ def test_cosine_schedule_and_batch_budget():
 def test_gradual_pruning_reaches_the_target_in_substeps(monkeypatch):
     seq = sys.modules[run_sequence.__module__]  # white box: spy on the training call inside run_sequence
 
-    pr = small(Protocol.improved(), schedule=(0.6, 0.9))
+    fixed = Protocol.improved(train={"early_stopping": False, "max_epochs": 100, "dense_batches": 20_000},
+                              prune={"substeps": 3, "level_batches": 3_000, "level_epochs": 100,
+                                     "min_output_inputs": 0})  # exact counts below: no floor
+    pr = small(fixed, schedule=(0.6, 0.9))  # fixed budgets: 60 dense batches, 50 per level
     assert pr.prune.substeps == 3
     seen_hooks = []
     real = seq.train_phase
@@ -289,3 +294,12 @@ def test_montecarlo_resume_after_a_kill_is_identical(tmp_path, monkeypatch, name
             jax.tree_util.tree_leaves((pa, ma)), jax.tree_util.tree_leaves((pb, mb)), strict=True
         ):
             np.testing.assert_array_equal(x, y)
+
+
+def test_improved_never_cuts_an_output_off():
+    # at 0.98 the 16 x 7 output matrix would keep round(0.02 * 112) = 2 weights for 7 outputs
+    for name, floor in (("paper", False), ("improved", True)):
+        pr = small(nets.get_protocol(name), schedule=(0.9, 0.98))
+        _, seen = _masks_per_level(pr, P=2)
+        per_output = seen[2][-1].sum(axis=1)  # (P, 7) incoming weights per output at 0.98
+        assert (per_output.min() >= 1) == floor, (name, per_output)

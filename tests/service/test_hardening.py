@@ -117,10 +117,12 @@ def test_inverse_cannot_starve_simulate(srv, c):
           f"({len(busy)} requests); /inverse answers {sorted(set(codes))}")
     assert set(codes) <= {200, 429, 504} and 429 in codes and (200 in codes or 504 in codes), codes
     assert med < 10 * idle, (idle, med)
-    # a client that gives up: its solve is stopped too
+    # a client that gives up: its solve is stopped too (3 far rows, about 3 s of solves: still
+    # running when the client leaves at 1 s, even when a loaded machine delays the start)
     before = c.get("/health").json()["stopped"]["disconnected"]
     with pytest.raises(httpx.TimeoutException):
-        httpx.post(srv["url"] + "/inverse", json=FAR, headers=AUTH, timeout=1.0)
+        httpx.post(srv["url"] + "/inverse", json={"x0": FAR["x0"] * 3, "target": FAR["target"] * 3},
+                   headers=AUTH, timeout=1.0)
     deadline = time.monotonic() + 10
     while c.get("/health").json()["stopped"]["disconnected"] == before and time.monotonic() < deadline:
         time.sleep(0.2)
