@@ -483,19 +483,8 @@ def _stream_child(data_conn, stat_conn, tmp, journal, spec, identity, chunk_size
             raise RuntimeError(f"writer: expected chunk {i}, got {msg[:2]!r}")
         return msg[2:]
 
-    try:
-        stat_conn.send(("ok", _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash,
-                                          lambda m: stat_conn.send(("progress", m)), source)))
-    except BaseException as e:  # noqa: BLE001 - reported to the parent
-        errno_ = getattr(e, "errno", None)
-        kind = "disk" if _is_disk_full(e) else type(e).__name__
-        try:
-            stat_conn.send((kind, errno_, str(e)))
-        except BaseException:  # noqa: BLE001
-            pass
-    finally:
-        stat_conn.close()
-        os._exit(0)  # skip interpreter teardown (see _write_child)
+    _child_report(stat_conn, lambda: _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash,
+                                                 lambda m: stat_conn.send(("progress", m)), source))
 
 
 def _child_error(msg, tmp) -> BaseException:
@@ -559,10 +548,11 @@ def _assemble(path, journal, spec, identity, chunk_size, nchunks, mhash, progres
     return counts
 
 
-def _write_child(conn, tmp, journal, spec, identity, chunk_size, nchunks, mhash) -> None:
+def _child_report(conn, work) -> None:
+    """In a forked writer: send ("ok", work()) or (kind, errno, message) of its exception on conn,
+    then exit without interpreter teardown (h5py objects of a file whose flush failed crash it)."""
     try:
-        conn.send(("ok", _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash,
-                                     lambda m: conn.send(("progress", m)))))
+        conn.send(("ok", work()))
     except BaseException as e:  # noqa: BLE001 - reported to the parent
         errno_ = getattr(e, "errno", None)
         kind = "disk" if _is_disk_full(e) else type(e).__name__
@@ -572,7 +562,12 @@ def _write_child(conn, tmp, journal, spec, identity, chunk_size, nchunks, mhash)
             pass
     finally:
         conn.close()
-        os._exit(0)  # skip interpreter teardown: h5py objects of a file whose flush failed crash it
+        os._exit(0)
+
+
+def _write_child(conn, tmp, journal, spec, identity, chunk_size, nchunks, mhash) -> None:
+    _child_report(conn, lambda: _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash,
+                                            lambda m: conn.send(("progress", m))))
 
 
 def _write_isolated(tmp, journal, spec, identity, chunk_size, nchunks, mhash, progress) -> dict:
