@@ -112,6 +112,7 @@ def test_montecarlo_protocol(dataset, tmp_path, protocol):
         assert cfg["train"]["stop_rule"] == "joint" and cfg["prune"]["mask_rule"] == "rebuild"
         assert manifest["data"]["optimality_split"] == "train"
     else:
-        assert cfg["prune"]["mask_rule"] == "monotone" and cfg["mlp"]["init"] == "lecun"
+        assert cfg["prune"]["mask_rule"] == "monotone" and cfg["prune"]["min_output_inputs"] == 1
+        assert cfg["train"]["stop_rule"] == "network" and cfg["mlp"]["init"] == "normal"
         assert manifest["data"]["optimality_split"] == "val"
     assert main(["analyze", str(mc), "--threshold", "1.0"]) == 0
