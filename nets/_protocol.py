@@ -85,8 +85,11 @@ layer-wise + a floor of 1 per output     0.31/0.46/0.74/0.88/1.54  0.73/0.88/0.9
 global ranking (continued from 0.90)     0.80/0.93/1.19/1.47/2.04  0.99/1.13/1.16/1.21/1.60  .94/.93/.94/.95
 
 (continue_floor_from_0.93.json, continue_global_from_0.90.json in benchmarks/results/paper_study/;
-1618 s and 3757 s on the loaded machine.)  The floor, not more capacity, is what the paper's networks
-need past 0.93; global ranking prunes the 10 x 400 and 400 x 16 matrices harder and loses accuracy.
+1618 s and 3757 s on the loaded machine.)  The second piece's networks continued from 0.92 with the
+floor (continue_floor_from_0.92_piece1.json): 0.95 and 0.96 (were 0.93 and 0.91); the other two
+never get under 1e-3 (one from a poor dense start, one already cut off at 0.92 before the floor).
+The floor, not more capacity, is what the paper's networks need past 0.93; global ranking prunes
+the 10 x 400 and 400 x 16 matrices harder and loses accuracy.
 
 Earlier recipes, measured on a 300k-row dataset (moth-ocp generate --n 300000 --seed 7; 216k train /
 54k val rows), 2 networks each, the paper's architecture and schedule, on the loaded 2-core CPU
