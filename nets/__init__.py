@@ -42,7 +42,7 @@ from ._mlp import (
 from ._montecarlo import MonteCarloConfig, run_montecarlo
 from ._predict import PAPER_INPUT_NAMES, PAPER_OUTPUT_NAMES, Predictor, load_predictors, scalers_from
 from ._progress import Progress, progress_bar, step_budget
-from ._protocol import PROTOCOLS, Protocol, get_protocol
+from ._protocol import IMPROVED_NOTES, PROTOCOLS, Protocol, get_protocol
 from ._prune import DEFAULT_SCHEDULE, PruneConfig, apply_masks, magnitude_masks, mask_counts, prune_count
 from ._sequence import SequenceResult, Splits, run_sequence, train_dense, train_eval_rows
 from ._sequence import _eval_all as eval_all
@@ -90,6 +90,7 @@ __all__ = [
     "evaluate",
     "format_report",
     "get_protocol",
+    "IMPROVED_NOTES",
     "load_predictors",
     "scalers_from",
     "init_params",
