@@ -383,11 +383,8 @@ def report(args, pr: nets.Protocol, info: dict | None = None, fresh: dict | None
         if sc is not None:
             nets.save_networks(npz, stack, mstack, meta, scalers=sc)
             size = npz.stat().st_size
-            root = RESULTS.parent.parent
             res["optimal_networks"] = {
-                "path": str(npz.resolve().relative_to(root))
-                if npz.resolve().is_relative_to(root)
-                else str(npz),
+                "path": _repo_relative(npz),
                 "networks": len(sel_rows),
                 "bytes": size,
             }
