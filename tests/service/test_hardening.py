@@ -239,19 +239,25 @@ def test_killed_job_is_retried_then_failed_and_cleaned(srv, c):
     job_id = r.json()["id"]
     log = srv["dir"] / "logs" / f"{job_id}.log"
     pids: list[int] = []
+    done_at_kill = 0
     deadline = time.monotonic() + 90
     for attempt in (1, 2):
         while time.monotonic() < deadline:
             j = c.get(f"/datasets/{job_id}").json()
-            started = [int(ln.split("process ")[1].split()[0]) for ln in
-                       (log.read_text().splitlines() if log.exists() else []) if " process " in ln]
-            if j["attempts"] == attempt and len(started) == attempt and j["progress"]["chunks_done"] >= 1:
+            text = log.read_text() if log.exists() else ""
+            started = [int(ln.split("process ")[1].split()[0]) for ln in text.splitlines() if " process " in ln]
+            # progress is read from the journal, which the second attempt inherits: it counts as
+            # started only once it has said it resumed and has written a chunk of its own
+            working = j["progress"]["chunks_done"] > done_at_kill and (attempt == 1 or "resuming" in text)
+            if j["attempts"] == attempt and len(started) == attempt and working:
                 break
             time.sleep(0.2)
         else:
             pytest.fail(f"attempt {attempt} did not start: {c.get(f'/datasets/{job_id}').json()}")
         pids.append(started[-1])
         os.kill(pids[-1], signal.SIGKILL)
+        time.sleep(0.3)  # the killed process can no longer write; read what its journal holds
+        done_at_kill = c.get(f"/datasets/{job_id}").json()["progress"]["chunks_done"]
     while time.monotonic() < deadline:
         j = c.get(f"/datasets/{job_id}").json()
         if j["state"] == "failed":
