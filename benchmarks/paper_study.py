@@ -15,6 +15,16 @@ Kill it at any point and rerun the same command: finished pieces are skipped (ea
 ``batch_{b:05d}.h5`` run file of ``nets.run_montecarlo``, written under a temporary name and renamed
 into place when complete), so at most the batch in progress is lost.
 
+On a 2-core machine, one process per core, each with one XLA thread and its own batch, does more
+work than one process on both cores (measured on 300k rows, one pruning level: two batches in 95 s
+side by side against one batch in 60 s alone, 1.26x); each process rewrites the JSON when its piece
+is done, and ``--report-only`` afterwards makes the final one from all pieces:
+
+    export XLA_FLAGS="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+    taskset -c 0 python -m benchmarks.paper_study ... --batches 2 &
+    taskset -c 1 python -m benchmarks.paper_study ... --batches 3 &
+
+    --batches 2,3          run only these batches (the others are left to other processes)
     --report-only          rewrite the JSON (and the optimal networks file) from the finished pieces
     --fresh FILE           evaluate the committed optimal networks on FILE (a dataset drawn with a
                            seed never used for training or selection) and add "fresh" to the JSON
@@ -252,9 +262,14 @@ def finished_pieces(out: Path, pr: nets.Protocol) -> list[tuple[str, dict]]:
 def run(args, pr: nets.Protocol, splits, info) -> None:
     mc = pr.montecarlo(args.networks, args.parallel, args.seed)
     out = Path(args.out) / pr.name
+    wanted = None if not args.batches else {int(v) for v in args.batches.split(",")}
+    if wanted is not None and not wanted <= set(range(mc.n_batches)):
+        raise SystemExit(f"--batches {args.batches}: this study has batches 0..{mc.n_batches - 1}")
     for b in range(mc.n_batches):
         if args.max_pieces is not None and b >= args.max_pieces:
             break
+        if wanted is not None and b not in wanted:
+            continue
         if (_summary_dir(Path(args.out), pr.name) / f"batch_{b:05d}.npz").exists():
             print(f"batch {b}: done (committed summary), skipped", file=sys.stderr, flush=True)
             continue
@@ -399,7 +414,7 @@ def report(args, pr: nets.Protocol, info: dict | None = None, fresh: dict | None
     elif old.get("fresh") and old.get("networks_done") == res["networks_done"]:
         res["fresh"] = old["fresh"]
     jpath.parent.mkdir(parents=True, exist_ok=True)
-    tmp = jpath.with_name(jpath.name + ".tmp")
+    tmp = jpath.with_name(f".{jpath.name}.{os.getpid()}.tmp")  # one per process (--batches)
     tmp.write_text(json.dumps(res, indent=1, default=_nan_none))
     tmp.replace(jpath)
     s = res["summary"]
@@ -530,6 +545,11 @@ def main(argv=None) -> int:
         help="override a TrainConfig/PruneConfig field of the protocol (recorded; repeatable)",
     )
     ap.add_argument("--max-pieces", type=int, default=None, help="stop after this many batches (timing runs)")
+    ap.add_argument(
+        "--batches",
+        default=None,
+        help="run only these batch indices, e.g. 2 or 2,3 (one process per core: each takes its own)",
+    )
     ap.add_argument(
         "--data-command",
         action="append",

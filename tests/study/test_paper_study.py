@@ -71,3 +71,18 @@ def test_report_compares_the_study_with_the_paper(study, tmp_path):
     assert "The paper-scale pruning study beside the paper" in md
     assert "| share optimally sparse at >= 0.93 |" in md
     assert "1320" in md
+
+
+def test_batches_option_runs_only_the_named_batches(study, tmp_path):
+    """--batches lets one process per core take its own batch; a batch outside the study is refused."""
+    d, argv = study
+    out = tmp_path / "out"
+    args = list(argv)
+    args[args.index("--out") + 1] = str(out)
+    args[args.index("--json") + 1] = str(tmp_path / "paper_study.json")
+    assert paper_study.main([*args, "--batches", "1"]) == 0
+    assert [p.name for p in (out / "paper_pieces").glob("batch_*.npz")] == ["batch_00001.npz"]
+    rep = json.loads((tmp_path / "paper_study.json").read_text())
+    assert rep["networks_done"] == 1 and not rep["complete"]
+    with pytest.raises(SystemExit, match="batches 0..1"):
+        paper_study.main([*args, "--batches", "2"])
