@@ -6,9 +6,11 @@
    moth_ocp.study.compare - control and physical errors per pruning level, the Monte Carlo's
    optimally sparse networks, the optimizer (cold and warm-started) on the same test problems,
    and latency of the chosen pruned network against its dense one.
-2. The paper's architecture 10-400-400-400-16-7 at 93 % layer-wise magnitude sparsity (random
-   initialisation, pruned by nets.magnitude_masks; timing does not depend on the weight values,
-   but the exact compaction depends on where the zeros are): JAX dense and masked, torch, the
+2. The paper's architecture 10-400-400-400-16-7 at 93 % layer-wise magnitude sparsity: with
+   ``--networks-file`` a trained network (the paper study's optimally sparse networks,
+   ``benchmarks/results/paper_study/optimal_networks.npz``), else a random initialisation pruned
+   by nets.magnitude_masks (timing does not depend on the weight values, but the exact compaction
+   depends on where the zeros are): JAX dense and masked, torch, the
    sparse C kernels (moth_ocp.inference: the blocked batched kernel, batch as the inner dimension,
    and the one-call SELL single query "c"; the older CSR and CasADi SX single-query paths) and the
    dense blocked kernel, single query and batches up to --max-batch.
@@ -35,7 +37,29 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def paper_architecture(max_batch: int, t_opt: float | None, min_time: float, sparsity: float) -> dict:
+def _trained_network(path: str, index: int):
+    """(params, masks, sparsity, label) of network ``index`` of a networks file (stacked, 1 network)."""
+    from nets import MLPParams, load_networks
+
+    params, masks, meta = load_networks(path)
+    n = params.weights[0].shape[0]
+    if not 0 <= index < n:
+        raise SystemExit(f"--network-index {index}: {path} holds networks 0..{n - 1}")
+    one = lambda t: MLPParams(tuple(w[index : index + 1] for w in t.weights),  # noqa: E731
+                              tuple(b[index : index + 1] for b in t.biases))
+    p, m = one(params), one(masks)
+    kept = sum(float(w.sum()) for w in m.weights)
+    total = sum(w.size for w in m.weights)
+    nid = meta.get("per_network", {}).get("network_id", [None] * n)[index]
+    label = f"trained, pruned {1 - kept / total:.2f} ({Path(path).name} network {nid})"
+    return p, m, 1.0 - kept / total, label
+
+
+def paper_architecture(max_batch: int, t_opt: float | None, min_time: float, sparsity: float,
+                       networks_file: str | None = None, index: int = 0) -> dict:
+    """Latency of the paper's architecture pruned: a trained network from ``networks_file`` (the
+    paper study's optimally sparse networks, whose zeros sit where training put them), else a
+    random initialisation pruned to ``sparsity`` by magnitude."""
     import jax
 
     from moth_ocp.study import CompareConfig
@@ -44,11 +68,16 @@ def paper_architecture(max_batch: int, t_opt: float | None, min_time: float, spa
     from nets import MLPConfig, init_stacked, magnitude_masks, network_keys, ones_masks
 
     mlp = MLPConfig()
-    params = init_stacked(network_keys(0, [0]), mlp)
-    masks = magnitude_masks(params, None, sparsity)
-    params_p = jax.tree_util.tree_map(lambda p, m: p * m, params, masks)
+    if networks_file:
+        params_p, masks, sparsity, label = _trained_network(networks_file, index)
+        params = params_p  # dense timing: same shapes, all weights (the values do not matter for time)
+    else:
+        params = init_stacked(network_keys(0, [0]), mlp)
+        masks = magnitude_masks(params, None, sparsity)
+        params_p = jax.tree_util.tree_map(lambda p, m: p * m, params, masks)
+        label = f"pruned {sparsity:.2f}"
     dense = _Net(jax.device_get(params), jax.device_get(ones_masks(params)), mlp, "dense", 0.0)
-    pruned = _Net(jax.device_get(params_p), jax.device_get(masks), mlp, f"pruned {sparsity:.2f}", sparsity)
+    pruned = _Net(jax.device_get(params_p), jax.device_get(masks), mlp, label, sparsity)
 
     class Data:
         X_test = np.random.default_rng(0).uniform(-0.5, 0.5, (max(max_batch, 2000), 10)).astype(np.float32)
@@ -73,6 +102,11 @@ def main(argv=None) -> int:
     ap.add_argument("--n-optimizer", type=int, default=50)
     ap.add_argument("--min-time", type=float, default=0.5, help="seconds per timing")
     ap.add_argument("--sparsity", type=float, default=0.93, help="paper-architecture sparsity (0.93)")
+    ap.add_argument("--networks-file", default=None,
+                    help="time this trained network (e.g. the paper study's "
+                         "benchmarks/results/paper_study/optimal_networks.npz) instead of a random "
+                         "initialisation pruned to --sparsity")
+    ap.add_argument("--network-index", type=int, default=0, help="which network of --networks-file (0)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "network_vs_optimizer.json"))
     args = ap.parse_args(argv)
     from moth_ocp.study import CompareConfig, compare
@@ -105,8 +139,10 @@ def main(argv=None) -> int:
                                             "optimizer's mean "
                                             f"solve time of one inverse problem in the earlier run "
                                             f"`{out['trained_from']}` (kept in this file)")
-    print(f"paper architecture 10-400-400-400-16-7 at sparsity {args.sparsity}")
-    out["paper_architecture"] = paper_architecture(args.max_batch, t_opt, args.min_time, args.sparsity)
+    what = args.networks_file or f"a random initialisation at sparsity {args.sparsity}"
+    print(f"paper architecture 10-400-400-400-16-7: {what}")
+    out["paper_architecture"] = paper_architecture(args.max_batch, t_opt, args.min_time, args.sparsity,
+                                                   args.networks_file, args.network_index)
     out["seconds"] = time.perf_counter() - t0
     p = Path(args.out)
     p.parent.mkdir(parents=True, exist_ok=True)

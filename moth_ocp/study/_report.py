@@ -755,7 +755,12 @@ def _study_column(s: dict) -> dict:
         "table1_var": " / ".join(f"{v:.2g}" for v in lr.var(axis=0)) if len(lr) else "-",
         "ghosts": int(np.median(s["ghost_returns"])) if s.get("ghost_returns") else "-",
         "wall": f"{np.nanmedian(s['batch_wall_s']):.0f} s per batch of {s['parallel']}",
+        "parallel": str(s["parallel"]),
     }
+    for key in ("test", "fresh"):  # the committed optimal networks on rows never trained on
+        ev = s.get(key)
+        col[key] = (f"median {ev['median_loss']:.3g}, max {ev['max_loss']:.3g} ({ev['rows']:,} rows of "
+                    f"{ev['file']})") if ev else "-"
     if len(ic):
         cut = {n: int((ic[:, j] == 0).sum()) for j, n in enumerate(names)}
         col["inputs"] = ", ".join(f"{n} in {c}" for n, c in cut.items() if c) or "none"
@@ -792,6 +797,9 @@ def _paper_study_section(doc: _Doc, res: Path) -> None:
         ("variance of those counts", "table1_var", t1v),
         ("inputs with no connection left", "inputs", f"thetadot_i ({PAPER['pruned_inputs']['thetadot_i']})"),
         ("ghost returns per network (median)", "ghosts", "not reported (their masks allow them)"),
+        ("networks trained together (P; the joint stop watches their mean loss)", "parallel", "400"),
+        ("optimal networks on held-out test rows", "test", "not reported"),
+        ("optimal networks on fresh rows (a seed never used)", "fresh", "not reported"),
         ("wall time", "wall", "not reported"),
     ]
     names = [n for n, _ in found]
@@ -804,7 +812,9 @@ def _paper_study_section(doc: _Doc, res: Path) -> None:
           "the 16 x 7 output matrix has 112 weights, and layer-wise pruning keeps 7 of them at 0.93 and 6 "
           "at 0.94 (the authors' count int(cN)+1), so at 0.94 one of the 7 outputs loses its last "
           "connection and its loss jumps.  This, not the capacity of the big layers, sets the paper's "
-          "optimum (docs/networks_and_pruning.md).")
+          "optimum (docs/networks_and_pruning.md).  Under `paper` the networks trained together stop "
+          "together, on their mean loss, and share the 1/P gradient scale: the authors trained P = 400 at a "
+          "time on a GPU, our CPU study 4, so the dense phase can end at another batch than theirs.")
 
 
 def _one_stroke_section(doc: _Doc, res: Path) -> None:
