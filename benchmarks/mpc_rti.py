@@ -7,8 +7,11 @@ phi_f), its derivative for ydot_g; phase seed 0 = all phases zero, the library's
 Both controllers run on the same plant (CVODES reference), nominal and with the heavier, noisy moth
 (``--mass-factor 1.2 --noise 1`` of ``moth-ocp mpc``); each closed loop is repeated ``--repeats``
 times, interleaved, and the per-stroke compute times of the fastest repeat (by median) are kept.
-Reports RMS tracking error from ``--rms-from`` s on, per-stroke compute time percentiles, and the
-RTI/Ipopt ratios against the targets.  JSON goes to benchmarks/results/mpc_rti.json.
+Reports RMS tracking error from ``--rms-from`` s on, per-stroke compute time percentiles (wall, and
+the CPU time of the deciding thread with the strokes where the two differ by over 1 ms: time spent
+waiting for a core), and the RTI/Ipopt ratios against the targets.  The first stroke of each run is
+the cold start (for RTI the converged Ipopt MPC) and counts in the percentiles.  JSON goes to
+benchmarks/results/mpc_rti.json.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import json
 import math
 import os
 import platform
+import resource
 import time
 from pathlib import Path
 
@@ -46,9 +50,35 @@ def flower_with_phases(duration: float, phase_seed: int) -> mpc.Task:
     return mpc.Task(f"flower(phase_seed={phase_seed})", base.copy(), ref, float(duration))
 
 
+class _CPUTimed:
+    """The controller, with the CPU time of this thread per decision recorded next to its wall time
+    (``last_solve_time``): where the two differ, the process waited for a core."""
+
+    def __init__(self, ctrl) -> None:
+        self._c = ctrl
+        self.cpu: list[float] = []
+        self.ivcsw: list[int] = []
+
+    def __getattr__(self, name):
+        return getattr(self._c, name)
+
+    def reset(self) -> None:
+        self.cpu, self.ivcsw = [], []
+        self._c.reset()
+
+    def step(self, x, t, goal):
+        r0 = resource.getrusage(resource.RUSAGE_THREAD).ru_nivcsw
+        c0 = time.thread_time()
+        u = self._c.step(x, t, goal)
+        self.cpu.append(time.thread_time() - c0)
+        self.ivcsw.append(resource.getrusage(resource.RUSAGE_THREAD).ru_nivcsw - r0)
+        return u
+
+
 def run_one(task, ctrl, sim_settings, rms_from: float) -> dict:
+    timed = _CPUTimed(ctrl)
     t0 = time.perf_counter()
-    res = mpc.run_closed_loop(task, ctrl, mpc.PlantSimulator(sim_settings))
+    res = mpc.run_closed_loop(task, timed, mpc.PlantSimulator(sim_settings))
     wall = time.perf_counter() - t0
     sel = res.t >= rms_from
     err = res.x[sel] - res.goal[sel]
@@ -69,6 +99,19 @@ def run_one(task, ctrl, sim_settings, rms_from: float) -> dict:
            "strokes": int(len(st)), "finite": finite, "wall_s": wall,
            "statuses": {str(k): int(v) for k, v in zip(*np.unique(res.status.astype(str), return_counts=True),
                                                        strict=True)}}
+    # CPU time of the deciding thread per stroke (same grouping as stroke_time) and the involuntary
+    # context switches (preemptions) in it: wall >> CPU in a stroke means it waited for a core
+    per = len(res.solve_time) // len(st)
+    cpu = np.asarray(timed.cpu).reshape(len(st), per).sum(axis=1)
+    sw = np.asarray(timed.ivcsw).reshape(len(st), per).sum(axis=1)
+    waited = st - cpu > 1e-3
+    out["stroke_cpu_ms"] = {"median": float(np.median(cpu) * 1e3), "p90": float(np.percentile(cpu, 90) * 1e3),
+                            "p99": float(np.percentile(cpu, 99) * 1e3), "max": float(cpu.max() * 1e3),
+                            "first": float(cpu[0] * 1e3)}
+    out["strokes_waiting_over_1ms"] = {"n": int(waited.sum()),
+                                       "with_preemption": int(np.sum(waited & (sw > 0))),
+                                       "wall_ms": [float(v * 1e3) for v in st[waited]][:20],
+                                       "cpu_ms": [float(v * 1e3) for v in cpu[waited]][:20]}
     if hasattr(ctrl, "last_qp_time"):
         out["note"] = "stroke time = whole decision: linearisation, condensing, QP, update, shift"
     # diverged: tracking error beyond 10 cm (the flower's amplitude is ~ 8 cm)
@@ -87,6 +130,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="plant noise seed")
     ap.add_argument("--out", default=str(Path(__file__).with_name("results") / "mpc_rti.json"))
     a = ap.parse_args(argv)
+    if not 0.0 <= a.rms_from < a.duration:
+        ap.error(f"--rms-from ({a.rms_from:g} s) must be in [0, --duration) = [0, {a.duration:g}) s")
     task = flower_with_phases(a.duration, a.phase_seed)
     s = mpc.MPCSettings(horizon=a.horizon)
     ctrls = {"ipopt_mpc": mpc.MPCController(mpc.PredictionModel(), s),
@@ -119,6 +164,10 @@ def main(argv=None) -> int:
                   f"{r['rms_x_cm']:.4f} cm  theta {r['rms_theta_rad']:.4f} rad   per stroke median "
                   f"{sm['median']:.3f} ms  p90 {sm['p90']:.3f}  p99 {sm['p99']:.3f}  max {sm['max']:.1f}"
                   f"  diverged {r['diverged']}")
+            c, wt = r["stroke_cpu_ms"], r["strokes_waiting_over_1ms"]
+            print(f"{'':15s} {'':9s}  CPU per stroke median {c['median']:.3f} ms  p99 {c['p99']:.3f}  max "
+                  f"{c['max']:.1f}; strokes with wall - CPU > 1 ms: {wt['n']} ({wt['with_preemption']} "
+                  "preempted)")
         print(f"{case:15s} RTI/Ipopt RMS y {cmp_['rms_y_ratio_rti_over_ipopt']:.3f} (<= 1.2), "
               f"speedup {cmp_['median_speedup_ipopt_over_rti']:.1f}x (>= 10), met {cmp_['met']}")
     result["machine"]["loadavg_end"] = os.getloadavg()

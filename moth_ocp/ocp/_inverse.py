@@ -23,7 +23,8 @@ sampled on the mesh with the initial-guess controls, so Ipopt starts nearly feas
 
 By default every problem is first given to the shooting solver (``ocp/_shooting.py``:
 projected Levenberg-Marquardt over the 3 controls, each iteration one call of the compiled Rodas4
-kernel with forward-difference neighbours in its SIMD lanes; a few milliseconds per problem).
+kernel with forward-difference neighbours in its SIMD lanes, the last, tight-tolerance ones with
+the trial point alone; a few milliseconds per problem).
 What it does not solve to tolerance (unreachable targets, stalls) goes on to the Ipopt
 collocation NLP below, warm-started from the shooting's best point; ``method="collocation"``
 uses Ipopt alone.

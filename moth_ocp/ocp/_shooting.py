@@ -7,7 +7,12 @@ the trial point and three forward-difference neighbours of every active problem 
 the kernel's SIMD lanes, then takes a projected Levenberg-Marquardt step (the force vector stays in
 the disk F_min <= |(Fx, Fy)| <= F_max and tau in its interval).  The integrator tolerance follows
 the residual: loose while far away, tight (``tight_rtol``) in the last iterations, so that the
-reported residual is that of an integration accurate to about 1e-9 cm / rad.
+reported residual is that of an integration accurate to about 1e-9 cm / rad.  The tight iterations
+integrate the trial point alone and keep the Jacobian of the last loose iterate (chord steps: the
+point is within ``switch_residual`` of the solution, where that Jacobian is accurate enough for the
+one or two steps left).  A tight lane costs about 4.4 loose ones (rtol 1e-9 against 1e-7), so the
+three difference lanes there were about a third of the work on dataset targets (1,000 rows of a
+fresh dataset: 0.71 -> 0.48 ms CPU per problem, the same iterations, controls equal to 7e-10).
 
 Problems this does not solve to ``residual_tol`` (unreachable targets, stalls, limits) are handed
 back unsolved; :func:`moth_ocp.solve_inverse` then runs the Ipopt collocation solver on them,
@@ -106,7 +111,7 @@ class ShootingResult(NamedTuple):
     residual: np.ndarray  # (N,) max |pos(T) - target| (cm / rad)
     solved: np.ndarray  # (N,) bool
     iterations: np.ndarray  # (N,) int
-    jac: np.ndarray  # (N, 4, 3) d pos / d w at the solution
+    jac: np.ndarray  # (N, 4, 3) d pos / d w at the last loose-tolerance iterate (see the module doc)
     time: np.ndarray  # (N,) s, amortised
 
 
@@ -155,27 +160,28 @@ def shooting_solve(X0: np.ndarray, TG: np.ndarray, W0: np.ndarray, *, params: Mo
         if idx.size == 0:
             break
         tight = resid[idx] <= s.switch_residual
-        for group, rtol in ((idx[~tight], s.loose_rtol), (idx[tight], tight_rtol)):
+        # loose: the trial point and its three difference neighbours (a fresh Jacobian); tight: the
+        # trial point alone, the Jacobian of the last loose iterate is kept (chord steps)
+        for group, rtol, lanes in ((idx[~tight], s.loose_rtol, 4), (idx[tight], tight_rtol, 1)):
             if group.size == 0:
                 continue
             t0 = time.perf_counter()
             m = group.size
             # lanes: trial point, then +fd_step along each scaled variable (inward at the bounds)
             sign = np.ones((m, 3))
-            nrm = np.hypot(trial[group, 0], trial[group, 1])
-            sign[nrm > 1.0 - 2 * s.fd_step, :2] = -1.0
-            sign[trial[group, 2] > 1.0 - 2 * s.fd_step, 2] = -1.0
-            pts = trial[group][:, None, :] + s.fd_step * steps_of_lane[None] * \
-                np.concatenate([np.ones((m, 1, 3)), sign[:, None, :].repeat(3, axis=1)], axis=1)
+            if lanes > 1:
+                nrm = np.hypot(trial[group, 0], trial[group, 1])
+                sign[nrm > 1.0 - 2 * s.fd_step, :2] = -1.0
+                sign[trial[group, 2] > 1.0 - 2 * s.fd_step, 2] = -1.0
+            pts = trial[group][:, None, :] + s.fd_step * steps_of_lane[None, :lanes] * sign[:, None, :]
             U = _controls(pts.reshape(-1, 3), fmax, tau_c, tau_h)
-            x0 = np.repeat(X0[group], 4, axis=0)
+            x0 = np.repeat(X0[group], lanes, axis=0)
             xs, st, _ = fast_integrate(x0, U, params, grid, rtol=rtol, atol=rtol, fallback=False,
                                        workers=threads)
-            out = xs[:, -1, :].reshape(m, 4, NX)
-            ok = (st.reshape(m, 4) != Status.FAILED).all(axis=1)
-            pos = out[:, :, POS_IDX]  # (m, 4 lanes, 4)
+            out = xs[:, -1, :].reshape(m, lanes, NX)
+            ok = (st.reshape(m, lanes) != Status.FAILED).all(axis=1)
+            pos = out[:, :, POS_IDX]  # (m, lanes, 4)
             r = pos[:, 0, :] - TG[group]
-            J = (pos[:, 1:, :] - pos[:, :1, :]).transpose(0, 2, 1) / (s.fd_step * sign[:, None, :])
             c_new = np.where(ok, 0.5 * np.sum(r**2, axis=1), np.inf)
             if rtol == tight_rtol:
                 # first tight call after loose ones: the loose cost is not comparable, re-baseline
@@ -187,9 +193,11 @@ def shooting_solve(X0: np.ndarray, TG: np.ndarray, W0: np.ndarray, *, params: Mo
             cost[acc] = c_new[better]
             resid[acc] = np.max(np.abs(r[better]), axis=1)
             r_at[acc] = r[better]
-            jac[acc] = J[better]
+            if lanes > 1:
+                J = (pos[:, 1:, :] - pos[:, :1, :]).transpose(0, 2, 1) / (s.fd_step * sign[:, None, :])
+                jac[acc] = J[better]
+                have_jac[acc] = True
             xf[acc] = out[better, 0, :]
-            have_jac[acc] = True
             tight_eval[acc] = rtol == tight_rtol
             lam[acc] = np.maximum(lam[acc] / 10.0, 1e-12)
             lam[group[~better]] *= 10.0
