@@ -245,7 +245,8 @@ def test_killed_job_is_retried_then_failed_and_cleaned(srv, c):
         while time.monotonic() < deadline:
             j = c.get(f"/datasets/{job_id}").json()
             text = log.read_text() if log.exists() else ""
-            started = [int(ln.split("process ")[1].split()[0]) for ln in text.splitlines() if " process " in ln]
+            started = [int(ln.split("process ")[1].split()[0])
+                       for ln in text.splitlines() if " process " in ln]
             # progress is read from the journal, which the second attempt inherits: it counts as
             # started only once it has said it resumed and has written a chunk of its own
             working = j["progress"]["chunks_done"] > done_at_kill and (attempt == 1 or "resuming" in text)
