@@ -26,6 +26,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     b.add_argument("--prev-control-input", action="store_true",
                    help="give the network the previous control as an input (the first policies did; "
                    "the MPC's label hardly depends on it)")
+    b.add_argument("--features", choices=("raw", "drift"), default="raw",
+                   help="network inputs: raw (the stored columns) or drift (goal relative to where the "
+                   "moth would coast, and velocity errors: the small differences the MPC acts on)")
+    b.add_argument("--input-scaling", choices=("spread", "minmax", "asinh"), default="spread",
+                   help="input scaling: spread (mean -/+ 2 std onto [-0.5, 0.5]), minmax, or asinh (each "
+                   "input compressed to asinh((z - median) / robust std) first: resolution where most rows "
+                   "are)")
+    b.add_argument("--label-scaling", choices=("minmax", "asinh"), default="minmax",
+                   help="label scaling: minmax, or asinh (asinh((w - median) / robust std) first: the loss "
+                   "weighs errors near hover as much as at the bounds)")
     b.add_argument("--beta", type=float, default=0.5,
                    help="DAgger: round r applies the MPC's control with probability beta**r per stroke")
     b.add_argument("--hidden", default="128,128", help="hidden widths, comma-separated")
@@ -75,13 +85,18 @@ def run(args: argparse.Namespace) -> int:
                       train=PolicyTrainConfig(hidden=hidden, n_networks=args.networks, seed=args.seed,
                                               schedule=schedule, level_epochs=args.level_epochs,
                                               max_epochs=args.max_epochs, batch_size=args.batch_size,
-                                              prev_control_input=args.prev_control_input))
+                                              prev_control_input=args.prev_control_input,
+                                              input_features=args.features,
+                                              input_scaling=args.input_scaling,
+                                              label_scaling=args.label_scaling))
     command = "moth-ocp " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["policy"] \
         else "moth-ocp policy build " + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items()
                                                  if k in ("out", "rollouts", "duration", "dagger_rounds",
                                                           "dagger_rollouts", "dagger_duration", "beta",
                                                           "dagger_nominal_fraction", "hidden", "final_hidden",
-                                                          "sparsity", "networks", "level_epochs", "seed"))
+                                                          "sparsity", "networks", "level_epochs", "seed",
+                                                          "features", "input_scaling",
+                                                          "label_scaling"))
     final = build_policy(args.out, cfg, command=command)
     if args.copy_to:
         shutil.copyfile(final, args.copy_to)

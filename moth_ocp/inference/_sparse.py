@@ -556,6 +556,16 @@ void net_serial(long n, const double *x, double *y) {{
         float64 buffer of d_in values (TypeError otherwise; ValueError naming a NaN/inf input)."""
         return self._one_kernel().query()
 
+    def single_query_handle(self) -> tuple[int, int, object]:
+        """For C callers: ``(fn, handle, owner)``, the address of the compiled single-query function
+        ``int fn(void *handle, const double *x, double *y)`` (the "c" path: x d_in float64 in, y d_out
+        float64 out, physical units when scalers were given; returns 0, or 1 + the index of a
+        non-finite input, or -1 when out of memory), the address of its handle, and the object that
+        owns both: keep it alive while the addresses are in use."""
+        k = self._one_kernel()
+        h = k._one_handle()
+        return int(k._fnp), int(h), k
+
     def predict_one_into(self, x: ArrayLike, out: np.ndarray) -> np.ndarray:
         """One query x (d_in,) float64 -> ``out`` (d_out,) float64, preallocated by the caller and
         returned (the "c" path; no array is created per call).  Raises TypeError for an x or out

@@ -19,14 +19,22 @@ from ._data import (
            policy_rollout,
            read_policy_data,
 )
-from ._features import controls_from_labels, labels_from_controls, policy_input_names, policy_inputs
+from ._features import (
+           FEATURE_SETS,
+           controls_from_labels,
+           labels_from_controls,
+           policy_input_names,
+           policy_inputs,
+           transform_inputs,
+)
 from ._fly import DIVERGENCE_LIMITS, flight_summary, fly
 from ._teacher import SQPTeacher
 from ._train import BuildConfig, PolicyTrainConfig, build_policy, top_up_sparsity, train_policy
 
-__all__ = ["BuildConfig", "DIVERGENCE_LIMITS", "NOISE_UNIT", "POLICY_FORMAT", "Policy", "PolicyController",
+__all__ = ["BuildConfig", "DIVERGENCE_LIMITS", "FEATURE_SETS", "NOISE_UNIT", "POLICY_FORMAT", "Policy",
+           "PolicyController",
            "PolicyDataSpec", "PolicyTrainConfig", "SQPTeacher", "build_policy", "controls_from_labels",
            "flight_summary",
            "fly", "generate_policy_data", "initial_w_prev", "labels_from_controls", "load_policy",
            "plant_params", "policy_input_names", "policy_inputs", "policy_rollout", "read_policy_data",
-           "save_policy", "top_up_sparsity", "train_policy"]
+           "save_policy", "top_up_sparsity", "train_policy", "transform_inputs"]

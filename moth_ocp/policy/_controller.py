@@ -4,9 +4,14 @@ through the sparse inference path (:class:`moth_ocp.inference.SparseNetwork`).
 File format (``numpy.savez_compressed``, read with ``allow_pickle=False``): ``meta`` (a JSON string:
 format ``moth_ocp.policy``, version, sizes, activation, horizon, input names/units, label names,
 ``prev_control_input`` (whether the previous control is an input: ``6 + 5 H`` inputs without it,
-``9 + 5 H`` with it; files without the key have it), sparsity, the command and settings that made
-it), ``W0.. W{L-1}`` (n_in, n_out) float64 with zeros
-where pruned, ``b0..``, and the min-max scalers ``x_lo, x_hi, y_lo, y_hi``.
+``9 + 5 H`` with it; files without the key have it), ``input_features`` (the feature set of
+:func:`moth_ocp.policy._features.transform_inputs`, "raw" or "drift"; files without the key:
+"raw"), sparsity, the command and settings that made it), ``W0.. W{L-1}`` (n_in, n_out) float64 with zeros
+where pruned, ``b0..``, the min-max scalers ``x_lo, x_hi, y_lo, y_hi`` and, for a policy trained
+with ``input_scaling="asinh"``, ``c_center, c_scale``: the inputs (after the feature transform) are
+compressed to asinh((z - c_center) / c_scale) before the min-max scaler; for one trained with
+``label_scaling="asinh"``, ``o_center, o_scale`` (3 each): the network (after ``y_lo, y_hi``) gives
+asinh((w - o_center) / o_scale) of the scaled control w, so w = o_center + o_scale sinh(output).
 """
 
 from __future__ import annotations
@@ -14,19 +19,30 @@ from __future__ import annotations
 import json
 import math
 import os
+import threading
 import time
 import zipfile
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._util import atomic_write
+from .._util import atomic_write, build_shared_library
 from ..control import PredictionModel
 from ..data import MinMaxScaler
 from ..inference import SparseConfig, SparseNetwork
 from ..model import MothParams
-from ._features import _STATE_IDX, F_MAX, TAU_MAX, n_inputs
+from ._features import (
+    _STATE_IDX,
+    F_MAX,
+    FEATURE_SETS,
+    STROKE_S,
+    TAU_MAX,
+    drift_coefficients,
+    n_inputs,
+    transform_inputs,
+)
 
 _GOAL_COLS = [0, 2, 1, 3, 4]  # x_g, y_g, xdot_g, ydot_g, theta_g (minus x, y, 0, 0, theta)
 
@@ -38,7 +54,9 @@ POLICY_VERSION = 1
 
 @dataclass
 class Policy:
-    """weights [(n_in, n_out)], biases [(n_out,)], activation, x_scaler / y_scaler, meta (dict)."""
+    """weights [(n_in, n_out)], biases [(n_out,)], activation, x_scaler / y_scaler, meta (dict),
+    compress: None or (center (n_in,), scale (n_in,)) of the asinh input compression (the inputs'
+    units; module docstring); out_compress: None or (center (3,), scale (3,)) of the labels'."""
 
     weights: list
     biases: list
@@ -46,6 +64,8 @@ class Policy:
     x_scaler: MinMaxScaler
     y_scaler: MinMaxScaler
     meta: dict = field(default_factory=dict)
+    compress: tuple | None = None
+    out_compress: tuple | None = None
 
     @property
     def horizon(self) -> int:
@@ -55,6 +75,11 @@ class Policy:
     def prev_control_input(self) -> bool:
         """Whether the inputs include the previous control (files before this key: yes)."""
         return bool(self.meta.get("prev_control_input", True))
+
+    @property
+    def features(self) -> str:
+        """The input feature set ("raw" or "drift", :func:`transform_inputs`; files before this key: raw)."""
+        return str(self.meta.get("input_features", "raw"))
 
     @property
     def n_weights(self) -> int:
@@ -69,13 +94,30 @@ class Policy:
         return 1.0 - self.n_nonzero / self.n_weights
 
     def predict_dense(self, X: ArrayLike) -> np.ndarray:
-        """Reference numpy forward pass on physical inputs (n, d_in) -> scaled labels (n, 3)."""
+        """Reference numpy forward pass on raw physical inputs (n, d_in) (:func:`policy_inputs`,
+        before the feature set's transform) -> scaled labels (n, 3)."""
+        return self.forward(self.network_inputs(X))
+
+    def network_inputs(self, X: ArrayLike) -> np.ndarray:
+        """Raw physical inputs (n, d_in) -> the network's inputs (n, d_in), before the min-max
+        scaler: the feature transform, then the asinh compression if the policy has one."""
+        Z = transform_inputs(X, self.horizon, self.prev_control_input, self.features)
+        if self.compress is not None:
+            Z = np.arcsinh((Z - self.compress[0]) / self.compress[1])
+        return Z
+
+    def forward(self, X: ArrayLike) -> np.ndarray:
+        """Reference numpy forward pass on network inputs (n, d_in) (after the feature transform)
+        -> scaled labels (n, 3)."""
         h = self.x_scaler.transform(np.asarray(X, np.float64))
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             h = h @ w + b
             if i < len(self.weights) - 1:
                 h = np.tanh(h) if self.activation == "tanh" else np.arctan(h)
-        return self.y_scaler.inverse_transform(h)
+        y = self.y_scaler.inverse_transform(h)
+        if self.out_compress is not None:
+            y = self.out_compress[0] + self.out_compress[1] * np.sinh(y)
+        return y
 
 
 def save_policy(path: str | os.PathLike[str], policy: Policy) -> str:
@@ -90,6 +132,12 @@ def save_policy(path: str | os.PathLike[str], policy: Policy) -> str:
         arrays[f"b{i}"] = np.asarray(b, np.float64)
     arrays.update(x_lo=policy.x_scaler.lo, x_hi=policy.x_scaler.hi, y_lo=policy.y_scaler.lo,
                   y_hi=policy.y_scaler.hi)
+    if policy.compress is not None:
+        arrays.update(c_center=np.asarray(policy.compress[0], np.float64),
+                      c_scale=np.asarray(policy.compress[1], np.float64))
+    if policy.out_compress is not None:
+        arrays.update(o_center=np.asarray(policy.out_compress[0], np.float64),
+                      o_scale=np.asarray(policy.out_compress[1], np.float64))
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))  # type: ignore[arg-type]  # numpy's stub matches **kwds against allow_pickle: bool
     return path
@@ -126,6 +174,8 @@ def load_policy(path: str | os.PathLike[str]) -> Policy:
         bs = [d[f"b{i}"] for i in range(L)]
         xs = MinMaxScaler(d["x_lo"], d["x_hi"])
         ys = MinMaxScaler(d["y_lo"], d["y_hi"])
+        compress = (d["c_center"], d["c_scale"]) if "c_center" in d else None
+        out_compress = (d["o_center"], d["o_scale"]) if "o_center" in d else None
     except KeyError as e:
         raise ValueError(f"{path}: missing array {e}") from None
     for i, w in enumerate(ws):
@@ -136,7 +186,46 @@ def load_policy(path: str | os.PathLike[str]) -> Policy:
     if meta["sizes"][0] != n_inputs(int(meta["horizon"]), prev) or meta["sizes"][-1] != 3:
         raise ValueError(f"{path}: sizes {meta['sizes']} do not match a horizon-{meta['horizon']} policy "
                          f"({'with' if prev else 'without'} the previous control among its inputs)")
-    return Policy(ws, bs, str(meta["activation"]), xs, ys, meta)
+    if compress is not None and not (compress[0].shape == compress[1].shape == (meta["sizes"][0],)
+                                     and np.all(np.isfinite(compress[0])) and np.all(compress[1] > 0)):
+        raise ValueError(f"{path}: c_center / c_scale must be {meta['sizes'][0]} finite values (scale > 0)")
+    if out_compress is not None and not (out_compress[0].shape == out_compress[1].shape == (3,)
+                                         and np.all(np.isfinite(out_compress[0]))
+                                         and np.all(out_compress[1] > 0)):
+        raise ValueError(f"{path}: o_center / o_scale must be 3 finite values (scale > 0)")
+    if meta.get("input_features", "raw") not in FEATURE_SETS:
+        raise ValueError(f"{path}: unknown input_features {meta.get('input_features')!r} "
+                         f"(known: {', '.join(FEATURE_SETS)})")
+    return Policy(ws, bs, str(meta["activation"]), xs, ys, meta, compress, out_compress)
+
+
+_EXT: list = []
+_EXT_LOCK = threading.Lock()
+
+
+def _step_ext():
+    """The CPython extension ``_step_ext.c`` (the whole stroke in one C call), or None when Python's
+    headers or a compiler are missing (the controller then builds its inputs with numpy)."""
+    with _EXT_LOCK:
+        if not _EXT:
+            try:
+                import importlib.machinery
+                import importlib.util
+                import sysconfig
+
+                inc = sysconfig.get_paths()["include"]
+                path = build_shared_library(Path(__file__).with_name("_step_ext.c").read_text(),
+                                            "moth_policy_step", ["-O2", f"-I{inc}"],
+                                            link_flags=("-fPIC", "-shared"), what="the policy step extension")
+                loader = importlib.machinery.ExtensionFileLoader("moth_policy_step", str(path))
+                spec = importlib.util.spec_from_file_location("moth_policy_step", str(path), loader=loader)
+                assert spec is not None
+                m = importlib.util.module_from_spec(spec)
+                loader.exec_module(m)
+                _EXT.append(m)
+            except (OSError, RuntimeError, ImportError, KeyError):
+                _EXT.append(None)
+        return _EXT[0]
 
 
 def initial_w_prev(x, params) -> np.ndarray:
@@ -152,8 +241,15 @@ class PolicyController:
     ends and (if the policy takes it) the previous control (:func:`policy_inputs`) -> the stroke's
     controls (F g*cm/s^2, alpha rad, tau g*cm^2/s^2).
 
-    policy: a :class:`Policy` or a path.  sparse: run through the compiled sparse path
-    (``SparseNetwork.predict_one``, CasADi SX code generation) - else the numpy reference.
+    policy: a :class:`Policy` or a path.  sparse: run through the compiled sparse path - else the
+    numpy reference.  config: the sparse path's :class:`SparseConfig`; the default runs the
+    single-query SELL kernel (``single_query="c"``, :meth:`SparseNetwork.predict_fast_one`, one
+    vectorcall per stroke); ``single_query="sx"`` the CasADi-generated code.
+
+    ``compute_path`` says which runs: "c-step" (inputs, network and bounds in one C call, the
+    default where a compiler and Python's headers exist), "c" (inputs with numpy, then the SELL
+    kernel), "sx" or "numpy".  ``last_solve_time`` (s) is the whole step; ``last_w`` the stroke's
+    scaled control (Fx / F_max, Fy / F_max, tau / tau_max).
     """
 
     def __init__(self, policy: Policy | str | os.PathLike[str], params: MothParams | None = None, *,
@@ -169,15 +265,52 @@ class PolicyController:
         g0 = 9 if self._prev else 6
         d_in = n_inputs(self.H, self._prev)
         self._z = np.zeros(d_in)  # input buffer, filled in place each step
+        self._zs = self._z[:6]
         self._zr = self._z[g0:].reshape(self.H, 5)
         self._y = np.zeros(3)
         self._off = np.zeros(5)
+        self._sidx = np.array(_STATE_IDX)
+        self._gcols = np.array(_GOAL_COLS)
+        self._drift = self.policy.features == "drift"
+        self._vidx = np.array([1, 3, 1, 3, 5])  # xdot, ydot, xdot, ydot, thetadot of the state
+        self._v = np.zeros(5)
+        self._coef = drift_coefficients(self.H)
+        self._tmp = np.zeros((self.H, 5))
+        cp = self.policy.compress
+        self._cc = None if cp is None else np.asarray(cp[0], np.float64)
+        self._ci = None if cp is None else 1.0 / np.asarray(cp[1], np.float64)
+        oc = self.policy.out_compress
+        self._oc = None if oc is None else (np.asarray(oc[0], np.float64), np.asarray(oc[1], np.float64))
+        self._q = None
+        self._cstep = None
+        single = (config or SparseConfig()).single_query
+        self.compute_path = ("c" if single == "c" else "sx") if sparse else "numpy"
+        self._w = np.zeros(3)
+        self._u = np.zeros(3)
         if self.sparse:
+            cfg = config or SparseConfig(single_query="c")
             self.net = SparseNetwork(self.policy.weights, self.policy.biases, self.policy.activation,
                                      x_scaler=self.policy.x_scaler, y_scaler=self.policy.y_scaler,
-                                     config=config or SparseConfig(single_query="sx"))
-            self._fn = self.net.raw_single_query()  # compiled before the clock starts
-            self._zp, self._yp = self._z.ctypes.data, self._y.ctypes.data
+                                     config=cfg)
+            # compiled before the clock starts
+            if cfg.single_query == "c":
+                self._q = self.net.predict_fast_one()  # one vectorcall into the SELL kernel
+                ext = _step_ext()
+                if ext is not None:  # inputs, network and bounds in one C call
+                    fn, h, owner = self.net.single_query_handle()
+                    self._cstep = ext.Step(fn, h, self.H, int(self._prev), int(self._drift), STROKE_S,
+                                           self._cc, self._ci, None if oc is None else self._oc[0],
+                                           None if oc is None else self._oc[1], owner)
+                    self.compute_path = "c-step"
+            else:
+                fn = self.net.raw_single_query()
+                zp, yp = self._z.ctypes.data, self._y.ctypes.data
+
+                def q(z: np.ndarray, y: np.ndarray) -> np.ndarray:  # the controller's own buffers
+                    fn(zp, yp)
+                    return y
+
+                self._q = q
         self.reset()
 
     def reset(self) -> None:
@@ -187,39 +320,69 @@ class PolicyController:
         self.last_w: np.ndarray | None = None
 
     def inputs(self, x, goal) -> np.ndarray:
-        """The network inputs for state x and goal (H, 8) (fills and returns the input buffer;
-        the same values as :func:`policy_inputs`)."""
+        """The network inputs for state x (8,) and goal (H, 8) (fills and returns the input
+        buffer): :func:`policy_inputs`, then the policy's feature transform and compression
+        (:meth:`Policy.network_inputs`)."""
         z = self._z
-        z[:6] = x[_STATE_IDX]
+        np.take(x, self._sidx, out=self._zs)
         if self._prev:
             z[6:9] = self._w_prev
         off = self._off
         off[0], off[1], off[4] = x[0], x[2], x[4]
-        np.subtract(goal[:, _GOAL_COLS], off, out=self._zr)
+        zr = self._zr
+        np.take(goal, self._gcols, axis=1, out=zr)
+        zr -= off
+        if self._drift:
+            np.take(x, self._vidx, out=self._v)
+            np.multiply(self._coef, self._v, out=self._tmp)
+            zr -= self._tmp
+        if self._cc is not None:
+            z -= self._cc
+            z *= self._ci
+            np.arcsinh(z, out=z)
         return z
 
     def step(self, x: ArrayLike, t: float, goal: ArrayLike) -> np.ndarray:
+        """State x (8,), time t (s), goal (H, 8) goal states at the next H stroke ends -> controls
+        (F g*cm/s^2, alpha rad, tau g*cm^2/s^2) of this stroke.  ``last_solve_time`` (s) is the
+        whole call (inputs, network, bounds)."""
         t0 = time.perf_counter()
-        x = np.asarray(x, np.float64)
-        goal = np.asarray(goal, np.float64).reshape(self.H, 8)
+        if type(x) is not np.ndarray or x.dtype != np.float64:
+            x = np.asarray(x, np.float64)
+        if type(goal) is not np.ndarray or goal.dtype != np.float64 or goal.shape != (self.H, 8):
+            goal = np.asarray(goal, np.float64).reshape(self.H, 8)
         if self._w_prev is None:
             self._w_prev = initial_w_prev(x, self.model.params)
+        if self._cstep is not None:
+            w = self._w
+            if self._w_prev is not w:  # set from outside (a DAgger rollout) or the first stroke
+                w[:] = self._w_prev
+            self._cstep(x, goal, w, self._u)  # a non-finite input keeps the previous control in w
+            self._w_prev = w
+            self.last_w = w.copy()
+            u = self._u.copy()
+            self.last_solve_time = time.perf_counter() - t0
+            self.last_status = "policy"
+            return u
         z = self.inputs(x, goal)
-        if self.net is not None:
-            self._fn(self._zp, self._yp)
-            w = self._y
+        if self._q is not None:
+            try:
+                y = self._q(z, self._y)
+                if self._oc is not None:
+                    y = self._oc[0] + self._oc[1] * np.sinh(y)
+                wx, wy, wt = y.tolist()
+            except ValueError:  # a non-finite input: keep the previous control
+                wx, wy, wt = self._w_prev.tolist()
         else:
-            w = self.policy.predict_dense(z[None])[0]
-        if not (math.isfinite(w[0]) and math.isfinite(w[1]) and math.isfinite(w[2])):
-            w = self._w_prev
+            wx, wy, wt = self.policy.forward(z[None])[0].tolist()
+        if not (math.isfinite(wx) and math.isfinite(wy) and math.isfinite(wt)):
+            wx, wy, wt = self._w_prev.tolist()
         # the MPC's bounds: |(Fx, Fy)| <= F_max, |tau| <= tau_max
-        wx, wy, wt = float(w[0]), float(w[1]), float(w[2])
         r = math.hypot(wx, wy)
         if r > 1.0:
             wx, wy, r = wx / r, wy / r, 1.0
         wt = -1.0 if wt < -1.0 else (1.0 if wt > 1.0 else wt)
-        self._w_prev = np.array([wx, wy, wt])
-        self.last_w = self._w_prev
+        self._w_prev = self.last_w = np.array([wx, wy, wt])
         u = np.array([r * F_MAX, math.atan2(wy, wx) % (2 * math.pi), wt * TAU_MAX])
         self.last_solve_time = time.perf_counter() - t0
         self.last_status = "policy"

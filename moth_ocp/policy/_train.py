@@ -17,7 +17,7 @@ import numpy as np
 from ..data import MinMaxScaler
 from ._controller import Policy, load_policy, save_policy
 from ._data import PolicyDataSpec, _sha256, generate_policy_data, read_policy_data
-from ._features import input_columns, policy_input_names
+from ._features import FEATURE_SETS, input_columns, policy_input_names, transform_inputs
 
 __all__ = ["PolicyTrainConfig", "train_policy", "BuildConfig", "build_policy"]
 
@@ -30,9 +30,21 @@ class PolicyTrainConfig:
     level; learning_rate, batch_size, max_epochs (dense phase); val_fraction: rollouts held out for
     validation (the choice of network); input_scaling: "spread" maps mean -/+ 2 std of each input
     onto [-0.5, 0.5] (the closed loop lives in a small part of the data's range: the min-max scaling
-    of the inverse networks leaves it little resolution), "minmax" the training range.
+    of the inverse networks leaves it little resolution), "minmax" the training range, "asinh"
+    first compresses each input to asinh((z - median) / s), s the robust standard deviation
+    (interquartile range / 1.349) of the training rows, then "spread": linear within a few s of the
+    median, where most rows (and the closed loop near the flower's path) are, logarithmic beyond,
+    so the start-up's and the diverging learners' far-off states no longer set the resolution.
     prev_control_input: give the network the previous control (see :mod:`._features`: the MPC's
-    label hardly depends on it, and a network given it learns a spurious feedback)."""
+    label hardly depends on it, and a network given it learns a spurious feedback).
+    input_features: "raw" (the stored columns) or "drift" (goal relative to the coasting moth and
+    velocity errors, :func:`moth_ocp.policy._features.transform_inputs`).
+    label_scaling: "minmax" (the labels' range onto [-0.5, 0.5]) or "asinh" (first
+    asinh((w - median) / s), s the labels' robust standard deviation: the squared error then
+    weighs a deviation near hover, where the labels vary by a few hundredths and most rows are,
+    about as much as a deviation of the same relative size at the bounds; with "minmax" the
+    start-up's saturated labels dominate the loss and the fit near the flower's path is left with
+    a bias of about 0.01, measured)."""
 
     hidden: tuple[int, ...] = (128, 128)
     activation: str = "tanh"
@@ -46,15 +58,23 @@ class PolicyTrainConfig:
     val_fraction: float = 0.1
     input_scaling: str = "spread"
     prev_control_input: bool = False
+    input_features: str = "raw"
+    label_scaling: str = "minmax"
 
     def __post_init__(self) -> None:
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
             raise ValueError(f"PolicyTrainConfig.hidden must be positive widths, got {self.hidden!r}")
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
         object.__setattr__(self, "schedule", tuple(float(s) for s in self.schedule))
-        if self.input_scaling not in ("spread", "minmax"):
-            raise ValueError("PolicyTrainConfig.input_scaling must be 'spread' or 'minmax', "
+        if self.input_scaling not in ("spread", "minmax", "asinh"):
+            raise ValueError("PolicyTrainConfig.input_scaling must be 'spread', 'minmax' or 'asinh', "
                              f"got {self.input_scaling!r}")
+        if self.label_scaling not in ("minmax", "asinh"):
+            raise ValueError("PolicyTrainConfig.label_scaling must be 'minmax' or 'asinh', "
+                             f"got {self.label_scaling!r}")
+        if self.input_features not in FEATURE_SETS:
+            raise ValueError(f"PolicyTrainConfig.input_features must be one of {FEATURE_SETS}, "
+                             f"got {self.input_features!r}")
         if not 0.0 < self.val_fraction < 0.5:
             raise ValueError(f"PolicyTrainConfig.val_fraction must be in (0, 0.5), got {self.val_fraction!r}")
 
@@ -64,7 +84,8 @@ class PolicyTrainConfig:
         return d
 
 
-def _load_rows(data_paths, prev_control: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+def _load_rows(data_paths, prev_control: bool = True,
+               features: str = "raw") -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     Xs, Ys, groups = [], [], []
     horizon = None
     for j, p in enumerate(data_paths):
@@ -74,7 +95,8 @@ def _load_rows(data_paths, prev_control: bool = True) -> tuple[np.ndarray, np.nd
             raise ValueError(f"{p}: horizon {h} differs from the other datasets' {horizon}")
         horizon = h
         ok = d["mpc_ok"].astype(bool) & np.all(np.isfinite(d["inputs"]), axis=1)
-        Xs.append(d["inputs"][ok][:, input_columns(h, prev_control)])
+        Xs.append(transform_inputs(d["inputs"][ok][:, input_columns(h, prev_control)], h, prev_control,
+                                   features))
         Ys.append(d["labels"][ok])
         groups.append(d["rollout"][ok].astype(np.int64) + 100000 * j)
     X, Y, g = np.concatenate(Xs), np.concatenate(Ys), np.concatenate(groups)
@@ -84,26 +106,41 @@ def _load_rows(data_paths, prev_control: bool = True) -> tuple[np.ndarray, np.nd
 
 def train_policy(data_paths: Iterable[str | os.PathLike[str]], out_path: str | os.PathLike[str],
                  cfg: PolicyTrainConfig | None = None, *, command: str = "",
-                 log: Callable[[str], None] = print, extra_meta: dict | None = None) -> Policy:
+                 log: Callable[[str], None] = print, extra_meta: dict | None = None,
+                 dense_path: str | os.PathLike[str] | None = None) -> Policy:
     """Train ``cfg.n_networks`` policies on the datasets, prune them to ``cfg.schedule[-1]``, keep
-    the best on the validation rollouts and write it to ``out_path``.  Deterministic for a seed."""
+    the best on the validation rollouts and write it to ``out_path``.  Deterministic for a seed.
+    dense_path: also write the same network as it was before pruning (the dense phase's result),
+    to compare the two in closed loop."""
     import jax
 
     import nets
 
     cfg = PolicyTrainConfig() if cfg is None else cfg
     data_paths = list(data_paths)
-    X, Y, groups, H = _load_rows(data_paths, cfg.prev_control_input)
+    X, Y, groups, H = _load_rows(data_paths, cfg.prev_control_input, cfg.input_features)
     rng = np.random.default_rng(cfg.seed)
     ug = np.unique(groups)
     val_g = rng.choice(ug, max(1, int(round(cfg.val_fraction * len(ug)))), replace=False)
     is_val = np.isin(groups, val_g)
+    compress = None
+    if cfg.input_scaling == "asinh":
+        q25, med, q75 = np.percentile(X[~is_val], [25, 50, 75], axis=0)
+        sc = (q75 - q25) / 1.349
+        compress = (med, np.where(sc > 0, sc, 1.0))
+        X = np.arcsinh((X - compress[0]) / compress[1])
     if cfg.input_scaling == "minmax":
         xs = MinMaxScaler.fit(X[~is_val])
     else:
         mu, sd = X[~is_val].mean(axis=0), X[~is_val].std(axis=0)
         sd = np.where(sd > 0, sd, 1.0)
         xs = MinMaxScaler(mu - 2 * sd, mu + 2 * sd)
+    out_compress = None
+    if cfg.label_scaling == "asinh":
+        q25, med, q75 = np.percentile(Y[~is_val], [25, 50, 75], axis=0)
+        sc = (q75 - q25) / 1.349
+        out_compress = (med, np.where(sc > 0, sc, 1.0))
+        Y = np.arcsinh((Y - out_compress[0]) / out_compress[1])
     ys = MinMaxScaler.fit(Y[~is_val])
     Xs, Ys = xs.transform(X).astype(np.float32), ys.transform(Y).astype(np.float32)
     splits = nets.Splits(Xs[~is_val], Ys[~is_val], Xs[is_val], Ys[is_val],
@@ -121,7 +158,13 @@ def train_policy(data_paths: Iterable[str | os.PathLike[str]], out_path: str | o
     log(f"training {cfg.n_networks} x {mlp.sizes} on {n_train} rows ({len(splits.X_val)} validation), "
         f"pruning to {cfg.schedule[-1]:.0%}")
     t0 = time.perf_counter()
-    res = nets.run_sequence(params, splits, mlp, tc, pc, eval_train=False)
+    dense: list = []
+
+    def keep_dense(level, eff, masks) -> None:
+        if level == 0:
+            dense.append(jax.device_get(eff))
+
+    res = nets.run_sequence(params, splits, mlp, tc, pc, eval_train=False, on_level=keep_dense)
     for lvl, s in enumerate(res.sparsity):
         log(f"  sparsity {s:.2f}: validation loss {np.array2string(res.val_loss[:, lvl], precision=5)}")
     best = int(np.nanargmin(res.val_loss[:, -1]))
@@ -130,15 +173,23 @@ def train_policy(data_paths: Iterable[str | os.PathLike[str]], out_path: str | o
     ws = [np.asarray(w[best], np.float64) * (np.asarray(mk[best]) > 0) for w, mk in zip(p.weights, m.weights,
                                                                                       strict=True)]
     bs = [np.asarray(b[best], np.float64) for b in p.biases]
-    meta = {"horizon": H, "input_names": list(policy_input_names(H, cfg.prev_control_input)),
-            "prev_control_input": bool(cfg.prev_control_input),
+    meta = {"horizon": H,
+            "input_names": list(policy_input_names(H, cfg.prev_control_input, cfg.input_features)),
+            "prev_control_input": bool(cfg.prev_control_input), "input_features": cfg.input_features,
             "label_names": ["Fx_over_Fmax", "Fy_over_Fmax", "tau_over_taumax"], "command": command,
             "train_config": cfg.to_dict(), "chosen_network": best,
             "val_loss_per_level": res.val_loss[best].tolist(), "levels": res.sparsity.tolist(),
             "data": [os.path.basename(os.fspath(q)) for q in data_paths], "n_train_rows": int(n_train),
             "train_seconds": time.perf_counter() - t0, "validation": "10% of the rollouts (by rollout)"}
     meta.update(extra_meta or {})
-    pol = Policy(ws, bs, cfg.activation, xs, ys, meta)
+    pol = Policy(ws, bs, cfg.activation, xs, ys, meta, compress, out_compress)
+    if dense_path is not None:
+        d0 = dense[0]
+        save_policy(dense_path, Policy([np.asarray(w[best], np.float64) for w in d0.weights],
+                                       [np.asarray(b[best], np.float64) for b in d0.biases], cfg.activation,
+                                       xs, ys, dict(meta, pruned=False,
+                                                    note="the kept network before pruning (dense phase)"),
+                                       compress, out_compress))
     save_policy(out_path, pol)
     log(f"  kept network {best}: sparsity {pol.sparsity:.3f} ({pol.n_nonzero}/{pol.n_weights} weights), "
         f"{time.perf_counter() - t0:.0f} s -> {out_path}")
@@ -196,7 +247,8 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
     pol_path = os.path.join(out_dir, "policy_round0.npz")
     log(f"[{step}/{2 + 2 * cfg.dagger_rounds}] train + prune -> {pol_path}")
     if not os.path.exists(pol_path):
-        train_policy(data, pol_path, cfg.train, command=command, log=log, extra_meta=extra)
+        train_policy(data, pol_path, cfg.train, command=command, log=log, extra_meta=extra,
+                     dense_path=pol_path[:-4] + "_dense.npz")
     for r in range(1, cfg.dagger_rounds + 1):
         step += 1
         dpath = os.path.join(out_dir, "data", f"dagger{r}.h5")
@@ -210,7 +262,8 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
         pol_path = os.path.join(out_dir, f"policy_round{r}.npz")
         log(f"[{step}/{2 + 2 * cfg.dagger_rounds}] train + prune on {len(data)} datasets -> {pol_path}")
         if not os.path.exists(pol_path):
-            train_policy(data, pol_path, cfg.train, command=command, log=log, extra_meta=extra)
+            train_policy(data, pol_path, cfg.train, command=command, log=log, extra_meta=extra,
+                         dense_path=pol_path[:-4] + "_dense.npz")
     final = os.path.join(out_dir, "flower_policy.npz")
     rounds = [os.path.join(out_dir, f"policy_round{r}.npz") for r in range(cfg.dagger_rounds + 1)]
     if cfg.final_hidden:
@@ -221,7 +274,7 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
             from dataclasses import replace
 
             train_policy(data, pol_path, replace(cfg.train, hidden=tuple(cfg.final_hidden)), command=command,
-                         log=log, extra_meta=extra)
+                         log=log, extra_meta=extra, dense_path=pol_path[:-4] + "_dense.npz")
         rounds.append(pol_path)
     pol = load_policy(pol_path)
     if cfg.select_seeds:
@@ -297,4 +350,5 @@ def top_up_sparsity(pol: Policy, target: float) -> Policy:
     for _, li, idx in cand[:need]:
         ws[li][idx] = 0.0
     meta = dict(pol.meta, topped_up_weights=int(need))
-    return Policy(ws, list(pol.biases), pol.activation, pol.x_scaler, pol.y_scaler, meta)
+    return Policy(ws, list(pol.biases), pol.activation, pol.x_scaler, pol.y_scaler, meta, pol.compress,
+                  pol.out_compress)

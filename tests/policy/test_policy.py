@@ -12,6 +12,7 @@ import pytest
 from moth_ocp import control, policy
 from moth_ocp.cli import main
 from moth_ocp.data import MinMaxScaler
+from moth_ocp.inference import SparseConfig
 
 TINY = policy.PolicyDataSpec(kind="mpc", n_rollouts=3, duration=0.06, horizon=2)
 
@@ -94,8 +95,11 @@ def test_train_prune_and_fly(tiny_data, tmp_path):
     cfg = policy.PolicyTrainConfig(hidden=(8,), n_networks=2, schedule=(0.9,), level_epochs=1,
                                    max_epochs=2, batch_size=4, val_fraction=0.34)
     out = str(tmp_path / "p.npz")
-    pol = policy.train_policy([tiny_data], out, cfg, command="test", log=lambda s: None)
+    pol = policy.train_policy([tiny_data], out, cfg, command="test", log=lambda s: None,
+                              dense_path=str(tmp_path / "p_dense.npz"))
     assert pol.sparsity >= 0.9 - 1e-9 and pol.horizon == 2 and pol.meta["command"] == "test"
+    dense = policy.load_policy(str(tmp_path / "p_dense.npz"))  # the same network before pruning
+    assert dense.sparsity < 0.5 and dense.meta["sizes"] == pol.meta["sizes"] and dense.meta["pruned"] is False
     assert not pol.prev_control_input and pol.meta["sizes"][0] == 6 + 5 * 2  # the default: no w_prev
     ctl = policy.PolicyController(out)
     x = control.flower_task(phase_seed=3).x0
@@ -107,6 +111,27 @@ def test_train_prune_and_fly(tiny_data, tmp_path):
     assert s["strokes"] == 5 and res.u.shape[1] == 3
     assert s["stroke_time_median_s"] < 1e-3  # a sparse network, not an optimiser
     assert isinstance(s["diverged"], bool)
+
+
+def test_train_drift_asinh_scalings(tiny_data, tmp_path):
+    """Training with the drift features and the asinh input and label scalings: the file records
+    them, and the controller (one C call) gives the numpy reference's controls."""
+    cfg = policy.PolicyTrainConfig(hidden=(8,), n_networks=1, schedule=(0.9,), level_epochs=1, max_epochs=2,
+                                   batch_size=4, val_fraction=0.34, input_features="drift",
+                                   input_scaling="asinh", label_scaling="asinh")
+    out = str(tmp_path / "p.npz")
+    pol = policy.train_policy([tiny_data], out, cfg, command="test", log=lambda s: None)
+    assert pol.features == "drift" and pol.compress is not None and pol.out_compress is not None
+    assert pol.meta["input_names"][7] == "dy_g1-1dt*ydot"
+    ctl = policy.PolicyController(out)
+    task = control.flower_task(duration=0.1, phase_seed=7)
+    x = task.x0 + 0.01
+    goal = task.goal(0.02 * np.arange(1, 3))
+    u = ctl.step(x, 0.0, goal)
+    ref = policy.controls_from_labels(pol.predict_dense(policy.policy_inputs(x, goal, None, False)[None])[0])
+    assert np.allclose(u, ref, rtol=1e-9)
+    with pytest.raises(ValueError, match="label_scaling"):
+        policy.PolicyTrainConfig(label_scaling="log")
 
 
 @pytest.mark.parametrize("prev", [True, False])
@@ -127,6 +152,54 @@ def test_controller_inputs_match_features(prev):
     z = ctl.inputs(x, goal).copy()
     assert np.array_equal(z, policy.policy_inputs(x, goal, ctl._w_prev, prev_control=prev))
     assert len(z) == (19 if prev else 16) == len(policy.policy_input_names(2, prev))
+
+
+@pytest.mark.parametrize("compress", [False, True])
+def test_drift_features_controller_and_paths_agree(compress, tmp_path):
+    """The "drift" feature set: the controller's buffer equals transform_inputs of policy_inputs
+    (goal relative to the coasting moth, velocity errors), then the asinh compression if the policy
+    has one (kept through save/load); the numpy reference, the SELL kernel ("c", the default) and
+    the CasADi code give the same controls; a bad feature set is named."""
+    pol = _tiny_policy()
+    pol.weights[0] = np.delete(pol.weights[0], [6, 7, 8], axis=0)
+    pol.x_scaler = MinMaxScaler(np.full(16, -10.0), np.full(16, 10.0))
+    pol.meta.update(prev_control_input=False, input_features="drift")
+    if compress:
+        pol.compress = (np.linspace(-1, 1, 16), np.linspace(0.5, 2.0, 16))
+        pol.out_compress = (np.array([0.04, 0.04, -0.2]), np.array([0.05, 0.06, 0.3]))
+        policy.save_policy(tmp_path / "c.npz", pol)
+        pol = policy.load_policy(tmp_path / "c.npz")
+        assert pol.compress is not None and pol.compress[1][-1] == 2.0 and pol.out_compress[1][2] == 0.3
+    task = control.flower_task(duration=0.1, phase_seed=12)
+    x = task.x0 + np.array([0.1, 3.0, -0.2, 20.0, 0.05, 1.5, 0.02, -0.7])
+    goal = task.goal(0.02 * np.arange(1, 3))
+    raw = policy.policy_inputs(x, goal, None, prev_control=False)
+    z = policy.transform_inputs(raw[None], 2, False, "drift")[0]
+    assert z[6 + 1] == pytest.approx(raw[6 + 1] - 0.02 * x[3])  # dy_g1 - dt * ydot
+    assert z[6 + 5 + 1] == pytest.approx(raw[6 + 5 + 1] - 0.04 * x[3])  # dy_g2 - 2 dt * ydot
+    assert z[6 + 3] == pytest.approx(raw[6 + 3] - x[3])  # ydot_g1 - ydot
+    assert z[6 + 4] == pytest.approx(raw[6 + 4] - 0.02 * x[5])  # dtheta_g1 - dt * thetadot
+    if compress:
+        z = np.arcsinh((z - pol.compress[0]) / pol.compress[1])
+    assert np.allclose(pol.network_inputs(raw[None])[0], z, rtol=0, atol=1e-12)
+    us = []
+    for kw, path in (({"sparse": False}, "numpy"), ({}, "c-step"),
+                     ({"config": SparseConfig(single_query="sx")}, "sx")):
+        ctl = policy.PolicyController(pol, **kw)
+        assert ctl.compute_path == path
+        assert np.allclose(ctl.inputs(x, goal), z, rtol=0, atol=1e-12)
+        us.append(ctl.step(x, 0.0, goal))
+        w = ctl.last_w.copy()
+        bad = x.copy()
+        bad[3] = np.nan  # a non-finite input keeps the previous control
+        assert np.allclose(ctl.step(bad, 0.02, goal), us[-1]) and np.array_equal(ctl.last_w, w)
+    ref = policy.controls_from_labels(pol.predict_dense(raw[None])[0])
+    for u in us:
+        assert np.allclose(u, ref, rtol=1e-9)
+    with pytest.raises(ValueError, match="input features"):
+        policy.transform_inputs(raw[None], 2, False, "nope")
+    with pytest.raises(ValueError, match="16 columns"):
+        policy.transform_inputs(raw[None, :10], 2, False, "drift")
 
 
 def test_policy_build_end_to_end(tmp_path):
