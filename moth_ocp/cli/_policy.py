@@ -36,6 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     b.add_argument("--label-scaling", choices=("minmax", "asinh"), default="minmax",
                    help="label scaling: minmax, or asinh (asinh((w - median) / robust std) first: the loss "
                    "weighs errors near hover as much as at the bounds)")
+    b.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant",
+                   help="constant (with the early stop) or cosine (decay to 1%% in each phase; dense "
+                   "phase of --max-epochs)")
     b.add_argument("--beta", type=float, default=0.5,
                    help="DAgger: round r applies the MPC's control with probability beta**r per stroke")
     b.add_argument("--hidden", default="128,128", help="hidden widths, comma-separated")
@@ -88,7 +91,8 @@ def run(args: argparse.Namespace) -> int:
                                               prev_control_input=args.prev_control_input,
                                               input_features=args.features,
                                               input_scaling=args.input_scaling,
-                                              label_scaling=args.label_scaling))
+                                              label_scaling=args.label_scaling,
+                                              lr_schedule=args.lr_schedule))
     command = "moth-ocp " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["policy"] \
         else "moth-ocp policy build " + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items()
                                                  if k in ("out", "rollouts", "duration", "dagger_rounds",
@@ -96,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
                                                           "dagger_nominal_fraction", "hidden", "final_hidden",
                                                           "sparsity", "networks", "level_epochs", "seed",
                                                           "features", "input_scaling",
-                                                          "label_scaling"))
+                                                          "label_scaling", "lr_schedule"))
     final = build_policy(args.out, cfg, command=command)
     if args.copy_to:
         shutil.copyfile(final, args.copy_to)

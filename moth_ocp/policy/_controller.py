@@ -243,8 +243,8 @@ class PolicyController:
 
     policy: a :class:`Policy` or a path.  sparse: run through the compiled sparse path - else the
     numpy reference.  config: the sparse path's :class:`SparseConfig`; the default runs the
-    single-query SELL kernel (``single_query="c"``, :meth:`SparseNetwork.predict_fast_one`, one
-    vectorcall per stroke); ``single_query="sx"`` the CasADi-generated code.
+    single-query SELL kernel in float32 (``single_query="c", dtype="float32"``; float64 in and out);
+    ``single_query="sx"`` the CasADi-generated code.
 
     ``compute_path`` says which runs: "c-step" (inputs, network and bounds in one C call, the
     default where a compiler and Python's headers exist), "c" (inputs with numpy, then the SELL
@@ -288,7 +288,9 @@ class PolicyController:
         self._w = np.zeros(3)
         self._u = np.zeros(3)
         if self.sparse:
-            cfg = config or SparseConfig(single_query="c")
+            # float32 arithmetic inside the kernel: 15-16 us per stroke in flights against 18-19 us in
+            # float64 (measured, quiet machine); the labels differ by ~1e-7 where 1e-3 matters
+            cfg = config or SparseConfig(single_query="c", dtype="float32")
             self.net = SparseNetwork(self.policy.weights, self.policy.biases, self.policy.activation,
                                      x_scaler=self.policy.x_scaler, y_scaler=self.policy.y_scaler,
                                      config=cfg)
@@ -299,8 +301,7 @@ class PolicyController:
                 if ext is not None:  # inputs, network and bounds in one C call
                     fn, h, owner = self.net.single_query_handle()
                     self._cstep = ext.Step(fn, h, self.H, int(self._prev), int(self._drift), STROKE_S,
-                                           self._cc, self._ci, None if oc is None else self._oc[0],
-                                           None if oc is None else self._oc[1], owner)
+                                           self._cc, self._ci, *(self._oc or (None, None)), owner)
                     self.compute_path = "c-step"
             else:
                 fn = self.net.raw_single_query()
@@ -336,7 +337,7 @@ class PolicyController:
             np.take(x, self._vidx, out=self._v)
             np.multiply(self._coef, self._v, out=self._tmp)
             zr -= self._tmp
-        if self._cc is not None:
+        if self._cc is not None and self._ci is not None:
             z -= self._cc
             z *= self._ci
             np.arcsinh(z, out=z)

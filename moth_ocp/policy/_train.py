@@ -44,7 +44,11 @@ class PolicyTrainConfig:
     weighs a deviation near hover, where the labels vary by a few hundredths and most rows are,
     about as much as a deviation of the same relative size at the bounds; with "minmax" the
     start-up's saturated labels dominate the loss and the fit near the flower's path is left with
-    a bias of about 0.01, measured)."""
+    a bias of about 0.01, measured).
+    lr_schedule: "constant" (Adam at learning_rate throughout, the dense phase ended by the early
+    stop) or "cosine" (within each phase - the dense one of max_epochs, no early stop, and each
+    pruning level - the rate decays from learning_rate to lr_final * learning_rate: the last steps
+    are small, so the weights settle instead of jittering at the constant rate's noise floor)."""
 
     hidden: tuple[int, ...] = (128, 128)
     activation: str = "tanh"
@@ -60,6 +64,8 @@ class PolicyTrainConfig:
     prev_control_input: bool = False
     input_features: str = "raw"
     label_scaling: str = "minmax"
+    lr_schedule: str = "constant"
+    lr_final: float = 0.01
 
     def __post_init__(self) -> None:
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
@@ -69,6 +75,11 @@ class PolicyTrainConfig:
         if self.input_scaling not in ("spread", "minmax", "asinh"):
             raise ValueError("PolicyTrainConfig.input_scaling must be 'spread', 'minmax' or 'asinh', "
                              f"got {self.input_scaling!r}")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ValueError("PolicyTrainConfig.lr_schedule must be 'constant' or 'cosine', "
+                             f"got {self.lr_schedule!r}")
+        if not 0.0 <= self.lr_final <= 1.0:
+            raise ValueError(f"PolicyTrainConfig.lr_final must be in [0, 1], got {self.lr_final!r}")
         if self.label_scaling not in ("minmax", "asinh"):
             raise ValueError("PolicyTrainConfig.label_scaling must be 'minmax' or 'asinh', "
                              f"got {self.label_scaling!r}")
@@ -152,7 +163,8 @@ def train_policy(data_paths: Iterable[str | os.PathLike[str]], out_path: str | o
     tc = nets.TrainConfig(learning_rate=cfg.learning_rate, batch_size=cfg.batch_size,
                           max_epochs=cfg.max_epochs,
                           window=win, min_batches=max(2 * win, 5 * nb), check_every=max(10, win // 2),
-                          min_ratio=1.001, data_seed=cfg.seed)
+                          min_ratio=1.001, data_seed=cfg.seed, lr_schedule=cfg.lr_schedule,
+                          lr_final=cfg.lr_final, early_stopping=cfg.lr_schedule == "constant")
     pc = nets.PruneConfig(schedule=cfg.schedule, level_epochs=cfg.level_epochs)
     params = nets.init_stacked(nets.network_keys(cfg.seed, range(cfg.n_networks)), mlp)
     log(f"training {cfg.n_networks} x {mlp.sizes} on {n_train} rows ({len(splits.X_val)} validation), "

@@ -105,7 +105,7 @@ def test_train_prune_and_fly(tiny_data, tmp_path):
     x = control.flower_task(phase_seed=3).x0
     z = policy.policy_inputs(x, np.tile(x, (2, 1)), policy.initial_w_prev(x, ctl.model.params),
                              prev_control=False)
-    assert np.allclose(ctl.net.predict_one(z), pol.predict_dense(z[None])[0], atol=1e-9)
+    assert np.allclose(ctl.net.predict_one(z), pol.predict_dense(z[None])[0], atol=1e-6)  # float32 kernel
     task = control.flower_task(duration=0.1, phase_seed=7)
     res, s = policy.fly(task, ctl)
     assert s["strokes"] == 5 and res.u.shape[1] == 3
@@ -129,7 +129,7 @@ def test_train_drift_asinh_scalings(tiny_data, tmp_path):
     goal = task.goal(0.02 * np.arange(1, 3))
     u = ctl.step(x, 0.0, goal)
     ref = policy.controls_from_labels(pol.predict_dense(policy.policy_inputs(x, goal, None, False)[None])[0])
-    assert np.allclose(u, ref, rtol=1e-9)
+    assert np.allclose(u, ref, rtol=1e-5)  # float32 inside the kernel
     with pytest.raises(ValueError, match="label_scaling"):
         policy.PolicyTrainConfig(label_scaling="log")
 
@@ -194,8 +194,8 @@ def test_drift_features_controller_and_paths_agree(compress, tmp_path):
         bad[3] = np.nan  # a non-finite input keeps the previous control
         assert np.allclose(ctl.step(bad, 0.02, goal), us[-1]) and np.array_equal(ctl.last_w, w)
     ref = policy.controls_from_labels(pol.predict_dense(raw[None])[0])
-    for u in us:
-        assert np.allclose(u, ref, rtol=1e-9)
+    for u in us:  # the default kernel computes in float32
+        assert np.allclose(u, ref, rtol=1e-5)
     with pytest.raises(ValueError, match="input features"):
         policy.transform_inputs(raw[None], 2, False, "nope")
     with pytest.raises(ValueError, match="16 columns"):
