@@ -5,6 +5,7 @@ Inputs found in RESULTS_DIR (each optional; a missing one leaves its section out
     compare.json, predictions.npz                     :func:`moth_ocp.study.compare`
     closed_loop.json, closed_loop.npz                 :func:`moth_ocp.study.run_closed_loop_study`
     policy.json                                       `python -m benchmarks.policy` (issue 11)
+    policy_compute.json                               the same, policy and MPC only (compute per stroke)
     paper_study.json, paper_study_improved.json       `python -m benchmarks.paper_study` (issue 10)
     one_stroke.json                                   `python -m benchmarks.one_stroke` (issue 11)
     commands.json                                     the command that produced each file
@@ -729,6 +730,17 @@ def _policy_section(doc: _Doc, res: Path) -> None:
                          r["stroke_time_median_s"]])
     doc.table(["condition", "controller", "diverged / runs", "rms y from 1 s [cm] (median)",
                "rms x from 1 s [cm]", "rms theta from 1 s [rad]", "compute per stroke [s]"], rows)
+    cp = res / "policy_compute.json"
+    if cp.exists():  # a later run of the same benchmark with the policy and the MPC only
+        c = json.loads(cp.read_text())
+        doc.p(f"Compute per stroke, policy and MPC in one run ({cp}, from `{c.get('command', '?')}`, "
+              f"policy `{c.get('policy')}`):")
+        doc.table(["condition", "policy [s]", "MPC [s]", "MPC / policy", "policy rms y from 1 s [cm]",
+                   "MPC rms y from 1 s [cm]"],
+                  [[cond, R["policy"].get("stroke_time_median_s"), R["mpc"].get("stroke_time_median_s"),
+                    c["targets"][cond].get("compute_ratio_mpc_over_policy"),
+                    R["policy"].get("rms_y_cm_after_1s_median"), R["mpc"].get("rms_y_cm_after_1s_median")]
+                   for cond, R in c["results"].items() if R.get("policy") and R.get("mpc")])
 
 
 _STUDY_FILES = (("paper", "paper_study.json"), ("improved", "paper_study_improved.json"))
