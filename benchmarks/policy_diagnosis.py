@@ -39,18 +39,11 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.policy import _seeds  # "1000-1019,7" -> seed list
+
 DT = 0.02
 
 
-def _seeds(text: str) -> list[int]:
-    out: list[int] = []
-    for part in text.split(","):
-        if "-" in part:
-            a, b = part.split("-")
-            out += list(range(int(a), int(b) + 1))
-        elif part.strip():
-            out.append(int(part))
-    return out
 
 
 def _rms_after(E: np.ndarray) -> dict:

@@ -6,7 +6,7 @@ watch-parent thread of worker processes, and the per-thread cache of CasADi inst
 Semi-public: for moth_ocp's own subpackages and tests; not part of the user API.
 """
 
-from ._cbuild import build_shared_library, cache_dir, cache_info, clear_cache, prune_cache
+from ._cbuild import build_extension, build_shared_library, cache_dir, cache_info, clear_cache, prune_cache
 from ._files import (
     FileLock,
     atomic_write,
@@ -35,8 +35,9 @@ from ._validate import (
     int_field,
 )
 
-__all__ = ["FileLock", "as_batch", "as_rectangular", "atomic_write", "build_shared_library", "cache_dir",
-           "cache_info", "clear_cache", "prune_cache", "check_batch", "check_finite", "check_positive",
+__all__ = ["FileLock", "as_batch", "as_rectangular", "atomic_write", "build_extension",
+           "build_shared_library", "cache_dir", "cache_info", "clear_cache", "prune_cache", "check_batch",
+           "check_finite", "check_positive",
            "check_range", "check_vector", "check_free_space", "check_output_path", "check_owned",
            "commit_file", "disk_full_message", "first_bad", "fsync_dir", "int_field", "make_temp",
            "per_thread", "Progress", "progress_bar", "remove_quietly", "watch_parent", "write_text_atomic"]

@@ -21,7 +21,8 @@ from pathlib import Path
 
 from ._files import check_owned
 
-__all__ = ["cache_dir", "build_shared_library", "cache_limits", "cache_info", "clear_cache", "prune_cache"]
+__all__ = ["cache_dir", "build_shared_library", "build_extension", "cache_limits", "cache_info",
+           "clear_cache", "prune_cache"]
 
 DEFAULT_MAX_FILES = 200
 DEFAULT_MAX_MB = 500.0
@@ -146,3 +147,24 @@ def build_shared_library(src: str, stem: str, flags: list[str], *, link_flags: t
         os.replace(out, lib)  # atomic: concurrent processes never load a half-written library
     prune_cache(keep=lib)
     return lib
+
+
+def build_extension(src: str, name: str, *, what: str):
+    """Compile the CPython extension module ``name`` from C source ``src`` (cached like any library,
+    against this interpreter's headers) and import it; returns the module.
+
+    Raises OSError / RuntimeError / ImportError / KeyError when the headers or a compiler are
+    missing or the build fails (callers fall back to their pure-Python path)."""
+    import importlib.machinery
+    import importlib.util
+    import sysconfig
+
+    inc = sysconfig.get_paths()["include"]
+    path = build_shared_library(src, name, ["-O2", f"-I{inc}"], link_flags=("-fPIC", "-shared"), what=what)
+    loader = importlib.machinery.ExtensionFileLoader(name, str(path))
+    spec = importlib.util.spec_from_file_location(name, str(path), loader=loader)
+    if spec is None:
+        raise ImportError(f"{what}: cannot load {path}")
+    module = importlib.util.module_from_spec(spec)
+    loader.exec_module(module)
+    return module

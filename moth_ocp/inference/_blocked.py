@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, DTypeLike
 
-from .._util import build_shared_library
+from .._util import build_extension, build_shared_library
 
 __all__ = ["BlockedKernel", "blocked_lib", "sell_layout"]
 
@@ -33,23 +33,8 @@ def _one_ext():
     with _LOCK:
         if not _EXT:
             try:
-                import importlib.machinery
-                import importlib.util
-                import sysconfig
-
-                inc = sysconfig.get_paths()["include"]
-                path = build_shared_library(
-                    _SRC.with_name("_one_ext.c").read_text(),
-                    "moth_one_ext",
-                    ["-O2", f"-I{inc}"],
-                    link_flags=("-fPIC", "-shared"),
-                    what="the single-query extension",
-                )
-                loader = importlib.machinery.ExtensionFileLoader("moth_one_ext", str(path))
-                spec = importlib.util.spec_from_file_location("moth_one_ext", str(path), loader=loader)
-                m = importlib.util.module_from_spec(spec)
-                loader.exec_module(m)
-                _EXT.append(m)
+                src = _SRC.with_name("_one_ext.c").read_text()
+                _EXT.append(build_extension(src, "moth_one_ext", what="the single-query extension"))
             except (OSError, RuntimeError, ImportError, KeyError):
                 _EXT.append(None)
         return _EXT[0]

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._util import atomic_write, build_shared_library
+from .._util import atomic_write, build_extension
 from ..control import PredictionModel
 from ..data import MinMaxScaler
 from ..inference import SparseConfig, SparseNetwork
@@ -209,20 +209,8 @@ def _step_ext():
     with _EXT_LOCK:
         if not _EXT:
             try:
-                import importlib.machinery
-                import importlib.util
-                import sysconfig
-
-                inc = sysconfig.get_paths()["include"]
-                path = build_shared_library(Path(__file__).with_name("_step_ext.c").read_text(),
-                                            "moth_policy_step", ["-O2", f"-I{inc}"],
-                                            link_flags=("-fPIC", "-shared"), what="the policy step extension")
-                loader = importlib.machinery.ExtensionFileLoader("moth_policy_step", str(path))
-                spec = importlib.util.spec_from_file_location("moth_policy_step", str(path), loader=loader)
-                assert spec is not None
-                m = importlib.util.module_from_spec(spec)
-                loader.exec_module(m)
-                _EXT.append(m)
+                src = Path(__file__).with_name("_step_ext.c").read_text()
+                _EXT.append(build_extension(src, "moth_policy_step", what="the policy step extension"))
             except (OSError, RuntimeError, ImportError, KeyError):
                 _EXT.append(None)
         return _EXT[0]

@@ -115,6 +115,14 @@ def _load_rows(data_paths, prev_control: bool = True,
     return X, Y, g, int(horizon)
 
 
+def _robust_center_scale(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-column median and robust spread (IQR / 1.349, the standard deviation of a normal; 1 where
+    the spread is 0) of rows A (n, d): the centre and scale of the asinh compression."""
+    q25, med, q75 = np.percentile(A, [25, 50, 75], axis=0)
+    sc = (q75 - q25) / 1.349
+    return med, np.where(sc > 0, sc, 1.0)
+
+
 def train_policy(data_paths: Iterable[str | os.PathLike[str]], out_path: str | os.PathLike[str],
                  cfg: PolicyTrainConfig | None = None, *, command: str = "",
                  log: Callable[[str], None] = print, extra_meta: dict | None = None,
@@ -136,9 +144,7 @@ def train_policy(data_paths: Iterable[str | os.PathLike[str]], out_path: str | o
     is_val = np.isin(groups, val_g)
     compress = None
     if cfg.input_scaling == "asinh":
-        q25, med, q75 = np.percentile(X[~is_val], [25, 50, 75], axis=0)
-        sc = (q75 - q25) / 1.349
-        compress = (med, np.where(sc > 0, sc, 1.0))
+        compress = _robust_center_scale(X[~is_val])
         X = np.arcsinh((X - compress[0]) / compress[1])
     if cfg.input_scaling == "minmax":
         xs = MinMaxScaler.fit(X[~is_val])
@@ -148,9 +154,7 @@ def train_policy(data_paths: Iterable[str | os.PathLike[str]], out_path: str | o
         xs = MinMaxScaler(mu - 2 * sd, mu + 2 * sd)
     out_compress = None
     if cfg.label_scaling == "asinh":
-        q25, med, q75 = np.percentile(Y[~is_val], [25, 50, 75], axis=0)
-        sc = (q75 - q25) / 1.349
-        out_compress = (med, np.where(sc > 0, sc, 1.0))
+        out_compress = _robust_center_scale(Y[~is_val])
         Y = np.arcsinh((Y - out_compress[0]) / out_compress[1])
     ys = MinMaxScaler.fit(Y[~is_val])
     Xs, Ys = xs.transform(X).astype(np.float32), ys.transform(Y).astype(np.float32)
