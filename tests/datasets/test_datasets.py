@@ -256,7 +256,7 @@ def test_resume_after_sigkill_gives_identical_file(tmp_path, workers):
 
 
 def test_resume_after_ctrl_c_with_workers(tmp_path):
-    n = 2000
+    n = 4000  # 80 chunks: the run must still be going when the signal lands, even on a loaded machine
     out = tmp_path / "out.h5"
     rc, err = _interrupt(tmp_path, out, signal.SIGINT, n=n, workers=2, min_parts=2)
     assert rc == 130 and "resume" in err
