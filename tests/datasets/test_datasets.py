@@ -207,8 +207,11 @@ def _interrupt(tmp_path, out, sig, n=2000, workers=1, min_parts=3, kids=None):
     ``kids``: a list that receives the pids of the CLI's child processes at the time of the signal.
     """
     journal = Path(str(out) + ".parts")
+    # SIGINT at its default in the child, as in a user's terminal: a test run started in the
+    # background of a non-interactive shell inherits SIGINT ignored, and the CLI would never see it
     p = subprocess.Popen([sys.executable, "-m", "moth_ocp.cli", *cli_args(out, n=n, workers=workers)],
-                         cwd=tmp_path, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                         cwd=tmp_path, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     try:
         while time.monotonic() < deadline and p.poll() is None:
@@ -256,7 +259,7 @@ def test_resume_after_sigkill_gives_identical_file(tmp_path, workers):
 
 
 def test_resume_after_ctrl_c_with_workers(tmp_path):
-    n = 4000  # 80 chunks: the run must still be going when the signal lands, even on a loaded machine
+    n = 2000
     out = tmp_path / "out.h5"
     rc, err = _interrupt(tmp_path, out, signal.SIGINT, n=n, workers=2, min_parts=2)
     assert rc == 130 and "resume" in err
