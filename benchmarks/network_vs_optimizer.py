@@ -39,20 +39,18 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def _trained_network(path: str, index: int):
     """(params, masks, sparsity, label) of network ``index`` of a networks file (stacked, 1 network)."""
-    from nets import MLPParams, load_networks
+    import jax
+
+    from nets import load_networks
 
     params, masks, meta = load_networks(path)
     n = params.weights[0].shape[0]
     if not 0 <= index < n:
         raise SystemExit(f"--network-index {index}: {path} holds networks 0..{n - 1}")
-    one = lambda t: MLPParams(tuple(w[index : index + 1] for w in t.weights),  # noqa: E731
-                              tuple(b[index : index + 1] for b in t.biases))
-    p, m = one(params), one(masks)
-    kept = sum(float(w.sum()) for w in m.weights)
-    total = sum(w.size for w in m.weights)
+    p, m = jax.tree_util.tree_map(lambda a: a[index : index + 1], (params, masks))
+    sparsity = 1.0 - sum(float(w.sum()) for w in m.weights) / sum(w.size for w in m.weights)
     nid = meta.get("per_network", {}).get("network_id", [None] * n)[index]
-    label = f"trained, pruned {1 - kept / total:.2f} ({Path(path).name} network {nid})"
-    return p, m, 1.0 - kept / total, label
+    return p, m, sparsity, f"trained, pruned {sparsity:.2f} ({Path(path).name} network {nid})"
 
 
 def paper_architecture(max_batch: int, t_opt: float | None, min_time: float, sparsity: float,
