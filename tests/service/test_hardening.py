@@ -146,7 +146,13 @@ def test_token_checked_before_the_body_is_read(srv, c):
             s.sendall(b"POST /simulate HTTP/1.1\r\nhost: x\r\ncontent-type: application/json\r\n"
                       b"content-length: 8388000\r\n\r\n")  # and no body at all
             data = s.recv(4096)
-            return time.perf_counter() - t, data
+            dt = time.perf_counter() - t
+            while b"bearer token" not in data:  # headers and body may come in separate segments
+                more = s.recv(4096)
+                if not more:
+                    break
+                data += more
+            return dt, data
         finally:
             s.close()
 
