@@ -186,6 +186,7 @@ class BlockedKernel:
         if not 1 <= self.nv <= 8:
             raise ValueError(f"nv (vectors per block) must be in [1, 8], got {nv!r}")
         self._lib = blocked_lib("double" if self.dtype == np.float64 else "float", self.nv)
+        self._one_lock = threading.Lock()  # the single-query handle is made once, by one thread
         self.lanes = int(self._lib.blk_lanes())
         nl = len(weights)
         if isinstance(modes, str):
@@ -279,6 +280,13 @@ class BlockedKernel:
 
     def _one_handle(self):
         h = getattr(self, "_one", None)
+        if h is not None:
+            return h
+        with self._one_lock:  # first use from several threads: one packs, the others wait
+            return self._make_one_handle()
+
+    def _make_one_handle(self):
+        h = getattr(self, "_one", None)
         if h is None:
             self._pack_sell()
             h = self._lib.one_make(
@@ -295,12 +303,12 @@ class BlockedKernel:
             )
             if not h:
                 raise MemoryError("the single-query kernel could not allocate its buffers")
-            self._one = h
             self._fwd1 = self._lib.one_forward
             mod = _one_ext()
             self._ext = None if mod is None else mod.call
             self._query_type = None if mod is None else mod.Query
             self._fnp = ctypes.cast(self._lib.one_forward, ctypes.c_void_p).value
+            self._one = h  # published last: a thread that sees it finds everything above set
         return h
 
     def one(self, x: ArrayLike) -> np.ndarray:

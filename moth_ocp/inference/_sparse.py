@@ -397,6 +397,7 @@ class SparseNetwork:
         self._one: BlockedKernel | None = None
         self._query: Callable[..., np.ndarray] | None = None  # predict_one_into's bound callable
         self._sx_lib: ctypes.CDLL | None = None
+        self._lazy_lock = threading.RLock()  # the lazily built single-query kernels: built once
         self.compile_seconds: dict[str, float] = {}
 
     @classmethod
@@ -488,6 +489,12 @@ class SparseNetwork:
                                 y_scaler=self.y_scaler)
 
     def _sx(self) -> ctypes.CDLL:
+        if self._sx_lib is not None:
+            return self._sx_lib
+        with self._lazy_lock:
+            return self._build_sx()
+
+    def _build_sx(self) -> ctypes.CDLL:
         if self._sx_lib is None:
             f = self.sx_function()
             cg = ca.CodeGenerator("moth_net", {"with_header": False, "casadi_real": "double",
@@ -541,11 +548,11 @@ void net_serial(long n, const double *x, double *y) {{
         """The single-query kernel (``one_forward``: one C call per query, SELL layout) in the
         configured dtype (float64 in and out either way)."""
         if self._one is None:
-            if self._blk is not None:
-                self._one = self._blk
-            else:
-                self._one = BlockedKernel(self.weights, self.biases, self.activation, self._xs, self._ys,
-                                          self._dt, 1, "sparse")
+            with self._lazy_lock:
+                if self._one is None:
+                    self._one = self._blk if self._blk is not None else BlockedKernel(
+                        self.weights, self.biases, self.activation, self._xs, self._ys, self._dt, 1,
+                        "sparse")
         return self._one
 
     def predict_fast_one(self):
@@ -572,7 +579,10 @@ void net_serial(long n, const double *x, double *y) {{
         that is not d_in / d_out C-contiguous float64 values, ValueError naming a NaN/inf input."""
         q = self._query
         if q is None:
-            q = self._query = self._one_kernel().query()
+            with self._lazy_lock:
+                if self._query is None:
+                    self._query = self._one_kernel().query()
+                q = self._query
         return q(x, out)
 
     def predict_serial(self, X: ArrayLike, path: str | None = None) -> np.ndarray:

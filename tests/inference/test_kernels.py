@@ -123,6 +123,42 @@ def test_single_query_threads():
     assert np.abs(Y - ref).max() <= 1e-12
 
 
+@pytest.mark.parametrize("path", ["c", "sx", "into"])
+def test_first_queries_from_many_threads_at_once(path, request):
+    """The single-query kernel is built on first use; threads that all make their first query at the
+    same moment must share one kernel (a kernel packed twice once freed the arrays in use)."""
+    import sys
+    import threading
+
+    ws, bs = _random(sparsity=0.9)
+    ref = dense_forward(ws, bs, X_ALL[:8])
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # threads swap the GIL often: the first-use window is hit
+    request.addfinalizer(lambda: sys.setswitchinterval(switch))
+    for _ in range(3 if path == "sx" else 12):  # fresh networks: the race is at the first query
+        cfg = SparseConfig(single_query="sx") if path == "sx" else SparseConfig()
+        net = SparseNetwork(ws, bs, config=cfg)
+        start, out, errors = threading.Barrier(8), np.full((8, ref.shape[1]), np.nan), []
+
+        def first(i, net=net, start=start, out=out, errors=errors):
+            try:
+                start.wait()
+                if path == "into":
+                    net.predict_one_into(X_ALL[i], out[i])
+                else:
+                    out[i] = net.predict_one(X_ALL[i])
+            except Exception as e:  # noqa: BLE001 - reported below
+                errors.append(e)
+
+        threads = [threading.Thread(target=first, args=(i,)) for i in range(8)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert not errors, errors
+        assert np.abs(out - ref).max() <= 1e-12
+
+
 def test_all_dead_layer_and_single_survivor():
     ws, bs = _random(sparsity=0.7)
     dead = [w.copy() for w in ws]
