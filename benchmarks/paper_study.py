@@ -284,7 +284,18 @@ def _optimal(loss, threshold):
 
 
 def report(args, pr: nets.Protocol, info: dict | None = None, fresh: dict | None = None) -> dict:
-    """The JSON report from the finished pieces (and the optimal networks file)."""
+    """The JSON report from the finished pieces (and the optimal networks file).  One process at a
+    time (an exclusive lock on OUT/.report.lock): processes of other --batches that finish while
+    one writes the report wait, then write one that includes every piece finished by then."""
+    import fcntl
+
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    with open(Path(args.out) / ".report.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        return _report(args, pr, info, fresh)
+
+
+def _report(args, pr: nets.Protocol, info: dict | None, fresh: dict | None) -> dict:
     out = Path(args.out) / pr.name
     pieces = finished_pieces(Path(args.out), pr)
     runs = [sm for _, sm in pieces]

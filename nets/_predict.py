@@ -70,6 +70,10 @@ class Predictor:
     loss(X, Y): the paper's loss on physical inputs/outputs: the mean over outputs of the MSE in
         scaled units ([-0.5, 0.5] on the training range).
     sparsity: fraction of weights pruned (weight matrices only; biases are not counted).
+    dtype: the arithmetic of the forward pass: "float32" (the default: the precision the networks
+        were trained and evaluated in, so :meth:`loss` reproduces the training figures) or
+        "float64" (the stored float32 weights evaluated in double, e.g. for a service whose answers
+        should not carry float32 rounding).
     """
 
     def __init__(
@@ -81,15 +85,19 @@ class Predictor:
         input_names: Sequence[str] = PAPER_INPUT_NAMES,
         output_names: Sequence[str] = PAPER_OUTPUT_NAMES,
         meta: dict | None = None,
+        dtype: str = "float32",
     ):
         if activation not in _ACT:
             raise ValueError(f"Predictor: unknown activation {activation!r}")
+        if dtype not in ("float32", "float64"):
+            raise ValueError(f"Predictor: dtype must be 'float32' or 'float64', got {dtype!r}")
+        self.dtype = np.dtype(dtype)
         ws = [
-            np.asarray(w, np.float32) * np.asarray(m, np.float32)
+            np.asarray(np.asarray(w, np.float32) * np.asarray(m, np.float32), self.dtype)
             for w, m in zip(params.weights, masks.weights, strict=True)
         ]
         bs = [
-            np.asarray(b, np.float32) * np.asarray(m, np.float32)
+            np.asarray(np.asarray(b, np.float32) * np.asarray(m, np.float32), self.dtype)
             for b, m in zip(params.biases, masks.biases, strict=True)
         ]
         self.weights, self.biases = ws, bs
@@ -136,9 +144,9 @@ class Predictor:
 
     def _forward_scaled(self, xs: np.ndarray, chunk: int = 65536) -> np.ndarray:
         act = _ACT[self.activation]
-        out = np.empty((len(xs), self.n_out), np.float32)
+        out = np.empty((len(xs), self.n_out), self.dtype)
         for s in range(0, len(xs), chunk):
-            h = xs[s : s + chunk].astype(np.float32)
+            h = xs[s : s + chunk].astype(self.dtype)
             for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
                 h = h @ w + b
                 if i < len(self.weights) - 1:
@@ -147,9 +155,15 @@ class Predictor:
         return out
 
     def predict_scaled(self, X: ArrayLike) -> np.ndarray:
-        """Physical inputs (N, 10) -> scaled outputs (N, 7) (float32)."""
+        """Physical inputs (N, 10) -> scaled outputs (N, 7) (in ``dtype``)."""
         X = self._check(X, "X", self.n_in, self.input_names)
         return self._forward_scaled((X - self.scalers["x_lo"]) / self._xspan - 0.5)
+
+    def scale_outputs(self, Y: ArrayLike) -> np.ndarray:
+        """Physical outputs (N, 7) -> this network's scaled units ([-0.5, 0.5] on the training
+        range; float64), the units of :meth:`loss` and :meth:`predict_scaled`."""
+        Y = self._check(Y, "Y", self.n_out, self.output_names)
+        return (Y - self.scalers["y_lo"]) / self._yspan - 0.5
 
     def predict(self, X: ArrayLike) -> np.ndarray:
         """Physical inputs (N, 10) -> physical outputs (N, 7) (float64)."""
@@ -162,8 +176,7 @@ class Predictor:
         ys = self.predict_scaled(X).astype(np.float64)
         if len(ys) != len(Y):
             raise ValueError(f"X and Y differ in rows: {len(ys)} vs {len(Y)}")
-        yt = (Y - self.scalers["y_lo"]) / self._yspan - 0.5
-        return float(np.mean((ys - yt) ** 2))
+        return float(np.mean((ys - self.scale_outputs(Y)) ** 2))
 
     def __repr__(self) -> str:
         return (
@@ -190,8 +203,9 @@ def _scalers_of(get: dict, meta: dict, path) -> dict:
     )
 
 
-def load_predictors(path: str | os.PathLike[str]) -> list[Predictor]:
-    """All networks of a networks file (.npz/.h5, ``nets.save_networks``) as :class:`Predictor` s."""
+def load_predictors(path: str | os.PathLike[str], dtype: str = "float32") -> list[Predictor]:
+    """All networks of a networks file (.npz/.h5, ``nets.save_networks``) as :class:`Predictor` s
+    (forward pass in ``dtype``, see :class:`Predictor`)."""
     path = Path(path)
     params, masks, meta, extra = load_networks(path, with_extra=True)
     mlp = mlp_from_meta(meta)
@@ -208,7 +222,7 @@ def load_predictors(path: str | os.PathLike[str]) -> list[Predictor]:
         pj = MLPParams(tuple(w[j] for w in params.weights), tuple(b[j] for b in params.biases))
         mj = MLPParams(tuple(m[j] for m in masks.weights), tuple(m[j] for m in masks.biases))
         mj_meta = {k: v[j] for k, v in per.items() if isinstance(v, list) and len(v) == P}
-        out.append(Predictor(pj, mj, mlp.activation, sc, in_names, out_names, mj_meta))
+        out.append(Predictor(pj, mj, mlp.activation, sc, in_names, out_names, mj_meta, dtype))
     return out
 
 

@@ -285,7 +285,8 @@ def _nulls(a: np.ndarray) -> list:
 # ---------------------------------------------------------------------------------------------
 # computations (run in the compute pool's worker processes)
 # ---------------------------------------------------------------------------------------------
-_NETS: dict = {}
+_NETS: dict = {}  # (path, mtime) -> the file's predictors, in order of use
+_NETS_KEPT = 4
 
 
 def _pool_init() -> None:
@@ -340,46 +341,37 @@ def _do_inverse_optimizer(x0: np.ndarray, target: np.ndarray, guess: np.ndarray 
 
 
 def _load_network(path: str, index: int):
-    """(weights, biases, activation, x_scaler, y_scaler) of stacked network ``index``; cached by mtime."""
+    """Network ``index`` of a stored networks file as the public :class:`nets.Predictor` (float64
+    arithmetic, the file's own scalers); the file's predictors are cached by modification time (the
+    last few files only)."""
     key = (path, os.stat(path).st_mtime_ns)
-    entry = _NETS.get(key)
-    if entry is None:
-        from nets import load_networks
+    preds = _NETS.pop(key, None)
+    if preds is None:
+        from nets import load_predictors
 
-        from ..inference import scalers_from_meta
-
-        params, masks, meta = load_networks(path)
         try:
-            xs, ys = scalers_from_meta(meta["data"])
-            activation = meta["mlp"]["activation"]
-        except (KeyError, TypeError) as e:
-            raise ValueError(f"network file {os.path.basename(path)} lacks scalers or mlp metadata "
-                             f"({e})") from None
-        ws = [np.asarray(w, np.float64) * np.asarray(m, np.float64)
-              for w, m in zip(params.weights, masks.weights, strict=True)]
-        bs = [np.asarray(b, np.float64) * np.asarray(m, np.float64)
-              for b, m in zip(params.biases, masks.biases, strict=True)]
-        entry = _NETS[key] = (ws, bs, activation, xs, ys)
-    ws, bs, activation, xs, ys = entry
-    P = ws[0].shape[0]
-    if index >= P:
-        raise ValueError(f"network_index {index} is out of range: the file holds {P} network(s)")
-    return [w[index] for w in ws], [b[index] for b in bs], activation, xs, ys
+            preds = load_predictors(path, dtype="float64")
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"network file {os.path.basename(path)}: "
+                             f"{str(e).replace(path, os.path.basename(path))}") from None
+    _NETS[key] = preds  # most recently used last
+    while len(_NETS) > _NETS_KEPT:
+        del _NETS[next(iter(_NETS))]
+    if index >= len(preds):
+        raise ValueError(f"network_index {index} is out of range: the file holds {len(preds)} network(s)")
+    return preds[index]
 
 
 def _do_inverse_network(path: str, index: int, x0: np.ndarray, target: np.ndarray) -> dict:
-    from ..data import controls_from_outputs, network_inputs
-    from ..inference import dense_forward
+    from ..data import INPUT_NAMES, OUTPUT_NAMES, controls_from_outputs, network_inputs
 
-    ws, bs, activation, xs, ys = _load_network(path, index)
-    if ws[0].shape[0] != xs.lo.size or ws[-1].shape[1] != ys.lo.size:
-        raise ValueError(f"network shapes {ws[0].shape[0]}->{ws[-1].shape[1]} do not match its scalers")
-    if activation not in ("tanh", "arctan"):
-        raise ValueError(f"unknown activation {activation!r} in the network file")
+    pred = _load_network(path, index)
+    if pred.n_in != len(INPUT_NAMES) or pred.n_out != len(OUTPUT_NAMES):
+        raise ValueError(f"network {pred.n_in}->{pred.n_out} is not an inverse network "
+                         f"({len(INPUT_NAMES)} inputs -> {len(OUTPUT_NAMES)} outputs)")
     xf = np.zeros_like(x0)
     xf[:, list(POSITION_INDEX)] = target
-    h = dense_forward(ws, bs, xs.transform(network_inputs(x0, xf)), activation)
-    controls = controls_from_outputs(ys.inverse_transform(h))
+    controls = controls_from_outputs(pred.predict(network_inputs(x0, xf)))
     controls[:, 0] = np.clip(controls[:, 0], *CONTROL_LIMITS["F"])
     pos = _positions(x0, controls)
     return {"controls": controls, "residual": np.abs(pos - target).max(axis=1)}

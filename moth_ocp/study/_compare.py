@@ -20,10 +20,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..data import controls_from_outputs
+from ..data import controls_from_outputs, network_inputs, network_outputs
 
 if TYPE_CHECKING:  # nets (and jax) load only when a comparison runs
-    from nets import MLPConfig, MLPParams
+    from nets import MLPConfig, MLPParams, Predictor
     from nets.torch_backend import TorchMLP
 from ._metrics import (
     POS_IDX,
@@ -137,21 +137,36 @@ def _predict_jax(net: _Net, X):
     return np.asarray(apply(p, jnp.asarray(X, jnp.float32), net.mlp.activation, m), np.float64)
 
 
+def _predictor(net: _Net, data) -> Predictor:
+    """The network (row 0 of its stacked arrays) as the public :class:`nets.Predictor` (physical in,
+    physical out) with the scalers of the training split it was trained on."""
+    from nets import MLPParams, Predictor, scalers_from
+
+    def row(p):
+        return MLPParams(tuple(np.asarray(w[0]) for w in p.weights),
+                         tuple(np.asarray(b[0]) for b in p.biases))
+
+    return Predictor(row(net.params), row(net.masks), net.mlp.activation,
+                     scalers_from(data.x_scaler, data.y_scaler), data.input_names, data.output_names)
+
+
 def _accuracy(net: _Net, data, raw, phys_rows, log) -> dict:
-    """Control and physical errors of one network on the test split."""
+    """Control and physical errors of one network on the test split (physical test rows through
+    its :class:`nets.Predictor`)."""
     from ..integrate import simulate
 
     x0, u, xf = raw
-    Ys = _predict_jax(net, data.X_test)
-    Yp = data.y_scaler.inverse_transform(Ys)
-    Yt = data.y_scaler.inverse_transform(np.asarray(data.Y_test, np.float64))
+    pred = _predictor(net, data)
+    Yp = pred.predict(network_inputs(x0, xf))
+    Yt = network_outputs(u, xf)
+    Ys = pred.scale_outputs(Yp)
     up = controls_from_outputs(Yp)
     out = {
         "label": net.label,
         "sparsity": net.sparsity,
         **net.extra,
         "n_test": int(len(Ys)),
-        "scaled_mse": scaled_mse(Ys, data.Y_test),
+        "scaled_mse": scaled_mse(Ys, pred.scale_outputs(Yt)),
         "output_errors": output_errors(Yp, Yt),
         "control_errors": control_errors(up, u),
     }
@@ -427,8 +442,7 @@ def compare(
         st = InverseSettings(residual_tol=cfg.residual_tol)
         log(f"optimizer: {nopt} problems, cold start")
         cold = solve_inverse(x0, target, settings=st, workers=cfg.workers)
-        Ys = _predict_jax(chosen, data.X_test[:nopt])
-        u_net = controls_from_outputs(data.y_scaler.inverse_transform(Ys))
+        u_net = controls_from_outputs(_predictor(chosen, data).predict(network_inputs(x0, xf)))
         log(f"optimizer: {nopt} problems, warm start from {chosen.label}")
         warm = solve_inverse(x0, target, settings=st, initial_guess=u_net, workers=cfg.workers)
         res["optimizer"] = {
@@ -448,9 +462,10 @@ def compare(
         res["optimizer"]["network_residual_same_problems"] = stats(np.max(np.abs(d), axis=1))
         t_opt = float(np.mean(cold.solve_time))
     if predictions_path is not None:
-        Yt = data.y_scaler.inverse_transform(np.asarray(data.Y_test, np.float64))
-        Yd = data.y_scaler.inverse_transform(_predict_jax(dense, data.X_test))
-        Yc = data.y_scaler.inverse_transform(_predict_jax(chosen, data.X_test))
+        Xt = network_inputs(raw[0], raw[2])
+        Yt = network_outputs(raw[1], raw[2])
+        Yd = _predictor(dense, data).predict(Xt)
+        Yc = _predictor(chosen, data).predict(Xt)
         k = min(6, len(raw[0]))
         tt = np.linspace(0.0, 0.02, 41)
         tr_true = simulate(raw[0][:k], raw[1][:k], method="reference", t_eval=tt).xs

@@ -58,6 +58,18 @@ def test_predict_loss_sparsity(tmp_path, suffix):
         assert pr.loss(X, Y) < 1e-10
     assert preds[0].predict(X[0]).shape == (1, 7)  # one row as a vector
     assert preds[0].input_names == nets.PAPER_INPUT_NAMES
+    # float64 arithmetic: the same network (float32 weights) without float32 rounding
+    p64 = load_predictors(path, dtype="float64")
+    for j, pr in enumerate(p64):
+        Y64 = pr.predict(X)
+        h = Xs  # the forward pass in float64 numpy on the stored (float32) weights
+        for i, (w, b) in enumerate(zip(p.weights, p.biases, strict=True)):
+            h = h @ np.asarray(w[j], np.float64) + np.asarray(b[j], np.float64)
+            h = np.tanh(h) if i < len(p.weights) - 1 else h
+        np.testing.assert_allclose(pr.scale_outputs(Y64), h, atol=1e-12)
+        np.testing.assert_allclose(Y64, preds[j].predict(X), rtol=1e-5, atol=1e-5 * np.ptp(Y64))
+    with pytest.raises(ValueError, match="dtype"):
+        load_predictors(path, dtype="float16")
 
 
 def test_bad_input_names_argument_row_and_column(tmp_path):
