@@ -44,13 +44,14 @@ class PoolWorkerDied(Exception):
 
 def _worker_main(conn, nice: int, warm: Callable[[], None] | None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if nice > 0:
-        os.nice(nice)
     from .._util import watch_parent
 
     watch_parent(exit_code=70)  # a SIGKILLed server leaves no compute process behind
     if warm is not None:
-        warm()
+        warm()  # at the server's priority: on a machine busy with other work a niced warm-up
+        # (imports, the compiled kernels' first load) was starved for minutes and the start timed out
+    if nice > 0:
+        os.nice(nice)  # the computations yield to the server's event loop and to other work
     conn.send(("ready", os.getpid()))
     while True:
         try:
@@ -74,8 +75,8 @@ class _Worker:
 
 class WorkerPool:
     """``workers`` processes, at most ``max_queue`` requests queued or running, ``deadline_s`` per
-    computation; ``nice``: niceness increment of the workers; ``warm``: called once in each worker
-    (module-level function) before it takes work."""
+    computation; ``nice``: niceness increment of the workers, applied after ``warm``: called once in each worker
+    (module-level function, at the server's priority) before it takes work."""
 
     def __init__(self, name: str, workers: int, max_queue: int, deadline_s: float, *, nice: int = 0,
                  warm: Callable[[], None] | None = None, start_timeout_s: float = 300.0) -> None:
