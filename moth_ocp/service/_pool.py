@@ -75,8 +75,9 @@ class _Worker:
 
 class WorkerPool:
     """``workers`` processes, at most ``max_queue`` requests queued or running, ``deadline_s`` per
-    computation; ``nice``: niceness increment of the workers, applied after ``warm``: called once in each worker
-    (module-level function, at the server's priority) before it takes work."""
+    computation; ``nice``: niceness increment of the workers (applied after the warm-up);
+    ``warm``: called once in each worker (module-level function, at the server's priority) before it
+    takes work."""
 
     def __init__(self, name: str, workers: int, max_queue: int, deadline_s: float, *, nice: int = 0,
                  warm: Callable[[], None] | None = None, start_timeout_s: float = 300.0) -> None:
