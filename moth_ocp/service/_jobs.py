@@ -452,7 +452,7 @@ class JobRunner:
 
 def _watch_parent() -> None:
     """Exit this process soon after its parent (the server) dies, so a restarted server can resume."""
-    watch_parent(exit_code=70, interval=0.25)
+    watch_parent(exit_code=70, interval=0.25, kill_with_parent=True)  # started by the job runner thread
 
 
 def _lock_job(data_dir: str, job_id: str, wait_s: float = 60.0) -> FileLock:

@@ -46,7 +46,9 @@ def _worker_main(conn, nice: int, warm: Callable[[], None] | None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     from .._util import watch_parent
 
-    watch_parent(exit_code=70)  # a SIGKILLed server leaves no compute process behind
+    # a SIGKILLed server leaves no compute process behind (started by the event loop's executor
+    # threads, which live as long as the server)
+    watch_parent(exit_code=70, kill_with_parent=True)
     if warm is not None:
         warm()  # at the server's priority: on a machine busy with other work a niced warm-up
         # (imports, the compiled kernels' first load) was starved for minutes and the start timed out
