@@ -150,15 +150,15 @@ def _predictor(net: _Net, data) -> Predictor:
                      scalers_from(data.x_scaler, data.y_scaler), data.input_names, data.output_names)
 
 
-def _accuracy(net: _Net, data, raw, phys_rows, log) -> dict:
-    """Control and physical errors of one network on the test split (physical test rows through
-    its :class:`nets.Predictor`)."""
+def _accuracy(net: _Net, data, raw, io, phys_rows, log) -> dict:
+    """Control and physical errors of one network on the test split: ``raw`` (x0, u, xf) and ``io``
+    (its physical network inputs (n, 10) and outputs (n, 7)) through its :class:`nets.Predictor`."""
     from ..integrate import simulate
 
     x0, u, xf = raw
+    Xt, Yt = io
     pred = _predictor(net, data)
-    Yp = pred.predict(network_inputs(x0, xf))
-    Yt = network_outputs(u, xf)
+    Yp = pred.predict(Xt)
     Ys = pred.scale_outputs(Yp)
     up = controls_from_outputs(Yp)
     out = {
@@ -390,6 +390,7 @@ def compare(
         max_rows=dmeta.get("max_rows"),
     )
     raw = data.raw("test")
+    io = (network_inputs(raw[0], raw[2]), network_outputs(raw[1], raw[2]))  # physical, test rows
     nphys = min(cfg.n_physical, len(raw[0]))
     nopt = min(cfg.n_optimizer, nphys)
     res: dict = {
@@ -410,9 +411,9 @@ def compare(
         sim = simulate(raw[0][:nphys], raw[1][:nphys], method="reference")
         res["generating_controls_physical"] = final_position_errors(sim.xf, raw[2][:nphys][:, list(POS_IDX)])
     log(f"accuracy of {len(nets)} level(s) on {len(raw[0])} test rows ({nphys} re-simulated)")
-    res["levels"] = [_accuracy(n, data, raw, nphys, log) for n in nets]
+    res["levels"] = [_accuracy(n, data, raw, io, nphys, log) for n in nets]
     if cfg.montecarlo:
-        res["montecarlo"] = _montecarlo_optimal(cfg, data, raw, nphys, log)
+        res["montecarlo"] = _montecarlo_optimal(cfg, data, raw, io, nphys, log)
     # the optimizer on the same problems, cold and warm-started from the chosen network
     losses = [lv["scaled_mse"]["loss"] for lv in res["levels"]]
     if cfg.latency_level is not None:
@@ -442,7 +443,7 @@ def compare(
         st = InverseSettings(residual_tol=cfg.residual_tol)
         log(f"optimizer: {nopt} problems, cold start")
         cold = solve_inverse(x0, target, settings=st, workers=cfg.workers)
-        u_net = controls_from_outputs(_predictor(chosen, data).predict(network_inputs(x0, xf)))
+        u_net = controls_from_outputs(_predictor(chosen, data).predict(io[0][:nopt]))
         log(f"optimizer: {nopt} problems, warm start from {chosen.label}")
         warm = solve_inverse(x0, target, settings=st, initial_guess=u_net, workers=cfg.workers)
         res["optimizer"] = {
@@ -462,8 +463,7 @@ def compare(
         res["optimizer"]["network_residual_same_problems"] = stats(np.max(np.abs(d), axis=1))
         t_opt = float(np.mean(cold.solve_time))
     if predictions_path is not None:
-        Xt = network_inputs(raw[0], raw[2])
-        Yt = network_outputs(raw[1], raw[2])
+        Xt, Yt = io
         Yd = _predictor(dense, data).predict(Xt)
         Yc = _predictor(chosen, data).predict(Xt)
         k = min(6, len(raw[0]))
@@ -491,7 +491,7 @@ def compare(
     return res
 
 
-def _montecarlo_optimal(cfg: CompareConfig, data, raw, nphys: int, log) -> dict:
+def _montecarlo_optimal(cfg: CompareConfig, data, raw, io, nphys: int, log) -> dict:
     """Accuracy of the Monte Carlo's optimally sparse networks (each at its own optimal level)."""
     from pathlib import Path
 
@@ -518,7 +518,7 @@ def _montecarlo_optimal(cfg: CompareConfig, data, raw, nphys: int, log) -> dict:
                 float(r.sparsity[lv[row]]),
                 {"network_id": int(r.network_id[row]), "level": int(lv[row])},
             )
-            a = _accuracy(net, data, raw, min(nphys, 50), log)
+            a = _accuracy(net, data, raw, io, min(nphys, 50), log)
             out.append(a)
     return {"threshold": cfg.threshold, "split": "val", "networks": out}
 
