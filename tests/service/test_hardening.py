@@ -171,10 +171,12 @@ def test_token_checked_before_the_body_is_read(srv, c):
     for t in threads:
         t.start()
     with httpx.Client(base_url=srv["url"], timeout=10) as h:
-        while any(t.is_alive() for t in threads):
+        while True:  # at least one /health: the ten posts may all be answered before the first
             t0 = time.perf_counter()
             assert h.get("/health").status_code == 200
             lat.append(time.perf_counter() - t0)
+            if not any(t.is_alive() for t in threads):
+                break
             time.sleep(0.02)
     # the bytes still cross loopback (the client sends them anyway), but nothing is parsed: on
     # this shared 2-core machine /health stays well under the 4.9 s stall of the issue
