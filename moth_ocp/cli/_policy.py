@@ -44,6 +44,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     b.add_argument("--hidden", default="128,128", help="hidden widths, comma-separated")
     b.add_argument("--final-hidden", default="256,256",
                    help="also train a policy of these hidden widths on all data after the last round")
+    b.add_argument("--final-max-epochs", type=int, default=300,
+                   help="dense epochs of the final policies (cosine learning rate)")
+    b.add_argument("--final-level-epochs", type=int, default=20,
+                   help="retraining epochs per pruning level of the final policies")
+    b.add_argument("--steady-rollouts", type=int, default=40,
+                   help="nominal MPC rollouts from rest for the final policies' data (0: none)")
+    b.add_argument("--steady-duration", type=float, default=3.0,
+                   help="s per steady rollout and per final DAgger rollout")
+    b.add_argument("--final-rounds", type=int, default=1,
+                   help="DAgger rounds with the final policy itself as the learner, each retraining it")
     b.add_argument("--sparsity", type=float, default=0.9, help="final sparsity (fraction of weights pruned)")
     b.add_argument("--networks", type=int, default=2,
                    help="networks trained at once; the best on validation kept")
@@ -85,6 +95,9 @@ def run(args: argparse.Namespace) -> int:
                       seed=args.seed, workers=args.workers, select_seeds=tuple(select),
                       select_duration=args.select_duration,
                       final_hidden=tuple(int(h) for h in args.final_hidden.split(",") if h.strip()),
+                      final_max_epochs=args.final_max_epochs, final_level_epochs=args.final_level_epochs,
+                      steady_rollouts=args.steady_rollouts, steady_duration=args.steady_duration,
+                      final_rounds=args.final_rounds,
                       train=PolicyTrainConfig(hidden=hidden, n_networks=args.networks, seed=args.seed,
                                               schedule=schedule, level_epochs=args.level_epochs,
                                               max_epochs=args.max_epochs, batch_size=args.batch_size,
@@ -99,6 +112,9 @@ def run(args: argparse.Namespace) -> int:
                                                           "dagger_rollouts", "dagger_duration", "beta",
                                                           "dagger_nominal_fraction", "hidden", "final_hidden",
                                                           "sparsity", "networks", "level_epochs", "seed",
+                                                          "final_max_epochs", "final_level_epochs",
+                                                          "steady_rollouts", "steady_duration",
+                                                          "final_rounds",
                                                           "features", "input_scaling",
                                                           "label_scaling", "lr_schedule"))
     final = build_policy(args.out, cfg, command=command)

@@ -219,7 +219,17 @@ class BuildConfig:
     seed, workers (processes), train (PolicyTrainConfig).  dagger_nominal_fraction: share of the
     DAgger rollouts with the nominal moth and no noise (the learner's own noise-free flights, where
     the first policies diverged).  final_hidden: also train a policy of these hidden widths on all
-    the data after the last round (a candidate).
+    the data after the last round (a candidate), with its own training budget (final_max_epochs,
+    final_level_epochs, final_lr_schedule, final_label_scaling: a longer cosine schedule and the
+    asinh labels, which weigh the small force deviations near the flower's path).
+    steady_rollouts / steady_duration: before that final training, MPC rollouts of the nominal
+    moth from rest (no offsets, noise or mass change: the benchmark's own start), each
+    steady_duration s long, so that the data hold the tracking regime after the start-up and not
+    only the 1.5 s rollouts' start-ups (0: none).  final_rounds: DAgger rounds with the final
+    policy itself as the learner (beta 0: it flies alone, the MPC labels its states;
+    dagger_rollouts rollouts of steady_duration s, final_nominal_fraction of them nominal and
+    noise-free), each followed by retraining the final policy on all data; every final policy
+    is a candidate.
     select_seeds / select_duration: the
     rounds' policies fly flower tasks with these phase seeds (neither data, 0..99, nor the
     benchmark's 1000..) with the nominal moth and with mass 1.2 / noise 1; the one with the fewest
@@ -236,8 +246,39 @@ class BuildConfig:
     workers: int = 2
     train: PolicyTrainConfig = PolicyTrainConfig()
     final_hidden: tuple[int, ...] = (256, 256)
+    final_max_epochs: int = 300
+    final_level_epochs: int = 20
+    final_lr_schedule: str = "cosine"
+    final_label_scaling: str = "asinh"
+    steady_rollouts: int = 40
+    steady_duration: float = 3.0
+    final_rounds: int = 1
+    final_nominal_fraction: float = 0.75
     select_seeds: tuple[int, ...] = (500, 501, 502, 503, 504, 505)
     select_duration: float = 2.0
+
+    def __post_init__(self) -> None:
+        positive = ("rollouts", "dagger_rollouts", "workers", "final_max_epochs")
+        for name in positive + ("dagger_rounds", "steady_rollouts", "final_rounds", "final_level_epochs"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < (1 if name in positive else 0):
+                kind = "positive" if name in positive else "non-negative"
+                raise ValueError(f"BuildConfig.{name} must be a {kind} integer, got {v!r}")
+        for name in ("duration", "dagger_duration", "steady_duration", "select_duration"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v >= 0.02 and v == v and v != float("inf")):
+                raise ValueError(f"BuildConfig.{name} must be a finite duration >= 0.02 s, got {v!r}")
+        for name in ("beta", "dagger_nominal_fraction", "final_nominal_fraction"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
+                raise ValueError(f"BuildConfig.{name} must be in [0, 1], got {v!r}")
+        object.__setattr__(self, "final_hidden", tuple(int(h) for h in self.final_hidden))
+        if self.final_hidden:  # the final training's options, checked by PolicyTrainConfig now
+            from dataclasses import replace
+
+            replace(self.train, hidden=self.final_hidden, max_epochs=self.final_max_epochs,
+                    level_epochs=self.final_level_epochs, lr_schedule=self.final_lr_schedule,
+                    label_scaling=self.final_label_scaling)
 
 
 def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None, *, command: str = "",
@@ -249,6 +290,10 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
     out_dir = os.fspath(out_dir)
     os.makedirs(os.path.join(out_dir, "data"), exist_ok=True)
     settings = {"final_hidden": list(cfg.final_hidden), "select_seeds": list(cfg.select_seeds),
+                "final_max_epochs": cfg.final_max_epochs, "final_level_epochs": cfg.final_level_epochs,
+                "final_lr_schedule": cfg.final_lr_schedule, "final_label_scaling": cfg.final_label_scaling,
+                "steady_rollouts": cfg.steady_rollouts, "steady_duration": cfg.steady_duration,
+                "final_rounds": cfg.final_rounds, "final_nominal_fraction": cfg.final_nominal_fraction,
                 "rollouts": cfg.rollouts, "duration": cfg.duration, "dagger_rounds": cfg.dagger_rounds,
                 "dagger_rollouts": cfg.dagger_rollouts, "dagger_duration": cfg.dagger_duration,
                 "dagger_nominal_fraction": cfg.dagger_nominal_fraction, "beta": cfg.beta,
@@ -283,15 +328,39 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
     final = os.path.join(out_dir, "flower_policy.npz")
     rounds = [os.path.join(out_dir, f"policy_round{r}.npz") for r in range(cfg.dagger_rounds + 1)]
     if cfg.final_hidden:
-        fh = "x".join(str(h) for h in cfg.final_hidden)
-        pol_path = os.path.join(out_dir, f"policy_all_{fh}_{len(data)}data.npz")  # keyed by the data
-        log(f"[final] train + prune a {fh} policy on all {len(data)} datasets -> {pol_path}")
-        if not os.path.exists(pol_path):
-            from dataclasses import replace
+        from dataclasses import replace
 
-            train_policy(data, pol_path, replace(cfg.train, hidden=tuple(cfg.final_hidden)), command=command,
-                         log=log, extra_meta=extra, dense_path=pol_path[:-4] + "_dense.npz")
-        rounds.append(pol_path)
+        fh = "x".join(str(h) for h in cfg.final_hidden)
+        final_cfg = replace(cfg.train, hidden=tuple(cfg.final_hidden), max_epochs=cfg.final_max_epochs,
+                            level_epochs=cfg.final_level_epochs, lr_schedule=cfg.final_lr_schedule,
+                            label_scaling=cfg.final_label_scaling)
+        if cfg.steady_rollouts > 0:
+            spath = os.path.join(out_dir, "data", "steady.h5")
+            log(f"[steady] {cfg.steady_rollouts} nominal MPC rollouts from rest, {cfg.steady_duration} s "
+                f"-> {spath}")
+            generate_policy_data(PolicyDataSpec(kind="mpc", n_rollouts=cfg.steady_rollouts,
+                                                duration=cfg.steady_duration, seed=cfg.seed + 11,
+                                                nominal_fraction=1.0, offset_pos=0.0, offset_vel=0.0,
+                                                offset_theta=0.0),
+                                 spath, workers=cfg.workers, command=command)
+            data.append(spath)
+        for r in range(cfg.final_rounds + 1):
+            if r > 0:
+                dpath = os.path.join(out_dir, "data", f"final_dagger{r}.h5")
+                log(f"[final DAgger {r}/{cfg.final_rounds}] learner {pol_path} -> {dpath}")
+                spec = PolicyDataSpec(kind="dagger", n_rollouts=cfg.dagger_rollouts,
+                                      duration=cfg.steady_duration, seed=cfg.seed + 100 + r, beta=0.0,
+                                      policy_sha256=_sha256(pol_path),
+                                      nominal_fraction=cfg.final_nominal_fraction)
+                generate_policy_data(spec, dpath, policy_path=pol_path, workers=cfg.workers, command=command)
+                data.append(dpath)
+            # keyed by the round and the data (a resumed build with more data retrains it)
+            pol_path = os.path.join(out_dir, f"policy_final{r}_{fh}_{len(data)}data.npz")
+            log(f"[final] train + prune a {fh} policy on all {len(data)} datasets -> {pol_path}")
+            if not os.path.exists(pol_path):
+                train_policy(data, pol_path, final_cfg, command=command, log=log, extra_meta=extra,
+                             dense_path=pol_path[:-4] + "_dense.npz")
+            rounds.append(pol_path)
     pol = load_policy(pol_path)
     if cfg.select_seeds:
         log(f"[select] flying the {len(rounds)} candidate policies on phase seeds {list(cfg.select_seeds)}")

@@ -208,7 +208,9 @@ def test_policy_build_end_to_end(tmp_path):
     recomputed) and gives the same policy, and so does a build from scratch."""
     out = str(tmp_path / "b")
     argv = ["policy", "build", "--out", out, "--rollouts", "2", "--duration", "0.06", "--dagger-rounds", "1",
-            "--dagger-rollouts", "2", "--dagger-duration", "0.06", "--hidden", "8", "--final-hidden", "",
+            "--dagger-rollouts", "2", "--dagger-duration", "0.06", "--hidden", "8", "--final-hidden", "8",
+            "--final-max-epochs", "2", "--final-level-epochs", "1", "--steady-rollouts", "1",
+            "--steady-duration", "0.06", "--final-rounds", "1",
             "--networks", "1", "--level-epochs", "1", "--max-epochs", "2", "--batch-size", "2",
             "--workers", "1",
             "--select-seeds", "500", "--select-duration", "0.06", "--copy-to", str(tmp_path / "p.npz")]
@@ -216,12 +218,21 @@ def test_policy_build_end_to_end(tmp_path):
     pol = policy.load_policy(str(tmp_path / "p.npz"))
     assert pol.sparsity >= 0.9 and pol.meta["command"].startswith("moth-ocp policy build")
     assert pol.meta["build_settings"]["dagger_rounds"] == 1 and not pol.prev_control_input
-    assert pol.meta["selection"]["candidates"] == ["policy_round0.npz", "policy_round1.npz"]
+    finals = ["policy_final0_8_3data.npz", "policy_final1_8_4data.npz"]  # steady data, then its own DAgger
+    assert pol.meta["selection"]["candidates"] == ["policy_round0.npz", "policy_round1.npz", *finals]
+    assert pol.meta["build_settings"]["final_rounds"] == 1
     names = sorted(os.listdir(out))
-    assert {"data", "policy_round0.npz", "policy_round1.npz", "flower_policy.npz"} <= set(names)
+    assert {"data", "policy_round0.npz", "policy_round1.npz", "flower_policy.npz", *finals} <= set(names)
     d = policy.read_policy_data(os.path.join(out, "data", "dagger1.h5"))
     assert d["inputs"].shape == (6, 29) and json.loads(d["attrs"]["spec"])["kind"] == "dagger"
-    stamp = {n: os.path.getmtime(os.path.join(out, n)) for n in ("policy_round0.npz", "policy_round1.npz")}
+    steady = json.loads(policy.read_policy_data(os.path.join(out, "data", "steady.h5"))["attrs"]["spec"])
+    assert steady["nominal_fraction"] == 1.0 and steady["offset_pos"] == 0.0 and steady["duration"] == 0.06
+    fd = json.loads(policy.read_policy_data(os.path.join(out, "data", "final_dagger1.h5"))["attrs"]["spec"])
+    assert fd["kind"] == "dagger" and fd["beta"] == 0.0
+    final0 = policy.load_policy(os.path.join(out, finals[0]))
+    assert final0.meta["train_config"]["lr_schedule"] == "cosine" and final0.out_compress is not None
+    kept = ("policy_round0.npz", "policy_round1.npz", *finals)
+    stamp = {n: os.path.getmtime(os.path.join(out, n)) for n in kept}
     assert main(argv) == 0  # resumes: the rounds are not retrained
     assert stamp == {n: os.path.getmtime(os.path.join(out, n)) for n in stamp}
     again = policy.load_policy(os.path.join(out, "flower_policy.npz"))
@@ -234,6 +245,19 @@ def test_policy_build_end_to_end(tmp_path):
     for a, b in zip(pol.weights + pol.biases + [pol.x_scaler.lo, pol.y_scaler.hi],
                     other.weights + other.biases + [other.x_scaler.lo, other.y_scaler.hi], strict=True):
         assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("field,value,match", [
+    ("final_rounds", -1, "final_rounds must be a non-negative integer"),
+    ("steady_rollouts", 1.5, "steady_rollouts must be a non-negative integer"),
+    ("steady_duration", 0.0, "steady_duration must be a finite duration"),
+    ("final_nominal_fraction", 1.5, r"final_nominal_fraction must be in \[0, 1\]"),
+    ("final_lr_schedule", "step", "lr_schedule must be 'constant' or 'cosine'"),
+    ("rollouts", 0, "rollouts must be a positive integer"),
+])
+def test_build_config_rejects_bad_settings(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        policy.BuildConfig(**{field: value})
 
 
 def test_flower_phase_seed():
