@@ -48,11 +48,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="dense epochs of the final policies (cosine learning rate)")
     b.add_argument("--final-level-epochs", type=int, default=20,
                    help="retraining epochs per pruning level of the final policies")
-    b.add_argument("--steady-rollouts", type=int, default=40,
+    b.add_argument("--steady-rollouts", type=int, default=100,
                    help="nominal MPC rollouts from rest for the final policies' data (0: none)")
     b.add_argument("--steady-duration", type=float, default=3.0,
                    help="s per steady rollout and per final DAgger rollout")
-    b.add_argument("--final-rounds", type=int, default=1,
+    b.add_argument("--final-rounds", type=int, default=3,
                    help="DAgger rounds with the final policy itself as the learner, each retraining it")
     b.add_argument("--sparsity", type=float, default=0.9, help="final sparsity (fraction of weights pruned)")
     b.add_argument("--networks", type=int, default=2,
@@ -60,10 +60,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     b.add_argument("--level-epochs", type=int, default=10, help="retraining epochs per pruning level")
     b.add_argument("--batch-size", type=int, default=256, help="training batch size (rows)")
     b.add_argument("--max-epochs", type=int, default=100, help="epochs of the dense training (at most)")
-    b.add_argument("--select-seeds", default="500-505",
+    b.add_argument("--select-seeds", default="500-511",
                    help="phase seeds of the closed-loop flights that choose among the candidate policies "
-                   "(neither data, 0..99, nor the benchmark's 1000..), e.g. 500-505; empty: the last one")
-    b.add_argument("--select-duration", type=float, default=2.0, help="s per selection flight")
+                   "(neither data, 0..99, nor the benchmark's 1000..), e.g. 500-511; empty: the last one")
+    b.add_argument("--select-duration", type=float, default=4.0, help="s per selection flight")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--workers", type=int, default=2, help="processes for the rollouts")
     b.add_argument("--copy-to", default=None, help="also copy the final policy to this path")

@@ -126,11 +126,14 @@ def _robust_center_scale(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def train_policy(data_paths: Iterable[str | os.PathLike[str]], out_path: str | os.PathLike[str],
                  cfg: PolicyTrainConfig | None = None, *, command: str = "",
                  log: Callable[[str], None] = print, extra_meta: dict | None = None,
-                 dense_path: str | os.PathLike[str] | None = None) -> Policy:
+                 dense_path: str | os.PathLike[str] | None = None,
+                 every_network: str | os.PathLike[str] | None = None) -> Policy:
     """Train ``cfg.n_networks`` policies on the datasets, prune them to ``cfg.schedule[-1]``, keep
     the best on the validation rollouts and write it to ``out_path``.  Deterministic for a seed.
     dense_path: also write the same network as it was before pruning (the dense phase's result),
-    to compare the two in closed loop."""
+    to compare the two in closed loop.  every_network: also write each of the ``n_networks`` pruned
+    networks to ``every_network.format(i)`` (candidates for a closed-loop choice: the validation
+    loss does not rank the networks' robustness in flight)."""
     import jax
 
     import nets
@@ -206,6 +209,14 @@ def train_policy(data_paths: Iterable[str | os.PathLike[str]], out_path: str | o
                                        xs, ys, dict(meta, pruned=False,
                                                     note="the kept network before pruning (dense phase)"),
                                        compress, out_compress))
+    if every_network is not None:
+        for i in range(cfg.n_networks):
+            wi = [np.asarray(w[i], np.float64) * (np.asarray(mk[i]) > 0)
+                  for w, mk in zip(p.weights, m.weights, strict=True)]
+            save_policy(os.fspath(every_network).format(i),
+                        Policy(wi, [np.asarray(b[i], np.float64) for b in p.biases], cfg.activation, xs, ys,
+                               dict(meta, chosen_network=i, val_loss_per_level=res.val_loss[i].tolist()),
+                               compress, out_compress))
     save_policy(out_path, pol)
     log(f"  kept network {best}: sparsity {pol.sparsity:.3f} ({pol.n_nonzero}/{pol.n_weights} weights), "
         f"{time.perf_counter() - t0:.0f} s -> {out_path}")
@@ -233,7 +244,11 @@ class BuildConfig:
     select_seeds / select_duration: the
     rounds' policies fly flower tasks with these phase seeds (neither data, 0..99, nor the
     benchmark's 1000..) with the nominal moth and with mass 1.2 / noise 1; the one with the fewest
-    divergences, then the lowest median RMS y from 1 s on, is the result (empty: the last round)."""
+    divergences, then the lowest geometric mean of the two conditions' median RMS y from 1 s on
+    (scale-free: the nominal moth's errors are several times smaller than the perturbed one's, and
+    a plain median over both would rank by whichever lies in the middle), is the result (empty:
+    the last round).  Flights of 4 s: the first policies that lost the moth on the nominal task did
+    so after 2 s as often as before."""
 
     rollouts: int = 100
     duration: float = 1.5
@@ -250,12 +265,12 @@ class BuildConfig:
     final_level_epochs: int = 20
     final_lr_schedule: str = "cosine"
     final_label_scaling: str = "asinh"
-    steady_rollouts: int = 40
+    steady_rollouts: int = 100
     steady_duration: float = 3.0
-    final_rounds: int = 1
+    final_rounds: int = 3
     final_nominal_fraction: float = 0.75
-    select_seeds: tuple[int, ...] = (500, 501, 502, 503, 504, 505)
-    select_duration: float = 2.0
+    select_seeds: tuple[int, ...] = tuple(range(500, 512))
+    select_duration: float = 4.0
 
     def __post_init__(self) -> None:
         positive = ("rollouts", "dagger_rollouts", "workers", "final_max_epochs")
@@ -366,13 +381,19 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
         log(f"[select] flying the {len(rounds)} candidate policies on phase seeds {list(cfg.select_seeds)}")
         scores = [_select_score(p, cfg, log) for p in rounds]
         best = min(range(len(rounds)),
-                   key=lambda i: (scores[i]["diverged"], scores[i]["rms_y_cm_after_1s_median"]))
+                   key=lambda i: (scores[i]["diverged"], scores[i]["score"]))
         pol = load_policy(rounds[best])
         pol.meta["selection"] = {"seeds": list(cfg.select_seeds), "duration_s": cfg.select_duration,
                                  "conditions": [[1.0, 0.0], [1.2, 1.0]],
                                  "chosen": os.path.basename(rounds[best]),
                                  "candidates": [os.path.basename(r) for r in rounds], "scores": scores}
         log(f"  chose {os.path.basename(rounds[best])}: {scores[best]}")
+    # the build that wrote this file (a resumed build may have trained the chosen candidate under an
+    # earlier command; its own command and settings stay under "trained_by")
+    trained = {"command": pol.meta.get("command"), "build_settings": pol.meta.get("build_settings")}
+    if trained != {"command": command, "build_settings": settings}:
+        pol.meta["trained_by"] = trained
+    pol.meta.update(command=command, build_settings=settings)
     pol = top_up_sparsity(pol, cfg.train.schedule[-1])
     save_policy(final, pol)
     log(f"done: {final} (sparsity {pol.sparsity:.3f}, {pol.n_nonzero} nonzero weights)")
@@ -401,7 +422,8 @@ def _select_score(path: str, cfg: BuildConfig, log) -> dict:
     if os.path.exists(cache):
         with open(cache) as fh:
             d = json.load(fh)
-        if d.get("sha256") == digest and d.get("seeds") == list(cfg.select_seeds):
+        if (d.get("sha256") == digest and d.get("seeds") == list(cfg.select_seeds)
+                and d.get("duration_s") == cfg.select_duration and "score" in d.get("score", {})):
             return d["score"]
     jobs = [(path, s, m, n, cfg.select_duration) for s in cfg.select_seeds
             for (m, n) in ((1.0, 0.0), (1.2, 1.0))]
@@ -413,11 +435,19 @@ def _select_score(path: str, cfg: BuildConfig, log) -> dict:
             runs = list(ex.map(_select_one, jobs))
     else:
         runs = [_select_one(j) for j in jobs]
-    ok = [r["rms_y_cm_after_1s"] for r in runs if not r["diverged"]]
+    def median_ok(rs) -> float:
+        ok = [r["rms_y_cm_after_1s"] for r in rs if not r["diverged"]]
+        return float(np.median(ok)) if ok else float("inf")
+
+    nominal, perturbed = median_ok(runs[0::2]), median_ok(runs[1::2])  # jobs alternate the conditions
     score = {"diverged": int(sum(r["diverged"] for r in runs)), "runs": len(runs),
-             "rms_y_cm_after_1s_median": float(np.median(ok)) if ok else float("inf")}
+             "rms_y_cm_after_1s_median": median_ok(runs),
+             "rms_y_cm_after_1s_median_nominal": nominal,
+             "rms_y_cm_after_1s_median_mass1.2_noise1": perturbed,
+             "score": float(np.sqrt(nominal * perturbed))}
     with open(cache, "w") as fh:
-        json.dump({"sha256": digest, "seeds": list(cfg.select_seeds), "score": score}, fh)
+        json.dump({"sha256": digest, "seeds": list(cfg.select_seeds), "duration_s": cfg.select_duration,
+                   "score": score}, fh)
     log(f"  {os.path.basename(path)}: {score}")
     return score
 
