@@ -96,8 +96,14 @@ def test_train_prune_and_fly(tiny_data, tmp_path):
                                    max_epochs=2, batch_size=4, val_fraction=0.34)
     out = str(tmp_path / "p.npz")
     pol = policy.train_policy([tiny_data], out, cfg, command="test", log=lambda s: None,
-                              dense_path=str(tmp_path / "p_dense.npz"))
+                              dense_path=str(tmp_path / "p_dense.npz"),
+                              every_network=str(tmp_path / "p_net{}.npz"))
     assert pol.sparsity >= 0.9 - 1e-9 and pol.horizon == 2 and pol.meta["command"] == "test"
+    each = [policy.load_policy(str(tmp_path / f"p_net{i}.npz")) for i in range(2)]  # every trained network
+    kept = each[pol.meta["chosen_network"]]
+    assert all(np.array_equal(a, b) for a, b in zip(kept.weights, pol.weights, strict=True))
+    assert all(q.sparsity >= 0.9 - 1e-9 for q in each)
+    assert not np.array_equal(each[0].weights[0], each[1].weights[0])
     dense = policy.load_policy(str(tmp_path / "p_dense.npz"))  # the same network before pruning
     assert dense.sparsity < 0.5 and dense.meta["sizes"] == pol.meta["sizes"] and dense.meta["pruned"] is False
     assert not pol.prev_control_input and pol.meta["sizes"][0] == 6 + 5 * 2  # the default: no w_prev
