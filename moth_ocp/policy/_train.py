@@ -247,8 +247,8 @@ class BuildConfig:
     divergences, then the lowest geometric mean of the two conditions' median RMS y from 1 s on
     (scale-free: the nominal moth's errors are several times smaller than the perturbed one's, and
     a plain median over both would rank by whichever lies in the middle), is the result (empty:
-    the last round).  Flights of 4 s: the first policies that lost the moth on the nominal task did
-    so after 2 s as often as before."""
+    the last round).  Flights of 4 s, as the benchmark's (with 2 s the score from 1 s on covered a
+    single second, and a loss later in the flight went unseen)."""
 
     rollouts: int = 100
     duration: float = 1.5
