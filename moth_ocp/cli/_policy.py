@@ -54,6 +54,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="s per steady rollout and per final DAgger rollout")
     b.add_argument("--final-rounds", type=int, default=3,
                    help="DAgger rounds with the final policy itself as the learner, each retraining it")
+    b.add_argument("--final-candidates", type=int, default=4,
+                   help="networks the last final round trains at once, each a candidate for the selection")
     b.add_argument("--sparsity", type=float, default=0.9, help="final sparsity (fraction of weights pruned)")
     b.add_argument("--networks", type=int, default=2,
                    help="networks trained at once; the best on validation kept")
@@ -97,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
                       final_hidden=tuple(int(h) for h in args.final_hidden.split(",") if h.strip()),
                       final_max_epochs=args.final_max_epochs, final_level_epochs=args.final_level_epochs,
                       steady_rollouts=args.steady_rollouts, steady_duration=args.steady_duration,
-                      final_rounds=args.final_rounds,
+                      final_rounds=args.final_rounds, final_candidates=args.final_candidates,
                       train=PolicyTrainConfig(hidden=hidden, n_networks=args.networks, seed=args.seed,
                                               schedule=schedule, level_epochs=args.level_epochs,
                                               max_epochs=args.max_epochs, batch_size=args.batch_size,
@@ -114,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
                                                           "sparsity", "networks", "level_epochs", "seed",
                                                           "final_max_epochs", "final_level_epochs",
                                                           "steady_rollouts", "steady_duration",
-                                                          "final_rounds",
+                                                          "final_rounds", "final_candidates",
                                                           "features", "input_scaling",
                                                           "label_scaling", "lr_schedule"))
     final = build_policy(args.out, cfg, command=command)

@@ -240,7 +240,10 @@ class BuildConfig:
     policy itself as the learner (beta 0: it flies alone, the MPC labels its states;
     dagger_rollouts rollouts of steady_duration s, final_nominal_fraction of them nominal and
     noise-free), each followed by retraining the final policy on all data; every final policy
-    is a candidate.
+    is a candidate.  final_candidates: the last final round trains this many networks at once
+    and each is a candidate (the validation loss, which picks the other rounds' network and so
+    the next round's learner, does not rank robustness in flight: of 4 networks on the same data,
+    measured, 2 lost no selection flight and 2 lost one or two); 1: only its best on validation.
     select_seeds / select_duration: the
     rounds' policies fly flower tasks with these phase seeds (neither data, 0..99, nor the
     benchmark's 1000..) with the nominal moth and with mass 1.2 / noise 1; the one with the fewest
@@ -269,11 +272,12 @@ class BuildConfig:
     steady_duration: float = 3.0
     final_rounds: int = 3
     final_nominal_fraction: float = 0.75
+    final_candidates: int = 4
     select_seeds: tuple[int, ...] = tuple(range(500, 512))
     select_duration: float = 4.0
 
     def __post_init__(self) -> None:
-        positive = ("rollouts", "dagger_rollouts", "workers", "final_max_epochs")
+        positive = ("rollouts", "dagger_rollouts", "workers", "final_max_epochs", "final_candidates")
         for name in positive + ("dagger_rounds", "steady_rollouts", "final_rounds", "final_level_epochs"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < (1 if name in positive else 0):
@@ -309,6 +313,7 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
                 "final_lr_schedule": cfg.final_lr_schedule, "final_label_scaling": cfg.final_label_scaling,
                 "steady_rollouts": cfg.steady_rollouts, "steady_duration": cfg.steady_duration,
                 "final_rounds": cfg.final_rounds, "final_nominal_fraction": cfg.final_nominal_fraction,
+                "final_candidates": cfg.final_candidates,
                 "rollouts": cfg.rollouts, "duration": cfg.duration, "dagger_rounds": cfg.dagger_rounds,
                 "dagger_rollouts": cfg.dagger_rollouts, "dagger_duration": cfg.dagger_duration,
                 "dagger_nominal_fraction": cfg.dagger_nominal_fraction, "beta": cfg.beta,
@@ -371,11 +376,18 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
                 data.append(dpath)
             # keyed by the round and the data (a resumed build with more data retrains it)
             pol_path = os.path.join(out_dir, f"policy_final{r}_{fh}_{len(data)}data.npz")
-            log(f"[final] train + prune a {fh} policy on all {len(data)} datasets -> {pol_path}")
-            if not os.path.exists(pol_path):
-                train_policy(data, pol_path, final_cfg, command=command, log=log, extra_meta=extra,
-                             dense_path=pol_path[:-4] + "_dense.npz")
-            rounds.append(pol_path)
+            rcfg, every = final_cfg, None
+            if r == cfg.final_rounds and cfg.final_candidates > 1:  # the last round: each network a candidate
+                rcfg = replace(final_cfg, n_networks=cfg.final_candidates)
+                pol_path = pol_path[:-4] + f"_{cfg.final_candidates}nets.npz"
+                every = pol_path[:-4] + "_net{}.npz"
+            outs = [pol_path] if every is None else [every.format(i) for i in range(rcfg.n_networks)]
+            log(f"[final] train + prune {rcfg.n_networks} {fh} policies on all {len(data)} datasets "
+                f"-> {pol_path}")
+            if not all(os.path.exists(q) for q in [pol_path, *outs]):
+                train_policy(data, pol_path, rcfg, command=command, log=log, extra_meta=extra,
+                             dense_path=pol_path[:-4] + "_dense.npz", every_network=every)
+            rounds += outs
     pol = load_policy(pol_path)
     if cfg.select_seeds:
         log(f"[select] flying the {len(rounds)} candidate policies on phase seeds {list(cfg.select_seeds)}")

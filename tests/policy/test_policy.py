@@ -216,7 +216,7 @@ def test_policy_build_end_to_end(tmp_path):
     argv = ["policy", "build", "--out", out, "--rollouts", "2", "--duration", "0.06", "--dagger-rounds", "1",
             "--dagger-rollouts", "2", "--dagger-duration", "0.06", "--hidden", "8", "--final-hidden", "8",
             "--final-max-epochs", "2", "--final-level-epochs", "1", "--steady-rollouts", "1",
-            "--steady-duration", "0.06", "--final-rounds", "1",
+            "--steady-duration", "0.06", "--final-rounds", "1", "--final-candidates", "2",
             "--networks", "1", "--level-epochs", "1", "--max-epochs", "2", "--batch-size", "2",
             "--workers", "1",
             "--select-seeds", "500", "--select-duration", "0.06", "--copy-to", str(tmp_path / "p.npz")]
@@ -224,9 +224,12 @@ def test_policy_build_end_to_end(tmp_path):
     pol = policy.load_policy(str(tmp_path / "p.npz"))
     assert pol.sparsity >= 0.9 and pol.meta["command"].startswith("moth-ocp policy build")
     assert pol.meta["build_settings"]["dagger_rounds"] == 1 and not pol.prev_control_input
-    finals = ["policy_final0_8_3data.npz", "policy_final1_8_4data.npz"]  # steady data, then its own DAgger
+    # steady data, then its own DAgger round, whose two networks are both candidates
+    finals = ["policy_final0_8_3data.npz", "policy_final1_8_4data_2nets_net0.npz",
+              "policy_final1_8_4data_2nets_net1.npz"]
     assert pol.meta["selection"]["candidates"] == ["policy_round0.npz", "policy_round1.npz", *finals]
-    assert pol.meta["build_settings"]["final_rounds"] == 1
+    settings = pol.meta["build_settings"]
+    assert settings["final_rounds"] == 1 and settings["final_candidates"] == 2
     names = sorted(os.listdir(out))
     assert {"data", "policy_round0.npz", "policy_round1.npz", "flower_policy.npz", *finals} <= set(names)
     d = policy.read_policy_data(os.path.join(out, "data", "dagger1.h5"))
