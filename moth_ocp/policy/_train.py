@@ -10,7 +10,7 @@ import os
 import sys
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -292,12 +292,14 @@ class BuildConfig:
             if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
                 raise ValueError(f"BuildConfig.{name} must be in [0, 1], got {v!r}")
         object.__setattr__(self, "final_hidden", tuple(int(h) for h in self.final_hidden))
-        if self.final_hidden:  # the final training's options, checked by PolicyTrainConfig now
-            from dataclasses import replace
+        if self.final_hidden:
+            self.final_train()  # the final training's options, checked by PolicyTrainConfig now
 
-            replace(self.train, hidden=self.final_hidden, max_epochs=self.final_max_epochs,
-                    level_epochs=self.final_level_epochs, lr_schedule=self.final_lr_schedule,
-                    label_scaling=self.final_label_scaling)
+    def final_train(self) -> PolicyTrainConfig:
+        """The training settings of the final policies: ``train`` with the final widths and budget."""
+        return replace(self.train, hidden=self.final_hidden, max_epochs=self.final_max_epochs,
+                       level_epochs=self.final_level_epochs, lr_schedule=self.final_lr_schedule,
+                       label_scaling=self.final_label_scaling)
 
 
 def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None, *, command: str = "",
@@ -348,12 +350,8 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
     final = os.path.join(out_dir, "flower_policy.npz")
     rounds = [os.path.join(out_dir, f"policy_round{r}.npz") for r in range(cfg.dagger_rounds + 1)]
     if cfg.final_hidden:
-        from dataclasses import replace
-
         fh = "x".join(str(h) for h in cfg.final_hidden)
-        final_cfg = replace(cfg.train, hidden=tuple(cfg.final_hidden), max_epochs=cfg.final_max_epochs,
-                            level_epochs=cfg.final_level_epochs, lr_schedule=cfg.final_lr_schedule,
-                            label_scaling=cfg.final_label_scaling)
+        final_cfg = cfg.final_train()
         if cfg.steady_rollouts > 0:
             spath = os.path.join(out_dir, "data", "steady.h5")
             log(f"[steady] {cfg.steady_rollouts} nominal MPC rollouts from rest, {cfg.steady_duration} s "
