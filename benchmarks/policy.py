@@ -114,11 +114,10 @@ def main(argv=None) -> int:
 
     pol = policy.load_policy(a.policy)
     seeds = _seeds(a.seeds)
-    lo, hi = pol.meta.get("data_phase_seeds", [0, 99])
-    used = set(range(lo, hi + 1))
+    used = policy.data_phase_seeds(pol) | set(pol.meta.get("selection", {}).get("seeds", []))
     if used & set(seeds):
-        raise SystemExit(f"seeds {sorted(used & set(seeds))} were used to make the data; "
-                         "choose held-out ones")
+        raise SystemExit(f"seeds {sorted(used & set(seeds))[:10]} were used to make the data or to choose "
+                         "the policy; choose held-out ones")
     n_mpc = len(seeds) if a.mpc_seeds is None else a.mpc_seeds
     n_smp = len(seeds) if a.sampler_seeds is None else a.sampler_seeds
     conds = [c for c in a.conditions.split(",") if c]

@@ -4,7 +4,7 @@
         [--fit-seeds 700,701] [--seeds 700-707] [--duration 3] [--data DIR] [--workers 2]
 
 All flights are flower tasks on diagnosis phase seeds (default 700..707: neither the data's 0..99, the
-build's selection 500..505 nor the benchmark's 1000..1019), the moth starting at rest; RMS figures
+build's selection 500..599 nor the benchmark's 1000..1019), the moth starting at rest; RMS figures
 are from 1 s on.
 
 1. ``fit``: the MPC flies the nominal moth; on its own states the policy's labels (scaled controls
@@ -136,9 +136,9 @@ def main(argv=None) -> int:
     if pol.horizon != 4 or pol.prev_control_input:
         raise SystemExit(f"{a.policy}: the diagnosis expects a horizon-4 policy without the previous control")
     fit_seeds, seeds = _seeds(a.fit_seeds), _seeds(a.seeds)
-    lo, hi = pol.meta.get("data_phase_seeds", [0, 99])
+    used = policy.data_phase_seeds(pol)
     bad = sorted(s for s in set(fit_seeds) | set(seeds)
-                 if lo <= s <= hi or 500 <= s <= 505 or 1000 <= s <= 1019)
+                 if s in used or 500 <= s <= 599 or 1000 <= s <= 1019)
     if bad:
         raise SystemExit(f"seeds {bad} are data, selection or benchmark seeds; choose diagnosis seeds")
     jobs = [(a.policy, s, a.duration, m) for s in fit_seeds for m in ("mpc", "mpc_forces", "policy_forces")]
@@ -151,7 +151,7 @@ def main(argv=None) -> int:
                  "policy_sha256": hashlib.sha256(Path(a.policy).read_bytes()).hexdigest(),
                  "duration_s": a.duration,
                  "seeds": {"fit": fit_seeds, "policy_flights": seeds,
-                           "note": "diagnosis seeds: not data (0-99), selection (500-505) or benchmark "
+                           "note": "diagnosis seeds: not data (0-99), selection (500-599) or benchmark "
                                    "(1000-1019)"},
                  "command": "python -m benchmarks.policy_diagnosis "
                             + " ".join(sys.argv[1:] if argv is None else argv),

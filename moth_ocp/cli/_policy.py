@@ -1,6 +1,7 @@
 """`moth-ocp policy build`: the policy network end to end - MPC rollouts on flower tasks (phase
 seeds 0..99), training and magnitude pruning through nets, DAgger rounds (the learner's rollouts
-relabelled by the MPC) - with progress and resume (rerun the same command after an interruption).
+relabelled by the MPC; the start-up rounds on fresh phase seeds 3000..), the closed-loop selection -
+with progress and resume (rerun the same command after an interruption).
 """
 
 from __future__ import annotations
@@ -56,15 +57,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="DAgger rounds with the final policy itself as the learner, each retraining it")
     b.add_argument("--final-candidates", type=int, default=4,
                    help="networks the last final round trains at once, each a candidate for the selection")
+    b.add_argument("--startup-rounds", type=int, default=1,
+                   help="DAgger rounds for the start-up after the final rounds: every candidate flies "
+                   "--startup-rollouts short rollouts on fresh flower phase seeds (3000..), the MPC labels "
+                   "them, --final-candidates networks are retrained (0: none)")
+    b.add_argument("--startup-rollouts", type=int, default=100,
+                   help="rollouts per learner and start-up round")
+    b.add_argument("--startup-duration", type=float, default=1.5, help="s per start-up rollout")
     b.add_argument("--sparsity", type=float, default=0.9, help="final sparsity (fraction of weights pruned)")
     b.add_argument("--networks", type=int, default=2,
                    help="networks trained at once; the best on validation kept")
     b.add_argument("--level-epochs", type=int, default=10, help="retraining epochs per pruning level")
     b.add_argument("--batch-size", type=int, default=256, help="training batch size (rows)")
     b.add_argument("--max-epochs", type=int, default=100, help="epochs of the dense training (at most)")
-    b.add_argument("--select-seeds", default="500-511",
+    b.add_argument("--select-seeds", default="500-599",
                    help="phase seeds of the closed-loop flights that choose among the candidate policies "
-                   "(neither data, 0..99, nor the benchmark's 1000..), e.g. 500-511; empty: the last one")
+                   "(neither data, 0..99 and 3000.., nor the benchmark's 1000..), e.g. 500-599; empty: "
+                   "the last one")
     b.add_argument("--select-duration", type=float, default=4.0, help="s per selection flight")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--workers", type=int, default=2, help="processes for the rollouts")
@@ -100,6 +109,8 @@ def run(args: argparse.Namespace) -> int:
                       final_max_epochs=args.final_max_epochs, final_level_epochs=args.final_level_epochs,
                       steady_rollouts=args.steady_rollouts, steady_duration=args.steady_duration,
                       final_rounds=args.final_rounds, final_candidates=args.final_candidates,
+                      startup_rounds=args.startup_rounds, startup_rollouts=args.startup_rollouts,
+                      startup_duration=args.startup_duration,
                       train=PolicyTrainConfig(hidden=hidden, n_networks=args.networks, seed=args.seed,
                                               schedule=schedule, level_epochs=args.level_epochs,
                                               max_epochs=args.max_epochs, batch_size=args.batch_size,
@@ -117,6 +128,8 @@ def run(args: argparse.Namespace) -> int:
                                                           "final_max_epochs", "final_level_epochs",
                                                           "steady_rollouts", "steady_duration",
                                                           "final_rounds", "final_candidates",
+                                                          "startup_rounds", "startup_rollouts",
+                                                          "startup_duration",
                                                           "features", "input_scaling",
                                                           "label_scaling", "lr_schedule"))
     final = build_policy(args.out, cfg, command=command)

@@ -29,11 +29,19 @@ from ._features import (
 )
 from ._fly import DIVERGENCE_LIMITS, flight_summary, fly
 from ._teacher import SQPTeacher
-from ._train import BuildConfig, PolicyTrainConfig, build_policy, top_up_sparsity, train_policy
+from ._train import (
+           BuildConfig,
+           PolicyTrainConfig,
+           build_policy,
+           data_phase_seeds,
+           top_up_sparsity,
+           train_policy,
+)
 
 __all__ = ["BuildConfig", "DIVERGENCE_LIMITS", "FEATURE_SETS", "NOISE_UNIT", "POLICY_FORMAT", "Policy",
            "PolicyController",
            "PolicyDataSpec", "PolicyTrainConfig", "SQPTeacher", "build_policy", "controls_from_labels",
+           "data_phase_seeds",
            "flight_summary",
            "fly", "generate_policy_data", "initial_w_prev", "labels_from_controls", "load_policy",
            "plant_params", "policy_input_names", "policy_inputs", "policy_rollout", "read_policy_data",

@@ -19,7 +19,7 @@ from ._controller import Policy, load_policy, save_policy
 from ._data import PolicyDataSpec, _sha256, generate_policy_data, read_policy_data
 from ._features import FEATURE_SETS, input_columns, policy_input_names, transform_inputs
 
-__all__ = ["PolicyTrainConfig", "train_policy", "BuildConfig", "build_policy"]
+__all__ = ["PolicyTrainConfig", "train_policy", "BuildConfig", "build_policy", "data_phase_seeds"]
 
 
 @dataclass(frozen=True)
@@ -223,6 +223,13 @@ def train_policy(data_paths: Iterable[str | os.PathLike[str]], out_path: str | o
     return load_policy(out_path)
 
 
+# The start-up rounds' flower phase seeds: round r (from 0), learner i, rollout j flies phase seed
+# STARTUP_PHASE_SEED_BASE + STARTUP_ROUND_SEEDS * r + i * startup_rollouts + j (the other data use
+# 0..99, the selection 500.., the benchmark 1000..).
+STARTUP_PHASE_SEED_BASE = 3000
+STARTUP_ROUND_SEEDS = 10000
+
+
 @dataclass(frozen=True)
 class BuildConfig:
     """The whole build: rollouts / duration of the MPC data and of each DAgger round, dagger_rounds,
@@ -244,14 +251,25 @@ class BuildConfig:
     and each is a candidate (the validation loss, which picks the other rounds' network and so
     the next round's learner, does not rank robustness in flight: of 4 networks on the same data,
     measured, 2 lost no selection flight and 2 lost one or two); 1: only its best on validation.
+    startup_rounds / startup_rollouts / startup_duration: after the final rounds, DAgger rounds for
+    the start-up, where the policies lose the moth (the flights that diverge do so in the first
+    0.3 - 1.8 s, while the MPC recovers from each of the learner's states on the way, measured):
+    every candidate of the round before flies startup_rollouts rollouts of startup_duration s
+    (final_nominal_fraction of them nominal and noise-free) on flower phase seeds of its own,
+    fresh ones (:data:`STARTUP_PHASE_SEED_BASE` on: the other data use 0..99, so 100 flower paths
+    and their 100 start-ups), the MPC labels the states, and final_candidates networks are
+    retrained on all data; each is a candidate (0: no such round).
     select_seeds / select_duration: the
-    rounds' policies fly flower tasks with these phase seeds (neither data, 0..99, nor the
-    benchmark's 1000..) with the nominal moth and with mass 1.2 / noise 1; the one with the fewest
+    rounds' policies fly flower tasks with these phase seeds (neither data, 0..99 and the start-up
+    rounds', nor the benchmark's 1000..) with the nominal moth and with mass 1.2 / noise 1; the one
+    with the fewest
     divergences, then the lowest geometric mean of the two conditions' median RMS y from 1 s on
     (scale-free: the nominal moth's errors are several times smaller than the perturbed one's, and
     a plain median over both would rank by whichever lies in the middle), is the result (empty:
     the last round).  Flights of 4 s, as the benchmark's (with 2 s the score from 1 s on covered a
-    single second, and a loss later in the flight went unseen)."""
+    single second, and a loss later in the flight went unseen).  100 seeds by default: the
+    candidates lose the moth in a few per cent of the flights, which a dozen seeds cannot rank
+    (a candidate that lost none of 24 selection flights lost 9 of 100 others, measured)."""
 
     rollouts: int = 100
     duration: float = 1.5
@@ -273,17 +291,22 @@ class BuildConfig:
     final_rounds: int = 3
     final_nominal_fraction: float = 0.75
     final_candidates: int = 4
-    select_seeds: tuple[int, ...] = tuple(range(500, 512))
+    startup_rounds: int = 1
+    startup_rollouts: int = 100
+    startup_duration: float = 1.5
+    select_seeds: tuple[int, ...] = tuple(range(500, 600))
     select_duration: float = 4.0
 
     def __post_init__(self) -> None:
-        positive = ("rollouts", "dagger_rollouts", "workers", "final_max_epochs", "final_candidates")
-        for name in positive + ("dagger_rounds", "steady_rollouts", "final_rounds", "final_level_epochs"):
+        positive = ("rollouts", "dagger_rollouts", "workers", "final_max_epochs", "final_candidates",
+                    "startup_rollouts")
+        for name in positive + ("dagger_rounds", "steady_rollouts", "final_rounds", "final_level_epochs",
+                                "startup_rounds"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < (1 if name in positive else 0):
                 kind = "positive" if name in positive else "non-negative"
                 raise ValueError(f"BuildConfig.{name} must be a {kind} integer, got {v!r}")
-        for name in ("duration", "dagger_duration", "steady_duration", "select_duration"):
+        for name in ("duration", "dagger_duration", "steady_duration", "startup_duration", "select_duration"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v >= 0.02 and v == v and v != float("inf")):
                 raise ValueError(f"BuildConfig.{name} must be a finite duration >= 0.02 s, got {v!r}")
@@ -294,6 +317,24 @@ class BuildConfig:
         object.__setattr__(self, "final_hidden", tuple(int(h) for h in self.final_hidden))
         if self.final_hidden:
             self.final_train()  # the final training's options, checked by PolicyTrainConfig now
+        if self.final_candidates * self.startup_rollouts > STARTUP_ROUND_SEEDS:
+            raise ValueError(f"BuildConfig: final_candidates x startup_rollouts must be at most "
+                             f"{STARTUP_ROUND_SEEDS} (the phase seeds of one start-up round), got "
+                             f"{self.final_candidates} x {self.startup_rollouts}")
+        data_seeds = {s for lo, hi in self.data_phase_seeds() for s in range(lo, hi + 1)}
+        bad = sorted(set(self.select_seeds) & data_seeds)
+        if bad:
+            raise ValueError(f"BuildConfig.select_seeds {bad[:5]} are phase seeds of the data; choose others")
+
+    def data_phase_seeds(self) -> list[list[int]]:
+        """The flower phase seeds the build's data use, as [low, high] ranges (inclusive)."""
+        ranges = [[0, 99]]
+        if self.final_hidden and self.startup_rounds > 0:
+            n = self.final_candidates * self.startup_rollouts
+            ranges += [[STARTUP_PHASE_SEED_BASE + STARTUP_ROUND_SEEDS * r,
+                        STARTUP_PHASE_SEED_BASE + STARTUP_ROUND_SEEDS * r + n - 1]
+                       for r in range(self.startup_rounds)]
+        return ranges
 
     def final_train(self) -> PolicyTrainConfig:
         """The training settings of the final policies: ``train`` with the final widths and budget."""
@@ -315,12 +356,13 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
                 "final_lr_schedule": cfg.final_lr_schedule, "final_label_scaling": cfg.final_label_scaling,
                 "steady_rollouts": cfg.steady_rollouts, "steady_duration": cfg.steady_duration,
                 "final_rounds": cfg.final_rounds, "final_nominal_fraction": cfg.final_nominal_fraction,
-                "final_candidates": cfg.final_candidates,
+                "final_candidates": cfg.final_candidates, "startup_rounds": cfg.startup_rounds,
+                "startup_rollouts": cfg.startup_rollouts, "startup_duration": cfg.startup_duration,
                 "rollouts": cfg.rollouts, "duration": cfg.duration, "dagger_rounds": cfg.dagger_rounds,
                 "dagger_rollouts": cfg.dagger_rollouts, "dagger_duration": cfg.dagger_duration,
                 "dagger_nominal_fraction": cfg.dagger_nominal_fraction, "beta": cfg.beta,
                 "seed": cfg.seed, "train": cfg.train.to_dict()}
-    extra = {"build_settings": settings, "data_phase_seeds": [0, 99]}
+    extra = {"build_settings": settings, "data_phase_seeds": cfg.data_phase_seeds()}
     data = [os.path.join(out_dir, "data", "mpc.h5")]
     log(f"[1/{2 + 2 * cfg.dagger_rounds}] MPC rollouts -> {data[0]}")
     generate_policy_data(PolicyDataSpec(kind="mpc", n_rollouts=cfg.rollouts, duration=cfg.duration,
@@ -386,6 +428,32 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
                 train_policy(data, pol_path, rcfg, command=command, log=log, extra_meta=extra,
                              dense_path=pol_path[:-4] + "_dense.npz", every_network=every)
             rounds += outs
+        learners = outs
+        for r in range(1, cfg.startup_rounds + 1):
+            for i, lp in enumerate(learners):
+                dpath = os.path.join(out_dir, "data", f"startup{r}_{i}.h5")
+                log(f"[start-up DAgger {r}/{cfg.startup_rounds}] learner {lp} -> {dpath}")
+                spec = PolicyDataSpec(kind="dagger", n_rollouts=cfg.startup_rollouts,
+                                      duration=cfg.startup_duration, seed=cfg.seed + 200 + 10 * (r - 1) + i,
+                                      beta=0.0, policy_sha256=_sha256(lp),
+                                      nominal_fraction=cfg.final_nominal_fraction,
+                                      phase_seed_base=(STARTUP_PHASE_SEED_BASE + STARTUP_ROUND_SEEDS * (r - 1)
+                                                       + i * cfg.startup_rollouts),
+                                      n_phase_seeds=cfg.startup_rollouts)
+                generate_policy_data(spec, dpath, policy_path=lp, workers=cfg.workers, command=command)
+                data.append(dpath)
+            rcfg = replace(final_cfg, n_networks=cfg.final_candidates)
+            pol_path = os.path.join(out_dir,
+                                    f"policy_startup{r}_{fh}_{len(data)}data_{rcfg.n_networks}nets.npz")
+            every = pol_path[:-4] + "_net{}.npz"
+            outs = [every.format(i) for i in range(rcfg.n_networks)]
+            log(f"[start-up] train + prune {rcfg.n_networks} {fh} policies on all {len(data)} datasets "
+                f"-> {pol_path}")
+            if not all(os.path.exists(q) for q in [pol_path, *outs]):
+                train_policy(data, pol_path, rcfg, command=command, log=log, extra_meta=extra,
+                             dense_path=pol_path[:-4] + "_dense.npz", every_network=every)
+            rounds += outs
+            learners = outs
     pol = load_policy(pol_path)
     if cfg.select_seeds:
         log(f"[select] flying the {len(rounds)} candidate policies on phase seeds {list(cfg.select_seeds)}")
@@ -403,11 +471,23 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
     trained = {"command": pol.meta.get("command"), "build_settings": pol.meta.get("build_settings")}
     if trained != {"command": command, "build_settings": settings}:
         pol.meta["trained_by"] = trained
-    pol.meta.update(command=command, build_settings=settings)
+    pol.meta.update(command=command, build_settings=settings, data_phase_seeds=cfg.data_phase_seeds())
     pol = top_up_sparsity(pol, cfg.train.schedule[-1])
     save_policy(final, pol)
     log(f"done: {final} (sparsity {pol.sparsity:.3f}, {pol.n_nonzero} nonzero weights)")
     return final
+
+
+def data_phase_seeds(policy: Policy) -> set[int]:
+    """The flower phase seeds a policy's data were made with (its file's ``data_phase_seeds``: one
+    [low, high] range, as files before the start-up rounds wrote, or a list of them; 0..99 when the
+    file does not say): closed-loop figures on any of them are not held out."""
+    r = policy.meta.get("data_phase_seeds", [0, 99])
+    ranges = [r] if len(r) == 2 and all(isinstance(v, int) for v in r) else r
+    try:
+        return {s for lo, hi in ranges for s in range(int(lo), int(hi) + 1)}
+    except (TypeError, ValueError):
+        raise ValueError(f"policy file: data_phase_seeds must be [low, high] ranges, got {r!r}") from None
 
 
 def _select_one(args) -> dict:

@@ -1,6 +1,7 @@
 """The policy pipeline: imitation data (determinism, resume), training + pruning, the policy
 controller in closed loop, the new `moth-ocp mpc` flags and bad inputs."""
 
+import hashlib
 import json
 import math
 import os
@@ -217,6 +218,7 @@ def test_policy_build_end_to_end(tmp_path):
             "--dagger-rollouts", "2", "--dagger-duration", "0.06", "--hidden", "8", "--final-hidden", "8",
             "--final-max-epochs", "2", "--final-level-epochs", "1", "--steady-rollouts", "1",
             "--steady-duration", "0.06", "--final-rounds", "1", "--final-candidates", "2",
+            "--startup-rollouts", "1", "--startup-duration", "0.06",
             "--networks", "1", "--level-epochs", "1", "--max-epochs", "2", "--batch-size", "2",
             "--workers", "1",
             "--select-seeds", "500", "--select-duration", "0.06", "--copy-to", str(tmp_path / "p.npz")]
@@ -226,7 +228,9 @@ def test_policy_build_end_to_end(tmp_path):
     assert pol.meta["build_settings"]["dagger_rounds"] == 1 and not pol.prev_control_input
     # steady data, then its own DAgger round, whose two networks are both candidates
     finals = ["policy_final0_8_3data.npz", "policy_final1_8_4data_2nets_net0.npz",
-              "policy_final1_8_4data_2nets_net1.npz"]
+              "policy_final1_8_4data_2nets_net1.npz",
+              # the start-up round: both candidates fly (one rollout each), two networks retrained
+              "policy_startup1_8_6data_2nets_net0.npz", "policy_startup1_8_6data_2nets_net1.npz"]
     assert pol.meta["selection"]["candidates"] == ["policy_round0.npz", "policy_round1.npz", *finals]
     settings = pol.meta["build_settings"]
     assert settings["final_rounds"] == 1 and settings["final_candidates"] == 2
@@ -238,6 +242,14 @@ def test_policy_build_end_to_end(tmp_path):
     assert steady["nominal_fraction"] == 1.0 and steady["offset_pos"] == 0.0 and steady["duration"] == 0.06
     fd = json.loads(policy.read_policy_data(os.path.join(out, "data", "final_dagger1.h5"))["attrs"]["spec"])
     assert fd["kind"] == "dagger" and fd["beta"] == 0.0
+    su = [json.loads(policy.read_policy_data(os.path.join(out, "data", f"startup1_{i}.h5"))["attrs"]["spec"])
+          for i in range(2)]
+    assert [(d["phase_seed_base"], d["n_phase_seeds"], d["duration"]) for d in su] == [(3000, 1, 0.06),
+                                                                                     (3001, 1, 0.06)]
+    with open(os.path.join(out, finals[2]), "rb") as fh:
+        assert su[1]["policy_sha256"] == hashlib.sha256(fh.read()).hexdigest()
+    assert pol.meta["data_phase_seeds"] == [[0, 99], [3000, 3001]]
+    assert policy.data_phase_seeds(pol) == set(range(100)) | {3000, 3001}
     final0 = policy.load_policy(os.path.join(out, finals[0]))
     assert final0.meta["train_config"]["lr_schedule"] == "cosine" and final0.out_compress is not None
     kept = ("policy_round0.npz", "policy_round1.npz", *finals)
@@ -263,6 +275,10 @@ def test_policy_build_end_to_end(tmp_path):
     ("final_nominal_fraction", 1.5, r"final_nominal_fraction must be in \[0, 1\]"),
     ("final_lr_schedule", "step", "lr_schedule must be 'constant' or 'cosine'"),
     ("rollouts", 0, "rollouts must be a positive integer"),
+    ("startup_rollouts", 0, "startup_rollouts must be a positive integer"),
+    ("startup_duration", float("nan"), "startup_duration must be a finite duration"),
+    ("startup_rollouts", 3000, r"final_candidates x startup_rollouts must be at most 10000"),
+    ("select_seeds", (500, 3001), r"select_seeds \[3001\] are phase seeds of the data"),
 ])
 def test_build_config_rejects_bad_settings(field, value, match):
     with pytest.raises(ValueError, match=match):
