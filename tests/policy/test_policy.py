@@ -242,14 +242,15 @@ def test_policy_build_end_to_end(tmp_path):
     assert steady["nominal_fraction"] == 1.0 and steady["offset_pos"] == 0.0 and steady["duration"] == 0.06
     fd = json.loads(policy.read_policy_data(os.path.join(out, "data", "final_dagger1.h5"))["attrs"]["spec"])
     assert fd["kind"] == "dagger" and fd["beta"] == 0.0
-    su = [json.loads(policy.read_policy_data(os.path.join(out, "data", f"startup1_{i}.h5"))["attrs"]["spec"])
-          for i in range(2)]
-    assert [(d["phase_seed_base"], d["n_phase_seeds"], d["duration"]) for d in su] == [(3000, 1, 0.06),
-                                                                                     (3001, 1, 0.06)]
-    with open(os.path.join(out, finals[2]), "rb") as fh:
-        assert su[1]["policy_sha256"] == hashlib.sha256(fh.read()).hexdigest()
-    assert pol.meta["data_phase_seeds"] == [[0, 99], [3000, 3001]]
-    assert policy.data_phase_seeds(pol) == set(range(100)) | {3000, 3001}
+    su = [json.loads(policy.read_policy_data(os.path.join(out, "data", f"startup{r}_{i}.h5"))["attrs"]["spec"])
+          for r in (1, 2) for i in range(2)]
+    assert [(d["phase_seed_base"], d["n_phase_seeds"], d["duration"], d["seed"]) for d in su] == [
+        (3000, 1, 0.06, 200), (3001, 1, 0.06, 201), (13000, 1, 0.06, 210), (13001, 1, 0.06, 211)]
+    for d, learner in zip(su, finals[1:5], strict=True):  # round 1: the final round's, round 2: round 1's
+        with open(os.path.join(out, learner), "rb") as fh:
+            assert d["policy_sha256"] == hashlib.sha256(fh.read()).hexdigest()
+    assert pol.meta["data_phase_seeds"] == [[0, 99], [3000, 3001], [13000, 13001]]
+    assert policy.data_phase_seeds(pol) == set(range(100)) | {3000, 3001, 13000, 13001}
     final0 = policy.load_policy(os.path.join(out, finals[0]))
     assert final0.meta["train_config"]["lr_schedule"] == "cosine" and final0.out_compress is not None
     kept = ("policy_round0.npz", "policy_round1.npz", *finals)
