@@ -229,8 +229,9 @@ def test_policy_build_end_to_end(tmp_path):
     # steady data, then its own DAgger round, whose two networks are both candidates
     finals = ["policy_final0_8_3data.npz", "policy_final1_8_4data_2nets_net0.npz",
               "policy_final1_8_4data_2nets_net1.npz",
-              # the start-up round: both candidates fly (one rollout each), two networks retrained
-              "policy_startup1_8_6data_2nets_net0.npz", "policy_startup1_8_6data_2nets_net1.npz"]
+              # two start-up rounds: both candidates fly (one rollout each), two networks retrained
+              "policy_startup1_8_6data_2nets_net0.npz", "policy_startup1_8_6data_2nets_net1.npz",
+              "policy_startup2_8_8data_2nets_net0.npz", "policy_startup2_8_8data_2nets_net1.npz"]
     assert pol.meta["selection"]["candidates"] == ["policy_round0.npz", "policy_round1.npz", *finals]
     settings = pol.meta["build_settings"]
     assert settings["final_rounds"] == 1 and settings["final_candidates"] == 2
