@@ -394,6 +394,18 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
     if cfg.final_hidden:
         fh = "x".join(str(h) for h in cfg.final_hidden)
         final_cfg = cfg.final_train()
+
+        def train_round(what: str, path: str, rcfg: PolicyTrainConfig, every: str | None) -> list[str]:
+            """Train (unless done) rcfg.n_networks final policies on all data so far -> the candidates
+            (``path``, or each network's file ``every``)."""
+            outs = [path] if every is None else [every.format(i) for i in range(rcfg.n_networks)]
+            log(f"[{what}] train + prune {rcfg.n_networks} {fh} policies on all {len(data)} datasets "
+                f"-> {path}")
+            if not all(os.path.exists(q) for q in [path, *outs]):
+                train_policy(data, path, rcfg, command=command, log=log, extra_meta=extra,
+                             dense_path=path[:-4] + "_dense.npz", every_network=every)
+            return outs
+
         if cfg.steady_rollouts > 0:
             spath = os.path.join(out_dir, "data", "steady.h5")
             log(f"[steady] {cfg.steady_rollouts} nominal MPC rollouts from rest, {cfg.steady_duration} s "
@@ -421,12 +433,7 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
                 rcfg = replace(final_cfg, n_networks=cfg.final_candidates)
                 pol_path = pol_path[:-4] + f"_{cfg.final_candidates}nets.npz"
                 every = pol_path[:-4] + "_net{}.npz"
-            outs = [pol_path] if every is None else [every.format(i) for i in range(rcfg.n_networks)]
-            log(f"[final] train + prune {rcfg.n_networks} {fh} policies on all {len(data)} datasets "
-                f"-> {pol_path}")
-            if not all(os.path.exists(q) for q in [pol_path, *outs]):
-                train_policy(data, pol_path, rcfg, command=command, log=log, extra_meta=extra,
-                             dense_path=pol_path[:-4] + "_dense.npz", every_network=every)
+            outs = train_round("final", pol_path, rcfg, every)
             rounds += outs
         learners = outs
         for r in range(1, cfg.startup_rounds + 1):
@@ -445,13 +452,7 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
             rcfg = replace(final_cfg, n_networks=cfg.final_candidates)
             pol_path = os.path.join(out_dir,
                                     f"policy_startup{r}_{fh}_{len(data)}data_{rcfg.n_networks}nets.npz")
-            every = pol_path[:-4] + "_net{}.npz"
-            outs = [every.format(i) for i in range(rcfg.n_networks)]
-            log(f"[start-up] train + prune {rcfg.n_networks} {fh} policies on all {len(data)} datasets "
-                f"-> {pol_path}")
-            if not all(os.path.exists(q) for q in [pol_path, *outs]):
-                train_policy(data, pol_path, rcfg, command=command, log=log, extra_meta=extra,
-                             dense_path=pol_path[:-4] + "_dense.npz", every_network=every)
+            outs = train_round("start-up", pol_path, rcfg, pol_path[:-4] + "_net{}.npz")
             rounds += outs
             learners = outs
     pol = load_policy(pol_path)
