@@ -181,35 +181,27 @@ static inline void store_act(real *restrict g, V *a, int act) {
   }
 }
 
-#ifndef UNR /* nonzeros of a row in flight at once: UNR x NV independent accumulators */
-#define UNR 2
-#endif
 static void sparse_layer(const real *restrict h, real *restrict g, int no, int act,
                          const int *restrict rp, const int *restrict ci, const real *restrict v,
                          const real *restrict bb) {
   for (int i = 0; i < no; ++i) {
-    V a[UNR][NV];
-    for (int q = 0; q < NV; ++q) {
-      a[0][q] = splat(bb[i]);
-      for (int u = 1; u < UNR; ++u) a[u][q] = splat(0);
-    }
+    V a[NV], c[NV];
+    for (int q = 0; q < NV; ++q) { a[q] = splat(bb[i]); c[q] = splat(0); }
     int p = rp[i];
     const int e = rp[i + 1];
-    for (; p + UNR <= e; p += UNR) {
-      for (int u = 0; u < UNR; ++u) {
-        const V w = splat(v[p + u]);
-        const V *hu = (const V *)(h + ci[p + u]);
-        for (int q = 0; q < NV; ++q) a[u][q] += w * hu[q];
-      }
+    for (; p + 2 <= e; p += 2) {
+      const V w0 = splat(v[p]), w1 = splat(v[p + 1]);
+      const V *h0 = (const V *)(h + ci[p]);
+      const V *h1 = (const V *)(h + ci[p + 1]);
+      for (int q = 0; q < NV; ++q) { a[q] += w0 * h0[q]; c[q] += w1 * h1[q]; }
     }
-    for (int u = 0; p < e; ++p, ++u) { /* the row's last nonzeros, spread over the accumulators */
-      const V w = splat(v[p]);
-      const V *hu = (const V *)(h + ci[p]);
-      for (int q = 0; q < NV; ++q) a[u][q] += w * hu[q];
+    if (p < e) {
+      const V w0 = splat(v[p]);
+      const V *h0 = (const V *)(h + ci[p]);
+      for (int q = 0; q < NV; ++q) a[q] += w0 * h0[q];
     }
-    for (int u = 1; u < UNR; ++u)
-      for (int q = 0; q < NV; ++q) a[0][q] += a[u][q];
-    store_act(g + (long)i * B, a[0], act == 1 && DEFER ? 0 : act);
+    for (int q = 0; q < NV; ++q) a[q] += c[q];
+    store_act(g + (long)i * B, a, act == 1 && DEFER ? 0 : act);
   }
   if (act == 1 && DEFER) {
     V *o = (V *)g;
