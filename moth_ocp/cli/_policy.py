@@ -57,7 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="DAgger rounds with the final policy itself as the learner, each retraining it")
     b.add_argument("--final-candidates", type=int, default=4,
                    help="networks the last final round trains at once, each a candidate for the selection")
-    b.add_argument("--startup-rounds", type=int, default=2,
+    b.add_argument("--startup-rounds", type=int, default=3,
                    help="DAgger rounds for the start-up after the final rounds: every candidate flies "
                    "--startup-rollouts short rollouts on fresh flower phase seeds (3000..), the MPC labels "
                    "them, --final-candidates networks are retrained (0: none)")

@@ -291,7 +291,7 @@ class BuildConfig:
     final_rounds: int = 3
     final_nominal_fraction: float = 0.75
     final_candidates: int = 4
-    startup_rounds: int = 2
+    startup_rounds: int = 3
     startup_rollouts: int = 100
     startup_duration: float = 1.5
     select_seeds: tuple[int, ...] = tuple(range(500, 600))

@@ -218,7 +218,7 @@ def test_policy_build_end_to_end(tmp_path):
             "--dagger-rollouts", "2", "--dagger-duration", "0.06", "--hidden", "8", "--final-hidden", "8",
             "--final-max-epochs", "2", "--final-level-epochs", "1", "--steady-rollouts", "1",
             "--steady-duration", "0.06", "--final-rounds", "1", "--final-candidates", "2",
-            "--startup-rollouts", "1", "--startup-duration", "0.06",
+            "--startup-rounds", "2", "--startup-rollouts", "1", "--startup-duration", "0.06",
             "--networks", "1", "--level-epochs", "1", "--max-epochs", "2", "--batch-size", "2",
             "--workers", "1",
             "--select-seeds", "500", "--select-duration", "0.06", "--copy-to", str(tmp_path / "p.npz")]
@@ -229,7 +229,7 @@ def test_policy_build_end_to_end(tmp_path):
     # steady data, then its own DAgger round, whose two networks are both candidates
     finals = ["policy_final0_8_3data.npz", "policy_final1_8_4data_2nets_net0.npz",
               "policy_final1_8_4data_2nets_net1.npz",
-              # two start-up rounds: both candidates fly (one rollout each), two networks retrained
+              # two start-up rounds (the default is 3): both candidates fly (one rollout each), two networks retrained
               "policy_startup1_8_6data_2nets_net0.npz", "policy_startup1_8_6data_2nets_net1.npz",
               "policy_startup2_8_8data_2nets_net0.npz", "policy_startup2_8_8data_2nets_net1.npz"]
     assert pol.meta["selection"]["candidates"] == ["policy_round0.npz", "policy_round1.npz", *finals]
