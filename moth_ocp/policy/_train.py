@@ -253,7 +253,8 @@ class BuildConfig:
     measured, 2 lost no selection flight and 2 lost one or two); 1: only its best on validation.
     startup_rounds / startup_rollouts / startup_duration: after the final rounds, DAgger rounds for
     the start-up, where the policies lose the moth (the flights that diverge do so in the first
-    0.3 - 1.8 s, while the MPC recovers from each of the learner's states on the way, measured):
+    0.3 - 1.8 s; on a diagnosis flight the MPC, handed the moth at any stroke, recovered from each of
+    the learner's states on the way):
     every candidate of the round before flies startup_rollouts rollouts of startup_duration s
     (final_nominal_fraction of them nominal and noise-free) on flower phase seeds of its own,
     fresh ones (:data:`STARTUP_PHASE_SEED_BASE` on: the other data use 0..99, so 100 flower paths
@@ -269,7 +270,7 @@ class BuildConfig:
     the last round).  Flights of 4 s, as the benchmark's (with 2 s the score from 1 s on covered a
     single second, and a loss later in the flight went unseen).  100 seeds by default: the
     candidates lose the moth in a few per cent of the flights, which a dozen seeds cannot rank
-    (a candidate that lost none of 24 selection flights lost 9 of 100 others, measured)."""
+    (the candidate that lost none of the 24 flights on 500-511 loses 4 of the 200 on 500-599)."""
 
     rollouts: int = 100
     duration: float = 1.5
