@@ -229,7 +229,8 @@ def test_policy_build_end_to_end(tmp_path):
     # steady data, then its own DAgger round, whose two networks are both candidates
     finals = ["policy_final0_8_3data.npz", "policy_final1_8_4data_2nets_net0.npz",
               "policy_final1_8_4data_2nets_net1.npz",
-              # two start-up rounds (the default is 3): both candidates fly (one rollout each), two networks retrained
+              # two start-up rounds (the default is 3): both candidates fly (one rollout each),
+              # two networks retrained
               "policy_startup1_8_6data_2nets_net0.npz", "policy_startup1_8_6data_2nets_net1.npz",
               "policy_startup2_8_8data_2nets_net0.npz", "policy_startup2_8_8data_2nets_net1.npz"]
     assert pol.meta["selection"]["candidates"] == ["policy_round0.npz", "policy_round1.npz", *finals]
@@ -243,8 +244,8 @@ def test_policy_build_end_to_end(tmp_path):
     assert steady["nominal_fraction"] == 1.0 and steady["offset_pos"] == 0.0 and steady["duration"] == 0.06
     fd = json.loads(policy.read_policy_data(os.path.join(out, "data", "final_dagger1.h5"))["attrs"]["spec"])
     assert fd["kind"] == "dagger" and fd["beta"] == 0.0
-    su = [json.loads(policy.read_policy_data(os.path.join(out, "data", f"startup{r}_{i}.h5"))["attrs"]["spec"])
-          for r in (1, 2) for i in range(2)]
+    su = [json.loads(policy.read_policy_data(os.path.join(out, "data", f"startup{r}_{i}.h5"))["attrs"]
+                     ["spec"]) for r in (1, 2) for i in range(2)]
     assert [(d["phase_seed_base"], d["n_phase_seeds"], d["duration"], d["seed"]) for d in su] == [
         (3000, 1, 0.06, 200), (3001, 1, 0.06, 201), (13000, 1, 0.06, 210), (13001, 1, 0.06, 211)]
     for d, learner in zip(su, finals[1:5], strict=True):  # round 1: the final round's, round 2: round 1's
