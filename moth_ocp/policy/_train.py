@@ -322,8 +322,7 @@ class BuildConfig:
             raise ValueError(f"BuildConfig: final_candidates x startup_rollouts must be at most "
                              f"{STARTUP_ROUND_SEEDS} (the phase seeds of one start-up round), got "
                              f"{self.final_candidates} x {self.startup_rollouts}")
-        data_seeds = {s for lo, hi in self.data_phase_seeds() for s in range(lo, hi + 1)}
-        bad = sorted(set(self.select_seeds) & data_seeds)
+        bad = sorted(set(self.select_seeds) & _expand(self.data_phase_seeds()))
         if bad:
             raise ValueError(f"BuildConfig.select_seeds {bad[:5]} are phase seeds of the data; choose others")
 
@@ -332,10 +331,13 @@ class BuildConfig:
         ranges = [[0, 99]]
         if self.final_hidden and self.startup_rounds > 0:
             n = self.final_candidates * self.startup_rollouts
-            ranges += [[STARTUP_PHASE_SEED_BASE + STARTUP_ROUND_SEEDS * r,
-                        STARTUP_PHASE_SEED_BASE + STARTUP_ROUND_SEEDS * r + n - 1]
-                       for r in range(self.startup_rounds)]
+            ranges += [[self.startup_phase_seed_base(r, 0), self.startup_phase_seed_base(r, 0) + n - 1]
+                       for r in range(1, self.startup_rounds + 1)]
         return ranges
+
+    def startup_phase_seed_base(self, round_: int, learner: int) -> int:
+        """The first flower phase seed of start-up round ``round_`` (from 1), learner ``learner``."""
+        return STARTUP_PHASE_SEED_BASE + STARTUP_ROUND_SEEDS * (round_ - 1) + learner * self.startup_rollouts
 
     def final_train(self) -> PolicyTrainConfig:
         """The training settings of the final policies: ``train`` with the final widths and budget."""
@@ -445,8 +447,7 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
                                       duration=cfg.startup_duration, seed=cfg.seed + 200 + 10 * (r - 1) + i,
                                       beta=0.0, policy_sha256=_sha256(lp),
                                       nominal_fraction=cfg.final_nominal_fraction,
-                                      phase_seed_base=(STARTUP_PHASE_SEED_BASE + STARTUP_ROUND_SEEDS * (r - 1)
-                                                       + i * cfg.startup_rollouts),
+                                      phase_seed_base=cfg.startup_phase_seed_base(r, i),
                                       n_phase_seeds=cfg.startup_rollouts)
                 generate_policy_data(spec, dpath, policy_path=lp, workers=cfg.workers, command=command)
                 data.append(dpath)
@@ -480,6 +481,11 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
     return final
 
 
+def _expand(ranges) -> set[int]:
+    """[[low, high], ...] (inclusive) -> the set of seeds."""
+    return {s for lo, hi in ranges for s in range(int(lo), int(hi) + 1)}
+
+
 def data_phase_seeds(policy: Policy) -> set[int]:
     """The flower phase seeds a policy's data were made with (its file's ``data_phase_seeds``: one
     [low, high] range, as files before the start-up rounds wrote, or a list of them; 0..99 when the
@@ -487,7 +493,7 @@ def data_phase_seeds(policy: Policy) -> set[int]:
     r = policy.meta.get("data_phase_seeds", [0, 99])
     ranges = [r] if len(r) == 2 and all(isinstance(v, int) for v in r) else r
     try:
-        return {s for lo, hi in ranges for s in range(int(lo), int(hi) + 1)}
+        return _expand(ranges)
     except (TypeError, ValueError):
         raise ValueError(f"policy file: data_phase_seeds must be [low, high] ranges, got {r!r}") from None
 
