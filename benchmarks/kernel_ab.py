@@ -1,7 +1,7 @@
 """A/B of two compiled Rodas4 kernel libraries (e.g. main's and this branch's), one core,
 interleaved, on the same trajectories: trajectories/s, steps, and how far the results differ.
 
-    .venv/bin/python -m benchmarks.kernel_ab OLD.so NEW.so [--n 40000] [--rounds 3] [--rtol 3e-7]
+    .venv/bin/python -m benchmarks.kernel_ab OLD.so NEW.so [--n 40000] [--rounds 3] [--rtol R (default integrate.FAST_RTOL)]
 
 The libraries are the cached ``moth_rodas4_*.so`` files of ``$MOTH_OCP_CACHE`` (``~/.cache/moth_ocp``);
 ``moth_ocp.integrate.compile_kernel()`` prints the current one's path.  Loaded machines give noisy
@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from benchmarks.throughput import samples
-from moth_ocp.integrate import TOLERANCE_SCALE
+from moth_ocp.integrate import FAST_RTOL, TOLERANCE_SCALE
 
 
 def load(path: str):
@@ -34,7 +34,7 @@ def main(argv=None) -> int:
     ap.add_argument("libs", nargs="+", help="kernel shared libraries")
     ap.add_argument("--n", type=int, default=40000)
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--rtol", type=float, default=3e-7)
+    ap.add_argument("--rtol", type=float, default=FAST_RTOL)
     a = ap.parse_args(argv)
     x0, u = samples(a.n, 1)
     at = a.rtol * TOLERANCE_SCALE

@@ -6,7 +6,8 @@ held-out accuracy, ``moth-ocp generate`` against ``simulate``, and the kernel's 
 
 In one run, interleaved, best of ``--rounds``:
 
-* ``moth_ocp.simulate`` (default tolerances, rtol 3e-7, and rtol = atol = 1e-6), ``--n-fast``
+* ``moth_ocp.simulate`` (default tolerances, ``integrate.FAST_RTOL``; the earlier default
+  rtol = atol = 3e-7; and rtol = atol = 1e-6), ``--n-fast``
   trajectories of the Table S3 box, all cores;
 * the seed pipeline rebuilt independently (``benchmarks._odeint_seed_independent``: odeint at its
   defaults, a numba right-hand side typed from the equations, one process per core) and the older
@@ -16,7 +17,7 @@ In one run, interleaved, best of ``--rounds``:
   the library's own elapsed time from its summary line, the peak RSS of the command's process
   tree) against ``simulate`` on the same N rows.
 
-Accuracy (fast method, both tolerances): max error against CVODES at rtol = atol = 1e-12, scaled
+Accuracy (fast method, each tolerance): max error against CVODES at rtol = atol = 1e-12, scaled
 per state by the largest |xf| of the set, on held-out states: 3000 fresh samples, 500 random box
 corners and 300 states at or near zero speed (exactly zero, 1e-12..1e-2 cm/s, xdot = 0 only),
 plus the committed reference set on its 11-point time grid; uncertified counts.
@@ -43,7 +44,7 @@ from benchmarks import _odeint_seed, _odeint_seed_independent
 
 ROOT = Path(__file__).resolve().parent.parent
 REF = ROOT / "tests" / "data" / "reference_trajectories.npz"
-TOLS = {"default_3e-7": None, "rtol_1e-6": 1e-6}
+TOLS = {"default": None, "rtol_3e-7": 3e-7, "rtol_1e-6": 1e-6}
 
 
 def samples(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -83,7 +84,7 @@ _CVODES: dict = {}
 
 def accuracy(rtol) -> dict:
     X, U, parts = held_out()
-    if "xf" not in _CVODES:  # the reference once for both tolerances
+    if "xf" not in _CVODES:  # the reference once for all tolerances
         cv = mo.simulate(X, U, method="reference")
         if not np.all(cv.status == mo.Status.OK):
             raise RuntimeError("CVODES failed on a held-out state")
@@ -258,7 +259,7 @@ def main(argv=None) -> int:
                            "library_fraction_of_simulate":
                                (a.n_generate / best["library_elapsed_s"] / sim_rate
                                 if best["library_elapsed_s"] else None)}
-    d = res["fast_default_3e-7"]
+    d = res["fast_default"]
     res["physical_limit_default"] = kernel_model(d["steps_mean"], d["rejected_per_traj"], d["traj_per_s"],
                                                  W, a.ghz)
     d = res["fast_rtol_1e-6"]

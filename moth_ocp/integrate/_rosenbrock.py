@@ -35,8 +35,12 @@ LANES = 8
 # absolute tolerance is FAST_ATOL * TOLERANCE_SCALE, so one number sets a uniform relative accuracy.
 # (Not the NLP scaling of the collocation problems: that is ``ocp.NLP_TOLERANCE_SCALE``.)
 TOLERANCE_SCALE = np.array([10.0, 1000.0, 10.0, 1000.0, 1.0, 100.0, 1.0, 100.0])
-FAST_RTOL = 3e-7
-FAST_ATOL = 3e-7
+# rtol = atol = 5e-7: held-out max scaled error 8.7e-8 against CVODES 1e-12 (11x inside the 1e-6
+# the datasets promise), 0 uncertified; 1.13x fewer steps than 3e-7 (44.9 against 50.4 per
+# trajectory) and still 0 of 3 000 inverse solves off the fast path on targets made with it
+# (1e-6 left 0.5 % of them: see docs/model.md).
+FAST_RTOL = 5e-7
+FAST_ATOL = 5e-7
 H0 = 2e-6  # first trial step, s (the fast spring-damper transient lasts ~15-40 us)
 HMIN = 1e-12
 MAX_STEPS = 20000

@@ -59,7 +59,7 @@ def simulate(x0: ArrayLike, u: ArrayLike, *, params: MothParams | None = None, m
         method: "fast" (compiled Rosenbrock, default) or "reference" (CVODES).
         horizon: integration time in s (default: one wing stroke, params.dt = 0.02).
         t_eval: optional increasing time grid in [0, horizon]; then ``xs`` (N, T, 8) is returned.
-        rtol, atol: tolerances (defaults: fast 3e-7, with atol relative to the per-state scale
+        rtol, atol: tolerances (defaults: fast 5e-7, with atol relative to the per-state scale
             ``integrate.TOLERANCE_SCALE`` (or an (8,) array in state units);
             reference 1e-12/1e-12).
         fallback: recompute uncertified fast trajectories with the reference (else FAILED).

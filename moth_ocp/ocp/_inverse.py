@@ -418,7 +418,7 @@ def solve_inverse(x0: ArrayLike, target: ArrayLike, *, params: MothParams | None
         :class:`InverseResult`; rows are independent of the batch composition and of ``workers``.
 
     A target is only reachable to the precision it was computed with: final states from the fast
-    integrator (rtol 3e-7) lie about 1e-8 - 1e-7 cm off the exact reachable set, so with the
+    integrator (rtol 5e-7) lie about 1e-8 - 1e-7 cm off the exact reachable set, so with the
     default ``residual_tol`` = 1e-8 such targets come back "unreachable" (best least-squares
     controls, correct to about 1e-7).  Pass ``settings=InverseSettings(residual_tol=1e-6)`` for
     them, or generate the targets with ``method="reference"``.
