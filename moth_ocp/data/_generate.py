@@ -424,17 +424,18 @@ def _run_chunks_ordered(todo, identity, chunk_size, workers, threads, store, nex
     the sampling and the digest release the GIL): no process to spawn, no second import of the
     package, no copies between processes.  The reference method (CVODES through CasADi) uses
     spawned worker processes."""
-    if workers == 1 or len(todo) == 1:
+    if workers == 1 or len(todo) == 1:  # one chunk at a time (a single chunk gets all the threads)
         _job_setup(identity, chunk_size, threads)
         for i in todo:
-            store(_work_with_inputs(i))
+            store(_work_with_inputs(i, threads * workers if identity["method"] == "fast" else None))
         return
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
     ex: ProcessPoolExecutor | ThreadPoolExecutor
-    if identity["method"] == "fast":
+    fast = identity["method"] == "fast"
+    if fast:
         _job_setup(identity, chunk_size, threads)
         ex = ThreadPoolExecutor(min(workers, len(todo)), thread_name_prefix="moth-ocp-generate")
     else:
@@ -447,7 +448,11 @@ def _run_chunks_ordered(todo, identity, chunk_size, workers, threads, store, nex
         queue = list(reversed(todo))
         while queue or pending:
             while queue and len(pending) < 2 * workers and queue[-1] - next_needed() < window:
-                pending.add(ex.submit(_work_with_inputs, queue.pop()))
+                i = queue.pop()
+                # the last `workers` chunks each get `workers` integrator threads: the cores stay
+                # busy to the end instead of one chunk finishing alone on one core
+                tail = fast and len(queue) < workers
+                pending.add(ex.submit(_work_with_inputs, i, threads * workers if tail else None))
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in sorted(finished, key=lambda f: f.result()[0]):
                 store(fut.result())

@@ -64,12 +64,14 @@ def _work(index: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
     return index, xf, status, _digest(x0, u)
 
 
-def _work_with_inputs(index: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _work_with_inputs(index: int, threads: int | None = None
+                      ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`_work` plus the chunk's sampled inputs (x0 (n, 8), u (n, 3)), so that the writer
-    need not sample them a second time."""
+    need not sample them a second time.  threads: integrator threads for this chunk (default: the
+    job's; the rows do not depend on it)."""
     ident, cs = _JOB["identity"], _JOB["chunk_size"]
     start, stop = _chunk_rows(index, cs, ident["n_rows"])
     x0, u = sample_inputs(ident["seed"], _JOB["ranges"], start, stop)
     xf, status = _integrate(x0, u, _JOB["params"], ident["method"], ident["rtol"], ident["atol"],
-                            _JOB["threads"])
+                            _JOB["threads"] if threads is None else threads)
     return index, xf, status, _digest(x0, u), x0, u
