@@ -7,6 +7,7 @@ from __future__ import annotations
 import ctypes
 import os
 import threading
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -15,7 +16,7 @@ from numpy.typing import ArrayLike, DTypeLike
 
 from .._util import build_extension, build_shared_library
 
-__all__ = ["BlockedKernel", "blocked_lib", "sell_layout"]
+__all__ = ["BlockedKernel", "blocked_lib", "sell_layout", "window_layout"]
 
 _SRC = Path(__file__).with_name("_kernels.c")
 _FLAGS = ["-O3", "-march=native", "-fno-math-errno", "-ffp-contract=fast", "-pthread"]
@@ -105,6 +106,15 @@ def blocked_lib(real: str, nv: int) -> ctypes.CDLL:
             lib.one_forward.argtypes = [vp, vp, vp]
             lib.one_serial.restype = ctypes.c_int
             lib.one_serial.argtypes = [vp, ctypes.c_long, vp, vp]
+            lib.wp_available.restype = ctypes.c_int
+            lib.wp_make.restype = vp
+            lib.wp_make.argtypes = [ctypes.c_int, ip, ip, ip, ip, rp, vp, rp, dp, dp, ctypes.c_int]
+            lib.wp_free.restype = None
+            lib.wp_free.argtypes = [vp]
+            lib.wp_forward.restype = ctypes.c_int
+            lib.wp_forward.argtypes = [vp, vp, vp]
+            lib.wp_serial.restype = ctypes.c_int
+            lib.wp_serial.argtypes = [vp, ctypes.c_long, vp, vp]
             _LIBS[key] = lib
         return _LIBS[key]
 
@@ -155,6 +165,67 @@ def sell_layout(weights: Sequence[ArrayLike], biases: Sequence[ArrayLike], vl: i
     return out
 
 
+def _aligned(a: ArrayLike, dtype: DTypeLike) -> np.ndarray:
+    """A 64-byte aligned copy of a, flattened (the kernels load whole vectors)."""
+    a = np.asarray(a, dtype).ravel()
+    size = np.dtype(dtype).itemsize
+    raw = np.zeros(a.size + 64 // size, dtype)
+    off = (-raw.ctypes.data % 64) // size
+    out = raw[off: off + a.size]
+    out[:] = a
+    return out
+
+
+def window_layout(weights: Sequence[ArrayLike], biases: Sequence[ArrayLike], vl: int) -> list[dict]:
+    """The windowed-permute layout of ``wp_forward`` (``_kernels.c``): per layer the output
+    neurons in blocks of vl and the inputs in windows of 2 vl; for each block and each window with
+    nonzeros, steps = the block's longest row within the window, and step k holds, per output lane,
+    the window position and weight of the row's k-th nonzero there (position 0, weight 0 past its
+    last).  Positions are packed one byte per step, sizeof(real) = 64 / vl steps per lane of an
+    index vector.  Returns per layer n_in, n_out, bcnt (pairs per block), pwin, pn (window and steps
+    per pair), val (steps, vl), idx (index vectors, vl) uint32 (vl 16) or uint64 (vl 8), bias
+    (blocks * vl,)."""
+    spb = 64 // vl
+    win = 2 * vl
+    ut = np.uint32 if vl == 16 else np.uint64
+    out = []
+    for w, b in zip(weights, biases, strict=True):
+        w = np.asarray(w, np.float64)
+        n_in, n_out = w.shape
+        nb = -(-n_out // vl)
+        bp = np.zeros(nb * vl)
+        bp[:n_out] = np.asarray(b, np.float64)
+        bcnt, pwin, pn, vals, idxs = [], [], [], [], []
+        for blk in range(nb):
+            rows = range(blk * vl, min(n_out, (blk + 1) * vl))
+            pairs = 0
+            for wi in range(-(-n_in // win)):
+                sub = w[wi * win:(wi + 1) * win]
+                cols = [np.flatnonzero(sub[:, r]) for r in rows]
+                m = max(len(c) for c in cols)
+                if m == 0:
+                    continue
+                pos = np.zeros((m, vl), np.uint64)
+                val = np.zeros((m, vl))
+                for lane, (r, ks) in enumerate(zip(rows, cols, strict=True)):
+                    pos[: len(ks), lane] = ks
+                    val[: len(ks), lane] = sub[ks, r]
+                ng = -(-m // spb)
+                packed = np.zeros((ng * spb, vl), np.uint64)
+                packed[:m] = pos
+                shifts = (8 * np.arange(spb, dtype=np.uint64))[None, :, None]
+                idxs.append((packed.reshape(ng, spb, vl) << shifts).sum(axis=1).astype(ut))
+                vals.append(val)
+                pwin.append(wi)
+                pn.append(m)
+                pairs += 1
+            bcnt.append(pairs)
+        out.append({"n_in": n_in, "n_out": n_out, "bcnt": bcnt, "pwin": pwin, "pn": pn,
+                    "val": np.concatenate(vals) if vals else np.zeros((0, vl)),
+                    "idx": np.concatenate(idxs) if idxs else np.zeros((0, vl), ut), "bias": bp})
+    return out
+
+
 class BlockedKernel:
     """A compacted network packed for ``blk_forward``.
 
@@ -163,6 +234,10 @@ class BlockedKernel:
     or float32; nv: 64-byte vectors per query block (block = nv * 8 float64 or nv * 16 float32
     queries).  modes: per layer "sparse", "dense" or "auto" (time both on one block at load time
     and keep the faster; a layer denser than ``dense_above`` is dense without timing).
+    single: the single-query kernel: "window" (windowed permutes, ``wp_forward``; AVX-512 builds
+    only), "sell" (SELL-C-sigma with gathers, ``one_forward``) or "auto" (on first use, time both
+    where the window kernel is available and keep the faster; ``single_kernel`` and
+    ``single_times`` say which and why).
     """
 
     def __init__(
@@ -176,7 +251,11 @@ class BlockedKernel:
         nv: int = 4,
         modes: str | Sequence[str] = "auto",
         dense_above: float = 0.6,
+        single: str = "auto",
     ) -> None:
+        if single not in ("auto", "sell", "window"):
+            raise ValueError(f"single must be 'auto', 'sell' or 'window', got {single!r}")
+        self._single = single
         if activation not in _ACT:
             raise ValueError(f"activation must be one of {sorted(_ACT)}, got {activation!r}")
         self.dtype = np.dtype(dtype)
@@ -265,16 +344,8 @@ class BlockedKernel:
             np.concatenate([L["idx"] for L in layers] + [np.zeros((1, vl), np.int32)]), np.int32
         )
 
-        def aligned(a):  # 64-byte aligned copy (the kernel loads whole vectors)
-            a = np.asarray(a, self.dtype).ravel()
-            raw = np.zeros(a.size + vl, self.dtype)
-            off = (-raw.ctypes.data % 64) // self.dtype.itemsize
-            out = raw[off : off + a.size]
-            out[:] = a
-            return out
-
-        self._sval = aligned(np.concatenate([L["val"] for L in layers] + [np.zeros((1, vl))]))
-        self._sbias = aligned(np.concatenate([L["bias"] for L in layers]))
+        self._sval = _aligned(np.concatenate([L["val"] for L in layers] + [np.zeros((1, vl))]), self.dtype)
+        self._sbias = _aligned(np.concatenate([L["bias"] for L in layers]), self.dtype)
         self._xs64 = np.ascontiguousarray(self._xs_in, np.float64)
         self._ys64 = np.ascontiguousarray(self._ys_in, np.float64)
 
@@ -285,29 +356,79 @@ class BlockedKernel:
         with self._one_lock:  # first use from several threads: one packs, the others wait
             return self._make_one_handle()
 
+    def _pack_window(self) -> None:
+        """The single query's windowed-permute layout (see ``wp_forward``)."""
+        vl = 64 // self.dtype.itemsize
+        layers = window_layout(self._weights, self._biases, vl)
+        wmeta = []
+        for i, L in enumerate(layers):
+            wmeta += [L["n_in"], L["n_out"], 0 if i == len(layers) - 1 else _ACT[self._activation]]
+        self._wmeta = np.asarray(wmeta, np.int32)
+        self._wbcnt = np.asarray(sum((L["bcnt"] for L in layers), []) + [0], np.int32)
+        self._wpwin = np.asarray(sum((L["pwin"] for L in layers), []) + [0], np.int32)
+        self._wpn = np.asarray(sum((L["pn"] for L in layers), []) + [0], np.int32)
+        self._wval = _aligned(np.concatenate([L["val"] for L in layers] + [np.zeros((1, vl))]), self.dtype)
+        it = layers[0]["idx"].dtype
+        self._widx = _aligned(np.concatenate([L["idx"] for L in layers] + [np.zeros((1, vl), it)]), it)
+        self._wbias = _aligned(np.concatenate([L["bias"] for L in layers]), self.dtype)
+        win_in = 2 * -(-self.d_in // (2 * vl))
+        self._wmaxb = int(max([win_in] + [-(-L["n_out"] // vl) for L in layers]))
+        self._xs64 = np.ascontiguousarray(self._xs_in, np.float64)
+        self._ys64 = np.ascontiguousarray(self._ys_in, np.float64)
+
+    def _make_sell(self) -> int:
+        self._pack_sell()
+        h = self._lib.one_make(len(self._smeta) // 5, self._smeta, self._glen, self._goff, self._sidx,
+                               self._sval, self._sbias, self._xs64, self._ys64, self._maxw)
+        if not h:
+            raise MemoryError("the single-query kernel could not allocate its buffers")
+        return h
+
+    def _make_window(self) -> int:
+        self._pack_window()
+        h = self._lib.wp_make(len(self._wmeta) // 3, self._wmeta, self._wbcnt, self._wpwin, self._wpn,
+                              self._wval, self._widx.ctypes.data, self._wbias, self._xs64, self._ys64,
+                              self._wmaxb)
+        if not h:
+            raise MemoryError("the single-query kernel could not allocate its buffers")
+        return h
+
     def _make_one_handle(self):
         h = getattr(self, "_one", None)
         if h is None:
-            self._pack_sell()
-            h = self._lib.one_make(
-                len(self._smeta) // 5,
-                self._smeta,
-                self._glen,
-                self._goff,
-                self._sidx,
-                self._sval,
-                self._sbias,
-                self._xs64,
-                self._ys64,
-                self._maxw,
-            )
-            if not h:
-                raise MemoryError("the single-query kernel could not allocate its buffers")
-            self._fwd1 = self._lib.one_forward
+            lib = self._lib
+            kinds = {"sell": ["sell"], "window": ["window"],
+                     "auto": ["window", "sell"] if lib.wp_available() else ["sell"]}[self._single]
+            if kinds == ["window"] and not lib.wp_available():
+                raise ValueError("single='window' needs an AVX-512 build of the kernel (this CPU or "
+                                 "compiler has none); use 'sell' or 'auto'")
+            made = {k: (self._make_window() if k == "window" else self._make_sell()) for k in kinds}
+            fns = {"window": (lib.wp_forward, lib.wp_serial, lib.wp_free),
+                   "sell": (lib.one_forward, lib.one_serial, lib.one_free)}
+            self.single_times = {}
+            if len(made) > 1:  # time both on the same queries, best of 5 runs of 64, keep the faster
+                X = np.zeros((64, self.d_in))
+                Y = np.empty((64, self.d_out))
+                for k, hk in made.items():
+                    best = float("inf")
+                    for _ in range(5):
+                        t0 = time.perf_counter()
+                        fns[k][1](hk, 64, X.ctypes.data, Y.ctypes.data)
+                        best = min(best, (time.perf_counter() - t0) / 64)
+                    self.single_times[k] = best
+                kind = min(self.single_times, key=self.single_times.__getitem__)
+            else:
+                kind = kinds[0]
+            for k, hk in made.items():
+                if k != kind:
+                    fns[k][2](hk)
+            h = made[kind]
+            self.single_kernel = kind
+            self._fwd1, self._serial1, self._free1 = fns[kind]
             mod = _one_ext()
             self._ext = None if mod is None else mod.call
             self._query_type = None if mod is None else mod.Query
-            self._fnp = ctypes.cast(self._lib.one_forward, ctypes.c_void_p).value
+            self._fnp = ctypes.cast(self._fwd1, ctypes.c_void_p).value
             self._one = h  # published last: a thread that sees it finds everything above set
         return h
 
@@ -368,7 +489,7 @@ class BlockedKernel:
         h = self._one_handle()
         X = np.ascontiguousarray(X, np.float64)
         Y = np.empty((len(X), self.d_out))
-        rc = self._lib.one_serial(h, len(X), X.ctypes.data, Y.ctypes.data)
+        rc = self._serial1(h, len(X), X.ctypes.data, Y.ctypes.data)
         if rc < 0:
             raise MemoryError("the single-query kernel could not allocate its buffers")
         if rc:
@@ -378,7 +499,7 @@ class BlockedKernel:
     def __del__(self) -> None:
         h = getattr(self, "_one", None)
         if h:
-            self._lib.one_free(h)
+            self._free1(h)
             self._one = None
 
     def _time_layer(self, layer: int, mode: int, reps: int) -> float:

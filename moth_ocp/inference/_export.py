@@ -5,10 +5,11 @@ dependency-free C99 export (``moth-ocp export-c``).
 inputs to physical outputs (the min-max scalers baked in), returning 0, or 1 + the index of the
 first non-finite input (the outputs are then NaN).  Two implementations in one file:
 
-* with GCC/Clang and AVX-512 (unless ``MOTH_PORTABLE`` is defined): SELL-C-sigma, the output
-  neurons sorted by their number of nonzeros in groups of one vector, one gather of the inputs and
-  one FMA per step, and a vectorised tanh (exp-based in double, |error| < 1e-15; a rational in
-  float); with AVX2: CSR loops and the vectorised tanh.
+* with GCC/Clang and AVX-512 (unless ``MOTH_PORTABLE`` is defined): windowed permutes (the
+  layout of :func:`moth_ocp.inference._blocked.window_layout`: output neurons in blocks of one
+  vector, inputs in windows of two, one two-register permute and one FMA per step, no gathers),
+  and a vectorised tanh (exp-based in double, |error| < 1e-15; a rational in float); with AVX2:
+  CSR loops and the vectorised tanh.
 * otherwise (any C99 compiler, e.g. a microcontroller): CSR loops over the nonzeros (four partial
   sums) and libm's tanh/atan.
 
@@ -202,7 +203,10 @@ def network_c_source(
     bs = [np.asarray(b, np.float64).ravel() for b in biases]
     d_in, d_out, nl = ws[0].shape[0], ws[-1].shape[1], len(ws)
     widths = [d_in] + [w.shape[1] for w in ws]
-    maxp = max(-(-n // tile) * tile for n in widths)
+    # activations: whole vectors, the inputs padded to a window of two, a layer's outputs plus one
+    # vector (the windowed kernel's last window reads two)
+    padin = 2 * tile * -(-d_in // (2 * tile))
+    maxp = max([padin] + [tile * (-(-n // tile) + 1) for n in widths[1:]])
     sfx = "f" if real == "float" else ""
     isz = "long long" if real == "double" else "int"
     L = [comment, "#include <math.h>"]
@@ -253,57 +257,83 @@ def network_c_source(
         "#endif",
         "",
     ]
-    from ._blocked import sell_layout
+    from ._blocked import window_layout
 
-    gat = (
-        "(mv)_mm512_i32gather_pd(_mm256_loadu_si256((const __m256i *)(p)), h, 8)"
-        if real == "double"
-        else "(mv)_mm512_i32gather_ps(_mm512_loadu_si512((const void *)(p)), h, 4)"
-    )
+    spb = 8 if real == "double" else 4  # permute steps per index vector (one byte each)
+    pfun, vtype, sfun = (("_mm512_permutex2var_pd", "__m512d", "_mm512_srli_epi64") if real == "double"
+                         else ("_mm512_permutex2var_ps", "__m512", "_mm512_srli_epi32"))
     L += [
-        "#if MOTH_VEC && MOTH_VB == 64 /* SELL-C-sigma: one vector of neurons per group, gathered inputs */",
-        f"#define M_GATHER(p) {gat}",
+        "#if MOTH_VEC && MOTH_VB == 64",
+        "/* windowed permutes (no gathers): output neurons in blocks of one vector, inputs in windows",
+        "   of two; per block and window, step k gives each output lane its k-th nonzero in the window",
+        "   (weight 0 past its last) by a two-register permute and one FMA.  The permute indices are",
+        f"   packed one byte per step, {spb} steps per lane of an index vector. */",
+        f"#define M_PERM(a, i, b) ((mv){pfun}(({vtype})(a), (__m512i)(i), ({vtype})(b)))",
+        f"#define M_SHR(i) ((mi){sfun}((__m512i)(i), 8))",
     ]
-    for li, S in enumerate(sell_layout(ws, bs, tile)):
-        ng, steps = len(S["glen"]), int(sum(S["glen"]))
-        L.append(f"static const int m_sl{li}[{ng}] = {{\n  {_ints(S['glen'])}}};")
+    for li, W in enumerate(window_layout(ws, bs, tile)):
+        nb, npairs = len(W["bcnt"]), len(W["pn"])
+        nvec = len(W["val"])
+        L.append(f"static const int m_wc{li}[{nb}] = {{\n  {_ints(W['bcnt'])}}};")
+        L.append(f"static const int m_ww{li}[{max(1, npairs)}] = {{\n  {_ints(W['pwin']) if npairs else '0'}}};")
+        L.append(f"static const int m_wn{li}[{max(1, npairs)}] = {{\n  {_ints(W['pn']) if npairs else '0'}}};")
+        vals = W["val"] if nvec else np.zeros((1, tile))
         L.append(
-            f"static const int m_si{li}[{max(1, steps) * tile}] = {{\n  "
-            f"{_ints(S['idx']) if steps else _ints(np.zeros(tile))}}};"
-        )
-        vals = S["val"] if steps else np.zeros((1, tile))
-        L.append(
-            f"static const mv m_sv{li}[{len(vals)}] = {{\n  "
+            f"static const mv m_wv{li}[{len(vals)}] = {{\n  "
             + ",\n  ".join("{" + ", ".join(_num(v, real) for v in r) + "}" for r in vals)
             + "};"
         )
+        idx = W["idx"] if len(W["idx"]) else np.zeros((1, tile), np.uint64)
         L.append(
-            f"static const mv m_sb{li}[{ng}] = {{\n  "
+            f"static const mi m_wi{li}[{len(idx)}] = {{\n  "
+            + ",\n  ".join("{" + ", ".join(f"{int(v)}" for v in r) + "}" for r in idx)
+            + "};"
+        )
+        L.append(
+            f"static const mv m_wb{li}[{nb}] = {{\n  "
             + ",\n  ".join(
-                "{" + ", ".join(_num(v, real) for v in r) + "}" for r in S["bias"].reshape(ng, tile)
+                "{" + ", ".join(_num(v, real) for v in r) + "}" for r in W["bias"].reshape(nb, tile)
             )
             + "};"
         )
-        act = "m_tanh(a0 + a1)" if li < nl - 1 else "a0 + a1"
+        act = "m_tanh(s)" if li < nl - 1 else "s"
         L += [
-            f"static void m_layer{li}(const m_real *h, m_real *g) {{",
-            f"  const int *ix = m_si{li};",
-            f"  const mv *vv = m_sv{li};",
-            "  int gi, j;",
-            f"  for (gi = 0; gi < {ng}; ++gi) {{",
-            f"    mv a0 = m_sb{li}[gi], a1 = {{0}};",
-            f"    const int n = m_sl{li}[gi];",
-            "    for (j = 0; j + 2 <= n; j += 2) {",
-            f"      a0 += vv[j] * M_GATHER(ix + j * {tile});",
-            f"      a1 += vv[j + 1] * M_GATHER(ix + (j + 1) * {tile});",
+            f"static void m_layer{li}(const m_real *hr, m_real *gr) {{",
+            "  const mv *h = (const mv *)hr;",
+            "  mv *g = (mv *)gr;",
+            f"  const mv *w = m_wv{li};",
+            f"  const mi *iv = m_wi{li};",
+            "  int b, p, q = 0, n, k;",
+            f"  for (b = 0; b < {nb}; ++b) {{",
+            f"    mv a0 = m_wb{li}[b], a1 = {{0}}, a2 = {{0}}, a3 = {{0}}, s;",
+            f"    for (p = 0; p < m_wc{li}[b]; ++p, ++q) {{",
+            f"      const mv xa = h[2 * m_ww{li}[q]], xb = h[2 * m_ww{li}[q] + 1];",
+            f"      for (n = m_wn{li}[q]; n >= {spb}; n -= {spb}, w += {spb}) {{",
+            "        mi ix = *iv++;",
+            f"        for (k = 0; k < {spb}; k += 4) {{",
+            "          a0 += w[k] * M_PERM(xa, ix, xb); ix = M_SHR(ix);",
+            "          a1 += w[k + 1] * M_PERM(xa, ix, xb); ix = M_SHR(ix);",
+            "          a2 += w[k + 2] * M_PERM(xa, ix, xb); ix = M_SHR(ix);",
+            "          a3 += w[k + 3] * M_PERM(xa, ix, xb); ix = M_SHR(ix);",
+            "        }",
+            "      }",
+            "      if (n) { /* the last steps, rotating through the accumulators */",
+            "        mi ix = *iv++;",
+            "        for (k = 0; k < n; ++k) {",
+            "          mv t = a0 + w[k] * M_PERM(xa, ix, xb);",
+            "          ix = M_SHR(ix);",
+            "          a0 = a1; a1 = a2; a2 = a3; a3 = t;",
+            "        }",
+            "        w += n;",
+            "      }",
             "    }",
-            f"    if (j < n) a0 += vv[j] * M_GATHER(ix + j * {tile});",
-            f"    ix += n * {tile};",
-            "    vv += n;",
-            f"    ((mv *)g)[gi] = {act};",
+            "    s = (a0 + a1) + (a2 + a3);",
+            f"    g[b] = {act};",
             "  }",
-            "}",
         ]
+        if nb % 2:
+            L.append(f"  g[{nb}] = (mv){{0}}; /* the next layer's last window reads two vectors */")
+        L.append("}")
     L += ["#else /* CSR over the nonzeros */"]
     for li, (w, b) in enumerate(zip(ws, bs, strict=True)):
         wt = w.T
@@ -349,6 +379,7 @@ def network_c_source(
         "    }",
         "  }",
         f"  for (k = 0; k < {d_in}; ++k) h[k] = (m_real)(in[k] * m_xs[k] + m_xs[{d_in} + k]);",
+        f"  for (k = {d_in}; k < {padin}; ++k) h[k] = 0;",
     ]
     for li in range(nl):
         L.append(f"  m_layer{li}(h, g); {{ m_real *t = h; h = g; g = t; }}")

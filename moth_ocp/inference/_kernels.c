@@ -447,3 +447,145 @@ int one_serial(void *p, long n, const double *x, double *y) {
   }
   return 0;
 }
+
+/* ---------------------------------------------------------------- single query: windowed permutes
+   AVX-512 only (wp_available() says whether this build has it; the SELL kernel above is the
+   fallback).  The gathers of the SELL kernel cost about 20 cycles per vector on the CPUs with
+   the Gather Data Sampling microcode (Ice Lake ...); this kernel needs none.  A layer's output
+   neurons are taken in blocks of VL (one vector of accumulators), its inputs in windows of 2 VL
+   values (two vectors, loaded once per block and window).  For a block and a window with
+   nonzeros, step k hands each output lane its k-th nonzero in the window (weight 0 where it has
+   fewer) by a two-register permute of the window (vpermt2ps / vpermt2pd) and one FMA.  The permute
+   indices are packed one byte per step: a lane of an index vector holds SPB = sizeof(real) steps
+   (the permutes read only the low 5 (float) / 4 (double) bits; the vector is shifted right by 8
+   bits between steps).
+   wmeta, 3 ints per layer: n_in, n_out, activation.  bcnt: pairs (window, steps) per block, all
+   layers in order; pwin, pn: window and steps per pair; wval: steps x VL weights; widx: per pair
+   ceil(steps / SPB) index vectors; bias: blocks x VL per layer.  The activations live on the stack
+   (at most 2 (maxb + 1) vectors). */
+#if REAL_IS_DOUBLE
+#define SPB 8
+#else
+#define SPB 4
+#endif
+
+typedef struct {
+  int nl, maxb;
+  const int *wmeta, *bcnt, *pwin, *pn;
+  const V *wval, *bias;
+  const VI *widx;
+  const double *xs, *ys;
+} Wp;
+
+int wp_available(void) {
+#if defined(__AVX512F__)
+  return 1;
+#else
+  return 0;
+#endif
+}
+
+void *wp_make(int nl, const int *wmeta, const int *bcnt, const int *pwin, const int *pn, const real *wval,
+              const void *widx, const real *bias, const double *xs, const double *ys, int maxb) {
+  if (!wp_available()) return NULL;
+  Wp *o = malloc(sizeof(Wp));
+  if (!o) return NULL;
+  *o = (Wp){nl, maxb, wmeta, bcnt, pwin, pn, (const V *)wval, (const V *)bias, (const VI *)widx, xs, ys};
+  return o;
+}
+
+void wp_free(void *p) { free(p); }
+
+#if defined(__AVX512F__)
+#if REAL_IS_DOUBLE
+static inline V wperm(V a, VI i, V b) {
+  return (V)_mm512_permutex2var_pd((__m512d)a, (__m512i)i, (__m512d)b);
+}
+static inline VI wshr(VI i) { return (VI)_mm512_srli_epi64((__m512i)i, 8); }
+#else
+static inline V wperm(V a, VI i, V b) {
+  return (V)_mm512_permutex2var_ps((__m512)a, (__m512i)i, (__m512)b);
+}
+static inline VI wshr(VI i) { return (VI)_mm512_srli_epi32((__m512i)i, 8); }
+#endif
+
+static int wp_run(const Wp *o, const double *x, double *y, V *hv, V *gv) {
+  const int d_in = o->wmeta[0], d_out = o->wmeta[3 * (o->nl - 1) + 1];
+  real *h = (real *)hv;
+  for (int k = 0; k < d_in; ++k) {
+    if (!(x[k] - x[k] == 0.0)) return 1 + k;
+    h[k] = (real)(x[k] * o->xs[k] + o->xs[d_in + k]);
+  }
+  for (int k = d_in; k < 2 * VL * ((d_in + 2 * VL - 1) / (2 * VL)); ++k) h[k] = 0;
+  const V *w = o->wval, *bias = o->bias;
+  const VI *iv = o->widx;
+  const int *bc = o->bcnt, *pw = o->pwin, *pn = o->pn;
+  for (int l = 0; l < o->nl; ++l) {
+    const int nb = (o->wmeta[3 * l + 1] + VL - 1) / VL, act = o->wmeta[3 * l + 2];
+    for (int b = 0; b < nb; ++b) {
+      V a0 = bias[b], a1 = splat(0), a2 = splat(0), a3 = splat(0);
+      for (int p = *bc++; p > 0; --p) {
+        const V xa = hv[2 * *pw], xb = hv[2 * *pw + 1];
+        ++pw;
+        int n = *pn++;
+        for (; n >= SPB; n -= SPB, w += SPB) {
+          VI ix = *iv++;
+          for (int k = 0; k < SPB; k += 4) {
+            a0 += w[k] * wperm(xa, ix, xb); ix = wshr(ix);
+            a1 += w[k + 1] * wperm(xa, ix, xb); ix = wshr(ix);
+            a2 += w[k + 2] * wperm(xa, ix, xb); ix = wshr(ix);
+            a3 += w[k + 3] * wperm(xa, ix, xb); ix = wshr(ix);
+          }
+        }
+        if (n) {  /* the pair's last steps, rotating through the accumulators */
+          VI ix = *iv++;
+          for (int k = 0; k < n; ++k) {
+            V t = a0 + w[k] * wperm(xa, ix, xb);
+            ix = wshr(ix);
+            a0 = a1; a1 = a2; a2 = a3; a3 = t;
+          }
+          w += n;
+        }
+      }
+      a0 = (a0 + a1) + (a2 + a3);
+      gv[b] = act == 1 ? vtanh(a0) : act == 2 ? vact(a0, 2) : a0;
+    }
+    if (nb & 1) gv[nb] = splat(0);  /* the next layer's last window reads two vectors */
+    bias += nb;
+    V *tv = hv; hv = gv; gv = tv;
+  }
+  h = (real *)hv;
+  for (int k = 0; k < d_out; ++k) y[k] = (double)h[k] * o->ys[k] + o->ys[d_out + k];
+  return 0;
+}
+#endif
+
+/* x (d_in) physical -> y (d_out); returns 0, 1 + index of the first non-finite input, -1 (memory)
+   or -2 (no AVX-512 in this build).  Thread-safe. */
+int wp_forward(void *p, const double *x, double *y) {
+#if defined(__AVX512F__)
+  const Wp *o = p;
+  if (o->maxb <= 1023) {
+    V buf[2 * 1024 > 2 * (o->maxb + 1) ? 2 * (o->maxb + 1) : 2 * 1024];
+    return wp_run(o, x, y, buf, buf + o->maxb + 1);
+  }
+  V *buf = aligned_alloc(64, sizeof(V) * 2 * (size_t)(o->maxb + 1));
+  if (!buf) return -1;
+  int rc = wp_run(o, x, y, buf, buf + o->maxb + 1);
+  free(buf);
+  return rc;
+#else
+  (void)p; (void)x; (void)y;
+  return -2;
+#endif
+}
+
+int wp_serial(void *p, long n, const double *x, double *y) {
+  const Wp *o = p;
+  int d_in = o->wmeta[0], d_out = o->wmeta[3 * (o->nl - 1) + 1];
+  for (long r = 0; r < n; ++r) {
+    int rc = wp_forward(p, x + r * d_in, y + r * d_out);
+    if (rc) return rc;
+  }
+  return 0;
+}

@@ -306,7 +306,9 @@ class SparseConfig:
     vectors of queries, per layer sparse or dense as ``layer_modes`` says: "auto" times both at
     load time, or "sparse"/"dense") or "csr" (the earlier kernel, ``lanes`` queries per block).
     single_query: "c" (one C call for the whole network, in ``dtype``), "sx" (CasADi codegen,
-    compiled -O2) or "csr" (the CSR kernel with one lane)."""
+    compiled -O2) or "csr" (the CSR kernel with one lane).  single_kernel: the "c" path's kernel:
+    "window" (windowed two-register permutes, no gathers; AVX-512 builds only), "sell"
+    (SELL-C-sigma with vector gathers) or "auto" (times both on first use, keeps the faster)."""
 
     dtype: str = "float64"
     lanes: int = 16
@@ -317,6 +319,7 @@ class SparseConfig:
     kernel: str = "blocked"
     vectors: int = 4
     layer_modes: str = "auto"
+    single_kernel: str = "auto"
 
     def __post_init__(self) -> None:
         if self.dtype not in ("float64", "float32"):
@@ -332,6 +335,9 @@ class SparseConfig:
             raise ValueError(f"SparseConfig.kernel must be 'blocked' or 'csr', got {self.kernel!r}")
         if not isinstance(self.vectors, int) or not 1 <= self.vectors <= 8:
             raise ValueError(f"SparseConfig.vectors must be an integer in [1, 8], got {self.vectors!r}")
+        if self.single_kernel not in ("auto", "window", "sell"):
+            raise ValueError("SparseConfig.single_kernel must be 'auto', 'window' or 'sell', "
+                             f"got {self.single_kernel!r}")
         if self.layer_modes not in ("auto", "sparse", "dense"):
             raise ValueError("SparseConfig.layer_modes must be 'auto', 'sparse' or 'dense', "
                              f"got {self.layer_modes!r}")
@@ -393,7 +399,8 @@ class SparseNetwork:
         self._blk: BlockedKernel | None = None
         if self.config.kernel == "blocked":
             self._blk = BlockedKernel(self.weights, self.biases, activation, self._xs, self._ys, self._dt,
-                                      self.config.vectors, self.config.layer_modes)
+                                      self.config.vectors, self.config.layer_modes,
+                                      single=self.config.single_kernel)
         self._one: BlockedKernel | None = None
         self._query: Callable[..., np.ndarray] | None = None  # predict_one_into's bound callable
         self._sx_lib: ctypes.CDLL | None = None
@@ -545,14 +552,14 @@ void net_serial(long n, const double *x, double *y) {{
         return self.predict_serial(x[None], path="csr")[0].astype(np.float64)
 
     def _one_kernel(self) -> BlockedKernel:
-        """The single-query kernel (``one_forward``: one C call per query, SELL layout) in the
-        configured dtype (float64 in and out either way)."""
+        """The single-query kernel (one C call per query: ``wp_forward`` or ``one_forward``, as
+        ``config.single_kernel`` says) in the configured dtype (float64 in and out either way)."""
         if self._one is None:
             with self._lazy_lock:
                 if self._one is None:
                     self._one = self._blk if self._blk is not None else BlockedKernel(
                         self.weights, self.biases, self.activation, self._xs, self._ys, self._dt, 1,
-                        "sparse")
+                        "sparse", single=self.config.single_kernel)
         return self._one
 
     def predict_fast_one(self):
@@ -572,6 +579,14 @@ void net_serial(long n, const double *x, double *y) {{
         k = self._one_kernel()
         h = k._one_handle()
         return int(k._fnp), int(h), k
+
+    @property
+    def single_query_kernel(self) -> str:
+        """The "c" single-query path's kernel: "window" or "sell" (built, and with "auto" chosen by
+        timing, on first use)."""
+        k = self._one_kernel()
+        k._one_handle()
+        return k.single_kernel
 
     def predict_one_into(self, x: ArrayLike, out: np.ndarray) -> np.ndarray:
         """One query x (d_in,) float64 -> ``out`` (d_out,) float64, preallocated by the caller and

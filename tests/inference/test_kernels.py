@@ -91,13 +91,27 @@ def test_batched_matches_jax(dtype, modes, which):
     np.testing.assert_array_equal(net.predict(X_ALL, threads=1), net.predict(X_ALL, threads=2))
 
 
-def test_single_query_and_serial_match():
-    ws, bs = _random(sparsity=0.9)
+def _lib_has_window() -> bool:
+    from moth_ocp.inference._blocked import blocked_lib
+
+    return bool(blocked_lib("double", 1).wp_available())
+
+
+SINGLE_KERNELS = ["sell", pytest.param("window", marks=pytest.mark.skipif(
+    not _lib_has_window(), reason="the windowed-permute kernel needs an AVX-512 build")), "auto"]
+
+
+@pytest.mark.parametrize("kernel", SINGLE_KERNELS)
+@pytest.mark.parametrize("which", ["random", "trained"])
+def test_single_query_and_serial_match(kernel, which):
+    ws, bs = _random(sparsity=0.9) if which == "random" else [list(a) for a in _trained()]
     rng = np.random.default_rng(3)
     xs = MinMaxScaler(rng.uniform(-2, -1, 10), rng.uniform(1, 2, 10))
     ys = MinMaxScaler(rng.uniform(-5, -1, 7), rng.uniform(1, 5, 7))
     for dtype in ("float64", "float32"):
-        net = SparseNetwork(ws, bs, x_scaler=xs, y_scaler=ys, config=SparseConfig(dtype=dtype))
+        net = SparseNetwork(ws, bs, x_scaler=xs, y_scaler=ys,
+                            config=SparseConfig(dtype=dtype, single_kernel=kernel))
+        assert net.single_query_kernel in (("window", "sell") if kernel == "auto" else (kernel,))
         Xp = xs.inverse_transform(X_ALL[:7])
         ref_s = dense_forward(ws, bs, X_ALL[:7])
         tol = 1e-12 if dtype == "float64" else 1e-5  # scaled outputs
@@ -159,7 +173,21 @@ def test_first_queries_from_many_threads_at_once(path, request):
         assert np.abs(out - ref).max() <= 1e-12
 
 
-def test_all_dead_layer_and_single_survivor():
+@pytest.mark.parametrize("kernel", SINGLE_KERNELS)
+@pytest.mark.parametrize("sparsity", [0.0, 0.5, 0.97])
+def test_single_query_dense_to_very_sparse(kernel, sparsity):
+    """Widths off the vector and window sizes (50, 33), dense rows (more steps per window than an
+    index vector holds) down to almost empty layers: the single query equals the exact forward pass."""
+    ws, bs = _random(sparsity=sparsity, sizes=(10, 50, 33, 7), scale=0.2)
+    ref = dense_forward(ws, bs, X_ALL[:50])
+    for dtype, tol in (("float64", 1e-12), ("float32", 1e-5)):
+        net = SparseNetwork(ws, bs, config=SparseConfig(dtype=dtype, single_kernel=kernel))
+        assert np.abs(net.predict_serial(X_ALL[:50], path="c") - ref).max() <= tol
+        assert np.abs(net.predict_one(X_ALL[3]) - ref[3]).max() <= tol
+
+
+@pytest.mark.parametrize("kernel", SINGLE_KERNELS)
+def test_all_dead_layer_and_single_survivor(kernel):
     ws, bs = _random(sparsity=0.7)
     dead = [w.copy() for w in ws]
     dead[1][:] = 0.0  # no weight into the second hidden layer: constant tanh(b)
@@ -169,11 +197,12 @@ def test_all_dead_layer_and_single_survivor():
     one[2][:, 5] = keep  # one surviving neuron in the third hidden layer
     for w in (dead, one):
         for dtype in ("float64", "float32"):
-            net = SparseNetwork(w, bs, config=SparseConfig(dtype=dtype))
+            net = SparseNetwork(w, bs, config=SparseConfig(dtype=dtype, single_kernel=kernel))
             ref = _jax(w, bs, X_ALL)[:1000]
             for n in (1, 7, 1000):
                 assert np.abs(net.predict(X_ALL[:n]) - ref[:n]).max() <= 1e-5
             assert np.abs(net.predict_serial(X_ALL[:7], path="c") - ref[:7]).max() <= 1e-5
+            assert np.abs(net.predict_one(X_ALL[8]) - ref[8]).max() <= 1e-5
     assert SparseNetwork(one, bs).info["hidden_widths"][2] == 1
 
 
@@ -190,6 +219,8 @@ def test_bad_input_is_named():
         net.predict_one(X[3, :9])
     with pytest.raises(ValueError, match="layer_modes"):
         SparseConfig(layer_modes="fast")
+    with pytest.raises(ValueError, match="single_kernel"):
+        SparseConfig(single_kernel="fast")
 
 
 def test_single_query_into_preallocated_output():
