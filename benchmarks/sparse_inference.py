@@ -23,12 +23,15 @@ Figures (best of repeated timings; the machine may be shared, see machine.load_a
   sparse_queries_per_s, single_query_python_s (the faster dtype of
   SparseNetwork.predict_fast_one()(x, out): one vectorcall, no allocation; q(x) and predict_one
   recorded too, with the kernel's own time measured inside C, and python_call_overhead_s, the
-  same callable bound to a C function that does nothing), single_query_c_s (the `moth-ocp
-  export-c` source, double arithmetic, -O3 -march=native, timed in C by a harness compiled here;
-  float arithmetic and -O2 -march=native / plain -O2 recorded too), agreement_max_abs_scaled
-  (against the JAX forward pass), compaction (nonzeros, hidden widths, per-layer density and the
-  kernel chosen per layer), speedup over the optimizer per query, and gather_floor (the AVX-512
-  gather rate here x nonzeros: a lower bound of the gather-based single query).
+  same callable bound to a C function that does nothing; the single-query kernel in use, and the
+  SELL kernel's time beside it), single_query_c_s (the `moth-ocp export-c` source, -O3
+  -march=native, timed in C by a harness compiled here, in its faster arithmetic, float or double,
+  named by single_query_c_arithmetic: both take and return double; the double arithmetic's time
+  as single_query_c_double_arithmetic_s; -O2 -march=native / plain -O2 recorded too),
+  agreement_max_abs_scaled (against the JAX forward pass), compaction (nonzeros, hidden widths,
+  per-layer density and the kernel chosen per layer), speedup over the optimizer per query, and
+  gather_floor (the AVX-512 gather rate here x nonzeros: a lower bound of a gather-based single
+  query, which the windowed-permute kernel avoids).
 Writes JSON (default benchmarks/results/sparse_inference.json).
 """
 
@@ -425,17 +428,28 @@ def measure(
         r3 = best_time(lambda net=net: net.predict_serial(X[:200], path="c"), min_time=min_time)
         agree[f"single_query_{dt}"] = float(np.abs(net.predict_serial(X[:200], path="c") - ref[:200]).max())
         k_s = r3["best_s"] / 200
+        # the other single-query kernel (SELL with gathers), same dtype, for the record
+        sell = SparseNetwork(ws, bs, mlp.activation, config=SparseConfig(dtype=dt, threads=threads,
+                                                                           single_kernel="sell"))
+        qs = sell.predict_fast_one()
+        r4 = best_per_call(lambda q=qs: q(x1, y1), min_time=min_time)
+        agree[f"single_query_sell_{dt}"] = float(np.abs(sell.predict_serial(X[:200], path="c")
+                                                        - ref[:200]).max())
         single[dt] = {
+            "kernel": net.single_query_kernel,  # "window" (AVX-512 permutes) or "sell" (gathers)
+            "kernel_choice_times_s": getattr(net._one_kernel(), "single_times", {}),
             "python_predict_fast_one_into": r0,  # q(x, out): the headline single_query_python_s
             "python_predict_fast_one": r1,
             "python_predict_one": r2,
             "kernel_serial_in_c_per_query_s": k_s,
             "python_overhead_s": r0["best_s"] - k_s,  # two timings' difference: noisy under load
+            "python_predict_fast_one_into_sell_kernel": r4,
         }
         log(
-            f"  single query {sparsity} {dt}: python q(x, out) {r0['best_s'] * 1e6:.2f} us, q(x) "
-            f"{r1['best_s'] * 1e6:.2f} us, predict_one {r2['best_s'] * 1e6:.2f} us; kernel in C "
-            f"{k_s * 1e6:.2f} us"
+            f"  single query {sparsity} {dt} ({net.single_query_kernel} kernel): python q(x, out) "
+            f"{r0['best_s'] * 1e6:.2f} us, q(x) {r1['best_s'] * 1e6:.2f} us, predict_one "
+            f"{r2['best_s'] * 1e6:.2f} us; kernel in C {k_s * 1e6:.2f} us; the SELL kernel from "
+            f"python {r4['best_s'] * 1e6:.2f} us"
         )
     for real in ("double", "float"):
         for fk in export_flags:
@@ -450,7 +464,12 @@ def measure(
     res["single_query"] = single
     best_py = min(nets, key=lambda dt: single[dt]["python_predict_fast_one_into"]["best_s"])
     r1 = single[best_py]["python_predict_fast_one_into"]
-    t_c = single["exported_c_double_arithmetic"]["in_c_per_query_s"]
+    # the exported C's best arithmetic (both take and return double; float is the JAX network's own
+    # precision): single_query_c_s, with the double arithmetic's time beside it
+    c_real = min(("double", "float"), key=lambda r: single[f"exported_c_{r}_arithmetic"]["in_c_per_query_s"])
+    t_c = single[f"exported_c_{c_real}_arithmetic"]["in_c_per_query_s"]
+    res["single_query_c_arithmetic"] = c_real
+    res["single_query_c_double_arithmetic_s"] = single["exported_c_double_arithmetic"]["in_c_per_query_s"]
     res["single_query_python_dtype"] = best_py
     res["agreement_max_abs_scaled"] = agree
     best_dt = max(batched, key=lambda k: batched[k]["queries_per_s"])

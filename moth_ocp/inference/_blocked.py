@@ -16,7 +16,7 @@ from numpy.typing import ArrayLike, DTypeLike
 
 from .._util import build_extension, build_shared_library
 
-__all__ = ["BlockedKernel", "blocked_lib", "sell_layout", "window_layout"]
+__all__ = ["BlockedKernel", "blocked_lib", "sell_layout", "window_layout", "window_order"]
 
 _SRC = Path(__file__).with_name("_kernels.c")
 _FLAGS = ["-O3", "-march=native", "-fno-math-errno", "-ffp-contract=fast", "-pthread"]
@@ -115,6 +115,9 @@ def blocked_lib(real: str, nv: int) -> ctypes.CDLL:
             lib.wp_forward.argtypes = [vp, vp, vp]
             lib.wp_serial.restype = ctypes.c_int
             lib.wp_serial.argtypes = [vp, ctypes.c_long, vp, vp]
+            u8 = np.ctypeslib.ndpointer(np.uint8, flags="C_CONTIGUOUS")
+            lib.wp_order.restype = ctypes.c_long
+            lib.wp_order.argtypes = [ctypes.c_int, ctypes.c_int, ip, u8, ip, ctypes.c_long, ctypes.c_ulonglong]
             _LIBS[key] = lib
         return _LIBS[key]
 
@@ -174,6 +177,40 @@ def _aligned(a: ArrayLike, dtype: DTypeLike) -> np.ndarray:
     out = raw[off: off + a.size]
     out[:] = a
     return out
+
+
+def window_order(weights: Sequence[ArrayLike], biases: Sequence[ArrayLike], vl: int,
+                 iters: int | None = None, seed: int = 1) -> tuple[list[np.ndarray], list[np.ndarray], list]:
+    """The same network with its hidden neurons reordered for the windowed kernel (``wp_order`` of
+    ``_kernels.c``: greedy swaps that lower the kernel's steps; deterministic).  iters: swaps tried
+    (default 50 per hidden neuron, at most 100 000; 0: no reordering).  Returns (weights, biases,
+    info) with info = {"steps_before", "steps_after", "perm"}: perm[l] the old index of the neuron
+    now at each position of hidden layer l.  Without a C compiler the order is kept."""
+    ws = [np.asarray(w, np.float64) for w in weights]
+    bs = [np.asarray(b, np.float64).ravel() for b in biases]
+    hidden = sum(w.shape[1] for w in ws[:-1])
+    iters = min(100_000, 50 * hidden) if iters is None else int(iters)
+    masks = np.concatenate([(w != 0).astype(np.uint8).ravel() for w in ws]) if ws else np.zeros(0, np.uint8)
+    dims = np.asarray([d for w in ws for d in w.shape], np.int32)
+    perm = np.zeros(max(1, hidden), np.int32)
+    try:
+        lib = blocked_lib("double", 4)
+    except (RuntimeError, OSError):
+        lib = None
+    if lib is None or iters <= 0 or len(ws) < 2:
+        return ws, bs, {"steps_before": None, "steps_after": None, "perm": None}
+    steps0 = int(lib.wp_order(vl, len(ws), dims, masks.copy(), perm, 0, seed))
+    steps1 = int(lib.wp_order(vl, len(ws), dims, masks, perm, iters, seed))
+    if steps0 < 0 or steps1 < 0:
+        raise MemoryError("wp_order could not allocate its counts")
+    perms, off = [], 0
+    for w in ws[:-1]:
+        perms.append(perm[off: off + w.shape[1]].copy())
+        off += w.shape[1]
+    for i, pl in enumerate(perms):  # hidden layer i: outputs of ws[i], inputs of ws[i + 1]
+        ws[i], bs[i] = ws[i][:, pl], bs[i][pl]
+        ws[i + 1] = ws[i + 1][pl]
+    return ws, bs, {"steps_before": steps0, "steps_after": steps1, "perm": perms}
 
 
 def window_layout(weights: Sequence[ArrayLike], biases: Sequence[ArrayLike], vl: int) -> list[dict]:
@@ -359,7 +396,8 @@ class BlockedKernel:
     def _pack_window(self) -> None:
         """The single query's windowed-permute layout (see ``wp_forward``)."""
         vl = 64 // self.dtype.itemsize
-        layers = window_layout(self._weights, self._biases, vl)
+        ws, bs, self.window_order_info = window_order(self._weights, self._biases, vl)
+        layers = window_layout(ws, bs, vl)
         wmeta = []
         for i, L in enumerate(layers):
             wmeta += [L["n_in"], L["n_out"], 0 if i == len(layers) - 1 else _ACT[self._activation]]

@@ -257,7 +257,7 @@ def network_c_source(
         "#endif",
         "",
     ]
-    from ._blocked import window_layout
+    from ._blocked import window_layout, window_order
 
     spb = 8 if real == "double" else 4  # permute steps per index vector (one byte each)
     pfun, vtype, sfun = (("_mm512_permutex2var_pd", "__m512d", "_mm512_srli_epi64") if real == "double"
@@ -271,12 +271,10 @@ def network_c_source(
         f"#define M_PERM(a, i, b) ((mv){pfun}(({vtype})(a), (__m512i)(i), ({vtype})(b)))",
         f"#define M_SHR(i) ((mi){sfun}((__m512i)(i), 8))",
     ]
-    for li, W in enumerate(window_layout(ws, bs, tile)):
+    wws, wbs, _ = window_order(ws, bs, tile)  # the same network, hidden neurons reordered
+    for li, W in enumerate(window_layout(wws, wbs, tile)):
         nb, npairs = len(W["bcnt"]), len(W["pn"])
         nvec = len(W["val"])
-        L.append(f"static const int m_wc{li}[{nb}] = {{\n  {_ints(W['bcnt'])}}};")
-        L.append(f"static const int m_ww{li}[{max(1, npairs)}] = {{\n  {_ints(W['pwin']) if npairs else '0'}}};")
-        L.append(f"static const int m_wn{li}[{max(1, npairs)}] = {{\n  {_ints(W['pn']) if npairs else '0'}}};")
         vals = W["val"] if nvec else np.zeros((1, tile))
         L.append(
             f"static const mv m_wv{li}[{len(vals)}] = {{\n  "
@@ -297,43 +295,38 @@ def network_c_source(
             + "};"
         )
         act = "m_tanh(s)" if li < nl - 1 else "s"
+        # straight-line code: the steps, windows and accumulators are known here, so the kernel
+        # has no loop of its own (a loop over pairs of varying length mispredicts its exits)
         L += [
             f"static void m_layer{li}(const m_real *hr, m_real *gr) {{",
             "  const mv *h = (const mv *)hr;",
             "  mv *g = (mv *)gr;",
             f"  const mv *w = m_wv{li};",
             f"  const mi *iv = m_wi{li};",
-            "  int b, p, q = 0, n, k;",
-            f"  for (b = 0; b < {nb}; ++b) {{",
-            f"    mv a0 = m_wb{li}[b], a1 = {{0}}, a2 = {{0}}, a3 = {{0}}, s;",
-            f"    for (p = 0; p < m_wc{li}[b]; ++p, ++q) {{",
-            f"      const mv xa = h[2 * m_ww{li}[q]], xb = h[2 * m_ww{li}[q] + 1];",
-            f"      for (n = m_wn{li}[q]; n >= {spb}; n -= {spb}, w += {spb}) {{",
-            "        mi ix = *iv++;",
-            f"        for (k = 0; k < {spb}; k += 4) {{",
-            "          a0 += w[k] * M_PERM(xa, ix, xb); ix = M_SHR(ix);",
-            "          a1 += w[k + 1] * M_PERM(xa, ix, xb); ix = M_SHR(ix);",
-            "          a2 += w[k + 2] * M_PERM(xa, ix, xb); ix = M_SHR(ix);",
-            "          a3 += w[k + 3] * M_PERM(xa, ix, xb); ix = M_SHR(ix);",
-            "        }",
-            "      }",
-            "      if (n) { /* the last steps, rotating through the accumulators */",
-            "        mi ix = *iv++;",
-            "        for (k = 0; k < n; ++k) {",
-            "          mv t = a0 + w[k] * M_PERM(xa, ix, xb);",
-            "          ix = M_SHR(ix);",
-            "          a0 = a1; a1 = a2; a2 = a3; a3 = t;",
-            "        }",
-            "        w += n;",
-            "      }",
-            "    }",
-            "    s = (a0 + a1) + (a2 + a3);",
-            f"    g[b] = {act};",
-            "  }",
+            "  mv a0, a1, a2, a3, xa, xb, s;",
+            "  mi ix;",
         ]
+        q = step = ivec = 0
+        for blk in range(nb):
+            L.append(f"  a0 = m_wb{li}[{blk}]; a1 = a2 = a3 = (mv){{0}};")
+            k = 0  # the block's step: accumulator k % 4
+            for _ in range(W["bcnt"][blk]):
+                wi, n = W["pwin"][q], W["pn"][q]
+                L.append(f"  xa = h[{2 * wi}]; xb = h[{2 * wi + 1}];")
+                for j in range(n):
+                    if j % spb == 0:
+                        L.append(f"  ix = iv[{ivec}];")
+                        ivec += 1
+                    else:
+                        L.append("  ix = M_SHR(ix);")
+                    L.append(f"  a{k % 4} += w[{step}] * M_PERM(xa, ix, xb);")
+                    k += 1
+                    step += 1
+                q += 1
+            L.append(f"  s = (a0 + a1) + (a2 + a3); g[{blk}] = {act};")
         if nb % 2:
             L.append(f"  g[{nb}] = (mv){{0}}; /* the next layer's last window reads two vectors */")
-        L.append("}")
+        L += ["  (void)w; (void)iv; (void)xa; (void)xb; (void)ix;", "}"]
     L += ["#else /* CSR over the nonzeros */"]
     for li, (w, b) in enumerate(zip(ws, bs, strict=True)):
         wt = w.T

@@ -589,3 +589,133 @@ int wp_serial(void *p, long n, const double *x, double *y) {
   }
   return 0;
 }
+
+/* ---------------------------------------------------------------- the windowed kernel's neuron order
+   An exact reordering of the hidden neurons (a hidden layer's outputs and the next layer's inputs
+   permuted alike) that lowers the steps of the windowed kernel: the sum over (block, window) of
+   the block's longest row within the window.  Greedy random swaps of two neurons of one hidden
+   layer, kept when the steps of the two layers they touch do not grow (ties kept: the search
+   drifts along plateaus); integer arithmetic and its own generator (xorshift64), so the order is
+   the same on every machine.  vl: lanes per block (windows of 2 vl).  nl layers with dims n_in,
+   n_out each; masks: per layer an (n_in, n_out) row-major byte matrix (1 = nonzero), all
+   concatenated (changed in place).  perm: per hidden layer (0 .. nl - 2) its n_out ints, the old
+   index of the neuron now at each position (filled).  Returns the steps after, or -1 (memory). */
+typedef struct {
+  int n_in, n_out, nw, nb;
+  unsigned char *m;   /* (n_in, n_out) */
+  short *c;           /* (nw, nb * vl): nonzeros of each output within each window */
+  int *k;             /* (nw, nb): the block's longest row in the window */
+} WoLayer;
+
+static int wo_kmax(const short *c, int vl) {
+  int m = 0;
+  for (int j = 0; j < vl; ++j) m = c[j] > m ? c[j] : m;
+  return m;
+}
+
+long wp_order(int vl, int nl, const int *dims, unsigned char *masks, int *perm, long iters,
+              unsigned long long seed) {
+  const int win = 2 * vl;
+  WoLayer *L = calloc((size_t)nl, sizeof(WoLayer));
+  if (!L) return -1;
+  long rc = 0;
+  size_t moff = 0;
+  for (int l = 0; l < nl; ++l) {
+    WoLayer *a = &L[l];
+    a->n_in = dims[2 * l];
+    a->n_out = dims[2 * l + 1];
+    a->nw = (a->n_in + win - 1) / win;
+    a->nb = (a->n_out + vl - 1) / vl;
+    a->m = masks + moff;
+    moff += (size_t)a->n_in * a->n_out;
+    a->c = calloc((size_t)a->nw * a->nb * vl, sizeof(short));
+    a->k = calloc((size_t)a->nw * a->nb, sizeof(int));
+    if (!a->c || !a->k) { rc = -1; goto done; }
+    for (int r = 0; r < a->n_in; ++r)
+      for (int o = 0; o < a->n_out; ++o) a->c[(long)(r / win) * a->nb * vl + o] += a->m[(long)r * a->n_out + o];
+    for (int w = 0; w < a->nw; ++w)
+      for (int b = 0; b < a->nb; ++b) a->k[w * a->nb + b] = wo_kmax(a->c + (long)w * a->nb * vl + b * vl, vl);
+  }
+  {
+    int *pp = perm;
+    for (int l = 0; l + 1 < nl; ++l) {
+      for (int i = 0; i < L[l].n_out; ++i) pp[i] = i;
+      pp += L[l].n_out;
+    }
+  }
+  unsigned long long s = seed ? seed : 0x9E3779B97F4A7C15ull;
+  int hidden = 0;
+  for (int l = 0; l + 1 < nl; ++l) hidden += L[l].n_out;
+  for (long it = 0; it < iters && hidden > 1; ++it) {
+    s ^= s << 13; s ^= s >> 7; s ^= s << 17;
+    long pick = (long)(s % (unsigned long long)hidden);
+    int l = 0, *pl = perm;
+    while (pick >= L[l].n_out) { pick -= L[l].n_out; pl += L[l].n_out; ++l; }
+    WoLayer *a = &L[l], *z = &L[l + 1];
+    s ^= s << 13; s ^= s >> 7; s ^= s << 17;
+    int i = (int)pick, j = (int)(s % (unsigned long long)a->n_out);
+    int bi = i / vl, bj = j / vl, wi = i / win, wj = j / win;
+    if (i == j || (bi == bj && wi == wj)) continue;
+    long before = 0, after = 0;
+    /* layer l: outputs i and j swap their columns (their counts in every window) */
+    for (int w = 0; w < a->nw; ++w) {
+      short *cw = a->c + (long)w * a->nb * vl;
+      int *kw = a->k + w * a->nb;
+      before += kw[bi] + (bi != bj ? kw[bj] : 0);
+      short t = cw[i]; cw[i] = cw[j]; cw[j] = t;
+      after += wo_kmax(cw + bi * vl, vl) + (bi != bj ? wo_kmax(cw + bj * vl, vl) : 0);
+    }
+    /* layer l + 1: inputs i and j swap their rows (their windows' counts change if they differ) */
+    const unsigned char *ri = z->m + (long)i * z->n_out, *rj = z->m + (long)j * z->n_out;
+    if (wi != wj) {
+      short *ci = z->c + (long)wi * z->nb * vl, *cj = z->c + (long)wj * z->nb * vl;
+      for (int o = 0; o < z->n_out; ++o) {
+        int d = rj[o] - ri[o];
+        ci[o] += d;
+        cj[o] -= d;
+      }
+      for (int b = 0; b < z->nb; ++b) {
+        before += z->k[wi * z->nb + b] + z->k[wj * z->nb + b];
+        after += wo_kmax(ci + b * vl, vl) + wo_kmax(cj + b * vl, vl);
+      }
+    }
+    if (after <= before) {  /* keep: swap the masks and the order, store the new maxima */
+      for (int r = 0; r < a->n_in; ++r) {
+        unsigned char *row = a->m + (long)r * a->n_out, t = row[i];
+        row[i] = row[j]; row[j] = t;
+      }
+      unsigned char *mi = z->m + (long)i * z->n_out, *mj = z->m + (long)j * z->n_out;
+      for (int o = 0; o < z->n_out; ++o) { unsigned char t = mi[o]; mi[o] = mj[o]; mj[o] = t; }
+      int t = pl[i]; pl[i] = pl[j]; pl[j] = t;
+      for (int w = 0; w < a->nw; ++w) {
+        const short *cw = a->c + (long)w * a->nb * vl;
+        a->k[w * a->nb + bi] = wo_kmax(cw + bi * vl, vl);
+        a->k[w * a->nb + bj] = wo_kmax(cw + bj * vl, vl);
+      }
+      if (wi != wj)
+        for (int b = 0; b < z->nb; ++b) {
+          z->k[wi * z->nb + b] = wo_kmax(z->c + (long)wi * z->nb * vl + b * vl, vl);
+          z->k[wj * z->nb + b] = wo_kmax(z->c + (long)wj * z->nb * vl + b * vl, vl);
+        }
+    } else {  /* undo the counts */
+      for (int w = 0; w < a->nw; ++w) {
+        short *cw = a->c + (long)w * a->nb * vl;
+        short t = cw[i]; cw[i] = cw[j]; cw[j] = t;
+      }
+      if (wi != wj) {
+        short *ci = z->c + (long)wi * z->nb * vl, *cj = z->c + (long)wj * z->nb * vl;
+        for (int o = 0; o < z->n_out; ++o) {
+          int d = rj[o] - ri[o];
+          ci[o] -= d;
+          cj[o] += d;
+        }
+      }
+    }
+  }
+  for (int l = 0; l < nl; ++l)
+    for (int x = 0; x < L[l].nw * L[l].nb; ++x) rc += L[l].k[x];
+done:
+  for (int l = 0; l < nl; ++l) { free(L[l].c); free(L[l].k); }
+  free(L);
+  return rc;
+}

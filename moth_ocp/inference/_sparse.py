@@ -9,9 +9,11 @@ outgoing weights is removed.  Then the compiled paths (the default ones first):
   dimension, blocks of queries in vector registers, one broadcast-FMA per nonzero and vector, the
   tanh applied to the registers, per layer the sparse or the dense kernel (timed at load), blocks
   split over pthreads.
-* ``c`` (single query): one C call for the whole network (SELL-C-sigma layout: neurons sorted by
-  their nonzeros, one vector of neurons per group, gathered inputs), called through a tiny CPython
-  extension (ctypes where Python's headers are missing).
+* ``c`` (single query): one C call for the whole network, called through a tiny CPython
+  extension (ctypes where Python's headers are missing).  Two kernels (``single_kernel``): windowed
+  permutes (AVX-512: output neurons in blocks of one vector, inputs in windows of two vectors, a
+  two-register permute and an FMA per step, no gathers) and SELL-C-sigma (neurons sorted by their
+  nonzeros, one vector of neurons per group, gathered inputs: the fallback without AVX-512).
 
 * ``sx``: the network as a CasADi SX expression (:func:`network_function`): pruned weights are
   structural zeros of the weight matrices, so they never enter the graph.  CasADi's own code

@@ -231,12 +231,13 @@ class PolicyController:
 
     policy: a :class:`Policy` or a path.  sparse: run through the compiled sparse path - else the
     numpy reference.  config: the sparse path's :class:`SparseConfig`; the default runs the
-    single-query SELL kernel in float32 (``single_query="c", dtype="float32"``; float64 in and out);
-    ``single_query="sx"`` the CasADi-generated code.
+    single-query kernel (windowed permutes on AVX-512, else SELL) in float32
+    (``single_query="c", dtype="float32"``; float64 in and out); ``single_query="sx"`` the
+    CasADi-generated code.
 
     ``compute_path`` says which runs: "c-step" (inputs, network and bounds in one C call, the
-    default where a compiler and Python's headers exist), "c" (inputs with numpy, then the SELL
-    kernel), "sx" or "numpy".  ``last_solve_time`` (s) is the whole step; ``last_w`` the stroke's
+    default where a compiler and Python's headers exist), "c" (inputs with numpy, then the
+    single-query kernel), "sx" or "numpy".  ``last_solve_time`` (s) is the whole step; ``last_w`` the stroke's
     scaled control (Fx / F_max, Fy / F_max, tau / tau_max).
     """
 
@@ -284,7 +285,7 @@ class PolicyController:
                                      config=cfg)
             # compiled before the clock starts
             if cfg.single_query == "c":
-                self._q = self.net.predict_fast_one()  # one vectorcall into the SELL kernel
+                self._q = self.net.predict_fast_one()  # one vectorcall into the single-query kernel
                 ext = _step_ext()
                 if ext is not None:  # inputs, network and bounds in one C call
                     fn, h, owner = self.net.single_query_handle()

@@ -1,7 +1,7 @@
 /* The policy controller's whole stroke in one C call (a tiny CPython extension, built by
    _controller.py): inputs from the state and the goal (translation-invariant, optional "drift"
    features and asinh compression), the network (a single-query kernel of moth_ocp.inference,
-   ``one_forward`` of _kernels.c, called through its address), and the MPC's bounds.
+   ``wp_forward`` or ``one_forward`` of _kernels.c, called through its address), and the MPC's bounds.
 
    Step(fn, handle, H, prev, drift, dt, center, inv_scale, o_center, o_scale, owner): a callable
    s(x, goal, w, u) -> int.  x: 8 float64 (the state), goal: 8 H float64 (goal states at the next H
