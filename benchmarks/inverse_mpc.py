@@ -4,7 +4,9 @@
         [--dataset D.h5 --n-dataset 5000 --n-single 1000]
 
 With ``--dataset`` (e.g. ``moth-ocp generate --n 20000 --seed 77 --out D.h5``): dataset targets
-at residual_tol 1e-6, the forward integrator on the same rows in the same run, the batch (wall
+at the residual_tol of ``moth-ocp inverse`` (6 x the dataset's rtol for the fast method:
+``moth_ocp.ocp.fast_target_residual_tol``), the forward integrator on the same rows in the same
+run, the batch (wall
 throughput, fallback count, amortised percentiles) and one problem at a time (p50 ... p99.9).
 Sections not measured in a run are kept from the existing JSON.
 
@@ -96,17 +98,20 @@ def _pct(t: np.ndarray) -> dict:
 
 
 def bench_inverse_dataset(path: str, n: int, n_single: int, workers: int) -> dict:
-    """Dataset targets (fast-integrator final states, residual_tol 1e-6, as the README says):
+    """Dataset targets (fast-integrator final states; residual_tol from the dataset's rtol,
+    :func:`moth_ocp.ocp.fast_target_residual_tol`, as ``moth-ocp inverse`` sets it):
     forward integrator and inverse batch on the same rows in one run, then one problem at a time."""
     import h5py
 
-    from moth_ocp.ocp import InverseSettings
+    from moth_ocp.ocp import InverseSettings, fast_target_residual_tol
 
     with h5py.File(path, "r") as f:
         x0, xf, u = f["x0"][:n], f["xf"][:n], f["u"][:n]
         src_method = f.attrs.get("method")
+        src_rtol = f.attrs.get("rtol")
     tg = xf[:, list(POSITION_INDEX)]
-    st = InverseSettings(residual_tol=1e-6)
+    tol = fast_target_residual_tol(src_rtol) if str(src_method) == "fast" else 1e-8
+    st = InverseSettings(residual_tol=tol)
     fwd = []
     for _ in range(2):
         t0 = time.perf_counter()
@@ -125,25 +130,30 @@ def bench_inverse_dataset(path: str, n: int, n_single: int, workers: int) -> dic
     fwd_rate = len(x0) / min(fwd)
     inv_rate = len(x0) / wall
     out = {"dataset": os.path.basename(path), "targets_made_by": str(src_method), "n": int(len(x0)),
-           "workers": workers, "residual_tol": 1e-6,
+           "workers": workers, "residual_tol": tol,
+           "targets_rtol": None if src_rtol is None else float(src_rtol),
            "forward_traj_per_s": fwd_rate, "inverse_wall_s": wall, "inverse_problems_per_s": inv_rate,
            "forward_over_inverse": fwd_rate / inv_rate, "target_forward_over_inverse_max": 30.0,
            "fallback_rows": int(fallback.sum()), "fallback_fraction": float(fallback.mean()),
            "target_fallback_fraction_max": 5e-4, "success_rate": float(res.success.mean()),
-           "amortised_ms": _pct(res.solve_time), "one_at_a_time_ms": _pct(np.array(single)),
-           "one_at_a_time_cpu_ms": _pct(np.array(cpu)),
+           "amortised_ms": _pct(res.solve_time),
+           "one_at_a_time_ms": _pct(np.array(single)) if single else None,
+           "one_at_a_time_cpu_ms": _pct(np.array(cpu)) if cpu else None,
+           "fallback_rows_solve_s": [float(t) for t in res.solve_time[fallback]],
            "note": "one_at_a_time_ms is wall time; on a loaded machine it exceeds the process CPU time "
                    "(one_at_a_time_cpu_ms) by the time the process waits for a core",
            "target_p99.9_ms_max": 20.0,
            "statuses": {s: int(np.sum(res.status == s)) for s in set(res.status)}}
     a, o = out["amortised_ms"], out["one_at_a_time_ms"]
+    single_text = "no problem one at a time" if o is None else (
+        f"one at a time (n={o['n']}) p50 {o['p50']:.2f} p90 {o['p90']:.2f} p99 {o['p99']:.2f} p99.9 "
+        f"{o['p99.9']:.2f} max {o['max']:.2f} ms (CPU p50 {out['one_at_a_time_cpu_ms']['p50']:.2f} p99.9 "
+        f"{out['one_at_a_time_cpu_ms']['p99.9']:.2f} ms)")
     print(f"inverse on {out['dataset']} ({n} rows, targets by {src_method}): fallback {out['fallback_rows']} "
-          f"({out['fallback_fraction']:.3%}), success {out['success_rate']:.2%}; "
-          f"forward {fwd_rate:.0f} traj/s, "
+          f"({out['fallback_fraction']:.3%}, {sum(out['fallback_rows_solve_s']):.1f} s of solve time), "
+          f"success {out['success_rate']:.2%}; forward {fwd_rate:.0f} traj/s, "
           f"inverse {inv_rate:.0f} problems/s (ratio {out['forward_over_inverse']:.0f}); amortised p50 "
-          f"{a['p50']:.2f} p99.9 {a['p99.9']:.2f} ms; one at a time (n={o['n']}) p50 {o['p50']:.2f} p90 "
-          f"{o['p90']:.2f} p99 {o['p99']:.2f} p99.9 {o['p99.9']:.2f} max {o['max']:.2f} ms (CPU p50 "
-          f"{out['one_at_a_time_cpu_ms']['p50']:.2f} p99.9 {out['one_at_a_time_cpu_ms']['p99.9']:.2f} ms)")
+          f"{a['p50']:.2f} p99.9 {a['p99.9']:.2f} ms; {single_text}")
     return out
 
 

@@ -1,7 +1,8 @@
 """A/B of two compiled Rodas4 kernel libraries (e.g. main's and this branch's), one core,
 interleaved, on the same trajectories: trajectories/s, steps, and how far the results differ.
 
-    .venv/bin/python -m benchmarks.kernel_ab OLD.so NEW.so [--n 40000] [--rounds 3] [--rtol R (default integrate.FAST_RTOL)]
+    .venv/bin/python -m benchmarks.kernel_ab OLD.so NEW.so [--n 40000] [--rounds 3]
+        [--rtol R (default integrate.FAST_RTOL)]
 
 The libraries are the cached ``moth_rodas4_*.so`` files of ``$MOTH_OCP_CACHE`` (``~/.cache/moth_ocp``);
 ``moth_ocp.integrate.compile_kernel()`` prints the current one's path.  Loaded machines give noisy

@@ -1,8 +1,8 @@
 """Issue 12, part 1: the fast integrator against the seed pipeline rebuilt independently, the
 held-out accuracy, ``moth-ocp generate`` against ``simulate``, and the kernel's physical limit.
 
-    .venv/bin/python -m benchmarks.throughput_issue12 [--n-fast 200000] [--n-slow 4000]
-        [--n-generate 1000000] [--rounds 2] [--out benchmarks/results/throughput_issue12.json]
+    .venv/bin/python -m benchmarks.throughput_issue12 [--n-fast 200000] [--n-slow 8000]
+        [--n-generate 1000000] [--rounds 3] [--out benchmarks/results/throughput_issue12.json]
 
 In one run, interleaved, best of ``--rounds``:
 
@@ -189,9 +189,9 @@ def kernel_model(steps_per_traj: float, rejected_per_traj: float, traj_per_s: fl
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--n-fast", type=int, default=200_000)
-    ap.add_argument("--n-slow", type=int, default=4000)
+    ap.add_argument("--n-slow", type=int, default=8000)
     ap.add_argument("--n-generate", type=int, default=1_000_000)
-    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--ghz", type=float, default=2.1, help="core clock for the limit (cpuinfo: 2.1)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "throughput_issue12.json"))

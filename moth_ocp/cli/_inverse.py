@@ -36,8 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tau-max", type=float, default=1e5, help="bound on |tau|, g cm^2/s^2")
     parser.add_argument("--residual-tol", type=float, default=None,
                         help="success threshold on the final-position residual, cm / rad (default: "
-                             "1e-6 for datasets made by the fast integrator, whose targets are only that "
-                             "precise, else 1e-8)")
+                             "for datasets made by the fast integrator 6 x its rtol, the precision of their "
+                             "targets (3e-6 at the default rtol 5e-7), else 1e-8)")
     parser.add_argument("--verify", action="store_true",
                         help="recompute final states and residuals with the CVODES reference")
     parser.add_argument("--chunk-size", type=int, default=512,
@@ -50,13 +50,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _read(path: str, limit):
-    """(x0, target, u or None, method that made the targets or None)."""
+    """(x0, target, u or None, method that made the targets or None, its rtol or None)."""
     import numpy as np
 
     from ..integrate import Status
     from ..model import POSITION_INDEX
 
-    method = None
+    method = rtol = None
     if path.lower().endswith(".csv"):
         with open(path, encoding="utf-8") as fh:
             header = [h.strip() for h in fh.readline().strip().split(",")]
@@ -82,12 +82,14 @@ def _read(path: str, limit):
             keep = f["status"][:] != Status.FAILED if "status" in f else np.ones(len(x0), dtype=bool)
             method = f.attrs.get("method")
             method = method.decode() if isinstance(method, bytes) else method
+            rtol = f.attrs.get("rtol")
+            rtol = None if rtol is None else float(rtol)
         x0, target = x0[keep], xf[keep][:, list(POSITION_INDEX)]
         u = None if u is None else u[keep]
     if limit is not None:
         x0, target = x0[:limit], target[:limit]
         u = None if u is None else u[:limit]
-    return x0, target, u, method
+    return x0, target, u, method, rtol
 
 
 ROW_FIELDS = ("controls", "final_state", "residual", "success", "iterations", "starts", "solve_time",
@@ -167,18 +169,18 @@ def run(args: argparse.Namespace) -> int:
     from .._version import __version__
     from ..data import add_dimensions, attach, refuse_overwrite, write_header
     from ..model import CONTROL_NAMES, STATE_NAMES, MothParams
-    from ..ocp import TARGET_NAMES, InverseBounds, InverseSettings, solve_inverse
+    from ..ocp import TARGET_NAMES, InverseBounds, InverseSettings, fast_target_residual_tol, solve_inverse
 
     check_output_path(args.output, "output")  # before any work: a read-only target fails now
     refuse_overwrite(args.output, args.overwrite, how="--overwrite")
-    x0, target, u, made_by = _read(args.input, args.limit)
+    x0, target, u, made_by, made_rtol = _read(args.input, args.limit)
     n = len(x0)
     if n == 0:
         raise ValueError(f"{args.input}: no problems to solve (0 rows after filtering)")
     bounds = InverseBounds(F=(0.0, args.F_max), tau=(-args.tau_max, args.tau_max))
     tol = args.residual_tol
     if tol is None:
-        tol = 1e-6 if made_by == "fast" else 1e-8
+        tol = fast_target_residual_tol(made_rtol) if made_by == "fast" else 1e-8
     settings = InverseSettings(method=args.method, residual_tol=tol, time_budget=args.ipopt_time_budget)
     chunk = int(args.chunk_size)
     if chunk < 1:

@@ -117,7 +117,8 @@ def blocked_lib(real: str, nv: int) -> ctypes.CDLL:
             lib.wp_serial.argtypes = [vp, ctypes.c_long, vp, vp]
             u8 = np.ctypeslib.ndpointer(np.uint8, flags="C_CONTIGUOUS")
             lib.wp_order.restype = ctypes.c_long
-            lib.wp_order.argtypes = [ctypes.c_int, ctypes.c_int, ip, u8, ip, ctypes.c_long, ctypes.c_ulonglong]
+            lib.wp_order.argtypes = [ctypes.c_int, ctypes.c_int, ip, u8, ip, ctypes.c_long,
+                                     ctypes.c_ulonglong]
             _LIBS[key] = lib
         return _LIBS[key]
 
@@ -180,7 +181,7 @@ def _aligned(a: ArrayLike, dtype: DTypeLike) -> np.ndarray:
 
 
 def window_order(weights: Sequence[ArrayLike], biases: Sequence[ArrayLike], vl: int,
-                 iters: int | None = None, seed: int = 1) -> tuple[list[np.ndarray], list[np.ndarray], list]:
+                 iters: int | None = None, seed: int = 1) -> tuple[list[np.ndarray], list[np.ndarray], dict]:
     """The same network with its hidden neurons reordered for the windowed kernel (``wp_order`` of
     ``_kernels.c``: greedy swaps that lower the kernel's steps; deterministic).  iters: swaps tried
     (default 50 per hidden neuron, at most 100 000; 0: no reordering).  Returns (weights, biases,

@@ -273,7 +273,7 @@ def network_c_source(
     ]
     wws, wbs, _ = window_order(ws, bs, tile)  # the same network, hidden neurons reordered
     for li, W in enumerate(window_layout(wws, wbs, tile)):
-        nb, npairs = len(W["bcnt"]), len(W["pn"])
+        nb = len(W["bcnt"])
         nvec = len(W["val"])
         vals = W["val"] if nvec else np.zeros((1, tile))
         L.append(

@@ -8,9 +8,18 @@ Semi-public (for :mod:`moth_ocp.control` and tests): ``RADAU_A``, ``RADAU_C``, `
 """
 
 from ._collocation import NLP_STATE_SCALE, RADAU_A, RADAU_C, force_vector_rhs, radau_equations, radau_mesh
-from ._inverse import TARGET_NAMES, InverseBounds, InverseResult, InverseSettings, solve_inverse
+from ._inverse import (
+    FAST_TARGET_RESIDUAL_PER_RTOL,
+    TARGET_NAMES,
+    InverseBounds,
+    InverseResult,
+    InverseSettings,
+    fast_target_residual_tol,
+    solve_inverse,
+)
 from ._shooting import ShootingResult, ShootingSettings, position_sensitivity, shooting_solve
 
-__all__ = ["NLP_STATE_SCALE", "RADAU_A", "RADAU_C", "TARGET_NAMES", "InverseBounds", "InverseResult",
-           "InverseSettings", "ShootingResult", "ShootingSettings", "force_vector_rhs",
-           "position_sensitivity", "radau_equations", "radau_mesh", "shooting_solve", "solve_inverse"]
+__all__ = ["FAST_TARGET_RESIDUAL_PER_RTOL", "NLP_STATE_SCALE", "RADAU_A", "RADAU_C", "TARGET_NAMES",
+           "InverseBounds", "InverseResult", "InverseSettings", "ShootingResult", "ShootingSettings",
+           "fast_target_residual_tol", "force_vector_rhs", "position_sensitivity", "radau_equations",
+           "radau_mesh", "shooting_solve", "solve_inverse"]

@@ -47,12 +47,32 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .._util import as_batch, as_rectangular, per_thread
-from ..integrate import fast_integrate, simulate
+from ..integrate import FAST_RTOL, fast_integrate, simulate
 from ..model import NU, NX, POSITION_INDEX, STATE_NAMES, VELOCITY_INDEX, MothParams
 from ._collocation import NLP_STATE_SCALE, RADAU_C, force_vector_rhs, radau_equations, radau_mesh
 from ._shooting import ShootingSettings, position_sensitivity, shooting_solve
 
-__all__ = ["InverseBounds", "InverseSettings", "InverseResult", "solve_inverse", "TARGET_NAMES"]
+# Targets made by the fast integrator carry its error: final positions up to about 6 x rtol cm off
+# the exact ones (measured: 3.0e-6 cm at rtol 5e-7 on 20 000 fresh rows, seed 9003), so four
+# target coordinates are only consistent with three controls to that precision.  On those rows
+# the least-squares residual reached 1.3e-6 (0.92e-6 - 1.26e-6 on the 5 of 20 000 that then left
+# the fast path at a threshold of 1e-6); 6 x rtol leaves a margin of about 2.4x.
+FAST_TARGET_RESIDUAL_PER_RTOL = 6.0
+
+
+def fast_target_residual_tol(rtol: float | None = None) -> float:
+    """The inverse's success threshold (``InverseSettings.residual_tol``, cm / rad) for targets made
+    by the fast integrator at ``rtol`` (default ``integrate.FAST_RTOL``, 5e-7: 3e-6 cm), i.e.
+    ``FAST_TARGET_RESIDUAL_PER_RTOL * rtol``: the precision such targets have.  Exact targets
+    (``method="reference"``) take the default 1e-8."""
+    r = FAST_RTOL if rtol is None else float(rtol)
+    if not (r > 0 and math.isfinite(r)):
+        raise ValueError(f"rtol must be positive and finite, got {rtol!r}")
+    return FAST_TARGET_RESIDUAL_PER_RTOL * r
+
+
+__all__ = ["FAST_TARGET_RESIDUAL_PER_RTOL", "fast_target_residual_tol", "InverseBounds", "InverseSettings",
+           "InverseResult", "solve_inverse", "TARGET_NAMES"]
 
 POS_IDX = POSITION_INDEX  # x, y, theta, phi
 VEL_IDX = VELOCITY_INDEX  # xdot, ydot, thetadot, phidot
@@ -418,10 +438,11 @@ def solve_inverse(x0: ArrayLike, target: ArrayLike, *, params: MothParams | None
         :class:`InverseResult`; rows are independent of the batch composition and of ``workers``.
 
     A target is only reachable to the precision it was computed with: final states from the fast
-    integrator (rtol 5e-7) lie about 1e-8 - 1e-7 cm off the exact reachable set, so with the
+    integrator (rtol 5e-7) lie up to a few 1e-6 cm off the exact reachable set, so with the
     default ``residual_tol`` = 1e-8 such targets come back "unreachable" (best least-squares
-    controls, correct to about 1e-7).  Pass ``settings=InverseSettings(residual_tol=1e-6)`` for
-    them, or generate the targets with ``method="reference"``.
+    controls, correct to about 1e-6).  Pass
+    ``settings=InverseSettings(residual_tol=fast_target_residual_tol())`` (3e-6) for them, or
+    generate the targets with ``method="reference"``.
 
     Raises:
         ValueError: wrong shapes or non-finite inputs (naming the argument, row and column).

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..data import controls_from_outputs, network_inputs, network_outputs
+from ..ocp import fast_target_residual_tol
 
 if TYPE_CHECKING:  # nets (and jax) load only when a comparison runs
     from nets import MLPConfig, MLPParams, Predictor
@@ -72,7 +73,8 @@ class CompareConfig:
     threads: threads of the sparse kernel (None: all cores).
     workers: processes/threads of the simulator and optimizer.
     residual_tol: the optimizer's success threshold on the final position (cm / rad); the fast
-        integrator's targets are only exact to ~1e-7.
+        integrator's targets are only exact to a few 1e-6 (default
+        :func:`moth_ocp.ocp.fast_target_residual_tol`, 3e-6).
     """
 
     levels: tuple[int, ...] | None = None
@@ -85,7 +87,7 @@ class CompareConfig:
     min_time: float = 0.3
     threads: int | None = None
     workers: int | None = None
-    residual_tol: float = 1e-6
+    residual_tol: float = fast_target_residual_tol()
     montecarlo: str | None = None  # directory with batch_*.h5 for the optimally sparse networks
     n_montecarlo: int = 20  # at most this many optimally sparse networks evaluated
 

@@ -6,6 +6,7 @@ import pytest
 
 import moth_ocp as mo
 from moth_ocp.cli import main
+from moth_ocp.integrate import FAST_RTOL
 
 
 def test_inverse_cli_on_a_fast_dataset(tmp_path):
@@ -14,7 +15,7 @@ def test_inverse_cli_on_a_fast_dataset(tmp_path):
     assert main(["inverse", str(data), "-o", str(out), "--limit", "8", "--workers", "1"]) == 0
     with h5py.File(out) as f:
         assert f["controls"].shape == (8, 3) and f["success"][:].all()
-        assert f.attrs["residual_tol"] == 1e-6  # targets from the fast integrator
+        assert f.attrs["residual_tol"] == pytest.approx(6 * FAST_RTOL)  # the fast targets' precision
         u_true, u = f["u_true"][:], f["controls"][:]
     assert np.allclose(u[:, 0], u_true[:, 0], rtol=0, atol=1e-4 * 44300)  # F to 1e-4 of its range
 
@@ -89,7 +90,7 @@ def test_inverse_cli_resumes_after_sigkill_with_identical_output(tmp_path):
 
         assert b.attrs["source_sha256"] == hashlib.sha256(data.read_bytes()).hexdigest()
         assert b["controls"].attrs["units"].startswith("F g*cm/s^2")
-        assert '"residual_tol": 1e-06' in b.attrs["settings"]
+        assert f'"residual_tol": {6 * FAST_RTOL!r}' in b.attrs["settings"]
 
 
 def test_inverse_fallback_accounting(tmp_path):

@@ -92,9 +92,13 @@ def test_batched_matches_jax(dtype, modes, which):
 
 
 def _lib_has_window() -> bool:
-    from moth_ocp.inference._blocked import blocked_lib
-
-    return bool(blocked_lib("double", 1).wp_available())
+    """Whether this build has the windowed kernel (AVX-512): asking for it raises otherwise."""
+    try:
+        return SparseNetwork(*_random(sparsity=0.9),
+                             config=SparseConfig(single_kernel="window")).single_query_kernel == "window"
+    except ValueError as e:
+        assert "AVX-512" in str(e)
+        return False
 
 
 SINGLE_KERNELS = ["sell", pytest.param("window", marks=pytest.mark.skipif(

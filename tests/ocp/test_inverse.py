@@ -6,9 +6,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from moth_ocp.integrate import simulate
+from moth_ocp.integrate import FAST_RTOL, simulate
 from moth_ocp.model import MothParams, SamplingRanges, build_model
-from moth_ocp.ocp import InverseBounds, InverseSettings, force_vector_rhs, solve_inverse
+from moth_ocp.ocp import (
+    InverseBounds,
+    InverseSettings,
+    fast_target_residual_tol,
+    force_vector_rhs,
+    solve_inverse,
+)
 
 REF = np.load(Path(__file__).resolve().parents[1] / "data" / "reference_trajectories.npz")
 RANGES = np.array([44300.0, 2 * math.pi, 2e5])
@@ -53,9 +59,10 @@ def test_recovers_known_controls():
 
 
 def test_dataset_targets_stay_on_the_shooting_path():
-    # targets from the fast integrator (as in a generated dataset) at residual_tol 1e-6: all solved by
-    # shooting (its tight-tolerance iterations reuse the last loose Jacobian), residual re-measured
-    # with the CVODES reference within the tolerance, controls recovered
+    # targets from the fast integrator (as in a generated dataset) at fast_target_residual_tol() (6 x
+    # its rtol): all solved by shooting (its tight-tolerance iterations reuse the last loose
+    # Jacobian), residual re-measured with the CVODES reference within the tolerance, controls
+    # recovered
     rng = np.random.default_rng(21)
     lo, hi = (np.array(b) for b in SamplingRanges().state_bounds())
     x0 = lo + (hi - lo) * rng.random((24, 8))
@@ -63,11 +70,20 @@ def test_dataset_targets_stay_on_the_shooting_path():
     u = clo + (chi - clo) * rng.random((24, 3))
     u[:, 0] = np.maximum(u[:, 0], 2000.0)  # alpha is determined
     xf = simulate(x0, u).xf
-    r = solve_inverse(x0, xf[:, [0, 2, 4, 6]], settings=InverseSettings(residual_tol=1e-6), workers=1,
+    tol = fast_target_residual_tol()
+    assert tol == pytest.approx(6 * FAST_RTOL)
+    r = solve_inverse(x0, xf[:, [0, 2, 4, 6]], settings=InverseSettings(residual_tol=tol), workers=1,
                       verify=True)
     assert (r.status == "Shooting_Converged").all(), r.status
-    assert r.success.all() and np.all(r.residual <= 1e-6), r.residual.max()
+    assert r.success.all() and np.all(r.residual <= tol), r.residual.max()
     assert np.all(_ctrl_err(r.controls, u) < 1e-4)
+
+
+def test_fast_target_residual_tol_rejects_bad_rtol():
+    assert fast_target_residual_tol(3e-7) == pytest.approx(1.8e-6)
+    for bad in (0.0, -1e-7, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="rtol must be positive"):
+            fast_target_residual_tol(bad)
 
 
 def test_unreachable_target_is_not_success():
