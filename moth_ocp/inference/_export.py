@@ -188,10 +188,13 @@ def network_c_source(
     real: str = "double",
     header: str | None = None,
     comment: str = "",
+    straight_line_max_steps: int | None = None,
 ) -> str:
     """C source for one (compacted) network; see the module docstring.
 
     weights (n_in, n_out) / biases per layer (zeros = pruned); xs/ys from :func:`affine_maps`;
+    straight_line_max_steps: an AVX-512 layer of at most this many windowed steps is straight-line
+    code, a larger one a loop (default :data:`STRAIGHT_LINE_MAX_STEPS`);
     real: "double" or "float" arithmetic; header: a file name to #include (the export).
     """
     if activation not in ("tanh", "arctan"):
@@ -295,38 +298,11 @@ def network_c_source(
             + "};"
         )
         act = "m_tanh(s)" if li < nl - 1 else "s"
-        # straight-line code: the steps, windows and accumulators are known here, so the kernel
-        # has no loop of its own (a loop over pairs of varying length mispredicts its exits)
-        L += [
-            f"static void m_layer{li}(const m_real *hr, m_real *gr) {{",
-            "  const mv *h = (const mv *)hr;",
-            "  mv *g = (mv *)gr;",
-            f"  const mv *w = m_wv{li};",
-            f"  const mi *iv = m_wi{li};",
-            "  mv a0, a1, a2, a3, xa, xb, s;",
-            "  mi ix;",
-        ]
-        q = step = ivec = 0
-        for blk in range(nb):
-            L.append(f"  a0 = m_wb{li}[{blk}]; a1 = a2 = a3 = (mv){{0}};")
-            k = 0  # the block's step: accumulator k % 4
-            for _ in range(W["bcnt"][blk]):
-                wi, n = W["pwin"][q], W["pn"][q]
-                L.append(f"  xa = h[{2 * wi}]; xb = h[{2 * wi + 1}];")
-                for j in range(n):
-                    if j % spb == 0:
-                        L.append(f"  ix = iv[{ivec}];")
-                        ivec += 1
-                    else:
-                        L.append("  ix = M_SHR(ix);")
-                    L.append(f"  a{k % 4} += w[{step}] * M_PERM(xa, ix, xb);")
-                    k += 1
-                    step += 1
-                q += 1
-            L.append(f"  s = (a0 + a1) + (a2 + a3); g[{blk}] = {act};")
-        if nb % 2:
-            L.append(f"  g[{nb}] = (mv){{0}}; /* the next layer's last window reads two vectors */")
-        L += ["  (void)w; (void)iv; (void)xa; (void)xb; (void)ix;", "}"]
+        smax = STRAIGHT_LINE_MAX_STEPS if straight_line_max_steps is None else int(straight_line_max_steps)
+        if len(W["val"]) <= smax:
+            L += _window_straight(li, W, nb, spb, act)
+        else:
+            L += _window_loop(li, W, nb, spb, act)
     L += ["#else /* CSR over the nonzeros */"]
     for li, (w, b) in enumerate(zip(ws, bs, strict=True)):
         wt = w.T
@@ -383,6 +359,95 @@ def network_c_source(
         "",
     ]
     return "\n".join(L)
+
+
+# A layer with more steps than this is a loop over its (block, window) pairs; fewer: straight-line
+# code.  Measured on the paper network (Ice Lake, -O3 -march=native, per query): 93 % pruned
+# (layers of at most ~700 steps) straight-line 1.44 / 3.10 us (float / double) against the loop's
+# 2.42 / 4.71 (a loop over pairs of 1-5 steps mispredicts its exits); 50 % pruned (layers of
+# thousands of steps) straight-line 46.6 / 115 us against 9.9 / 52.8: the code no longer fits the
+# instruction caches.
+STRAIGHT_LINE_MAX_STEPS = 4096
+
+
+def _window_straight(li: int, W: dict, nb: int, spb: int, act: str) -> list[str]:
+    """One layer of the windowed kernel as straight-line code (the steps, windows and accumulators
+    are known here: the kernel has no loop of its own)."""
+    L = [
+        f"static void m_layer{li}(const m_real *hr, m_real *gr) {{",
+        "  const mv *h = (const mv *)hr;",
+        "  mv *g = (mv *)gr;",
+        f"  const mv *w = m_wv{li};",
+        f"  const mi *iv = m_wi{li};",
+        "  mv a0, a1, a2, a3, xa, xb, s;",
+        "  mi ix;",
+    ]
+    q = step = ivec = 0
+    for blk in range(nb):
+        L.append(f"  a0 = m_wb{li}[{blk}]; a1 = a2 = a3 = (mv){{0}};")
+        k = 0  # the block's step: accumulator k % 4
+        for _ in range(W["bcnt"][blk]):
+            wi, n = W["pwin"][q], W["pn"][q]
+            L.append(f"  xa = h[{2 * wi}]; xb = h[{2 * wi + 1}];")
+            for j in range(n):
+                if j % spb == 0:
+                    L.append(f"  ix = iv[{ivec}];")
+                    ivec += 1
+                else:
+                    L.append("  ix = M_SHR(ix);")
+                L.append(f"  a{k % 4} += w[{step}] * M_PERM(xa, ix, xb);")
+                k += 1
+                step += 1
+            q += 1
+        L.append(f"  s = (a0 + a1) + (a2 + a3); g[{blk}] = {act};")
+    if nb % 2:
+        L.append(f"  g[{nb}] = (mv){{0}}; /* the next layer's last window reads two vectors */")
+    return L + ["  (void)w; (void)iv; (void)xa; (void)xb; (void)ix;", "}"]
+
+
+def _window_loop(li: int, W: dict, nb: int, spb: int, act: str) -> list[str]:
+    """One layer of the windowed kernel as a loop over its (block, window) pairs."""
+    npairs = len(W["pn"])
+    L = [
+        f"static const int m_wc{li}[{nb}] = {{\n  {_ints(W['bcnt'])}}};",
+        f"static const int m_ww{li}[{max(1, npairs)}] = {{\n  {_ints(W['pwin']) if npairs else '0'}}};",
+        f"static const int m_wn{li}[{max(1, npairs)}] = {{\n  {_ints(W['pn']) if npairs else '0'}}};",
+        f"static void m_layer{li}(const m_real *hr, m_real *gr) {{",
+        "  const mv *h = (const mv *)hr;",
+        "  mv *g = (mv *)gr;",
+        f"  const mv *w = m_wv{li};",
+        f"  const mi *iv = m_wi{li};",
+        "  int b, p, q = 0, n, k;",
+        f"  for (b = 0; b < {nb}; ++b) {{",
+        f"    mv a0 = m_wb{li}[b], a1 = {{0}}, a2 = {{0}}, a3 = {{0}}, s;",
+        f"    for (p = 0; p < m_wc{li}[b]; ++p, ++q) {{",
+        f"      const mv xa = h[2 * m_ww{li}[q]], xb = h[2 * m_ww{li}[q] + 1];",
+        f"      for (n = m_wn{li}[q]; n >= {spb}; n -= {spb}, w += {spb}) {{",
+        "        mi ix = *iv++;",
+        f"        for (k = 0; k < {spb}; k += 4) {{",
+        "          a0 += w[k] * M_PERM(xa, ix, xb); ix = M_SHR(ix);",
+        "          a1 += w[k + 1] * M_PERM(xa, ix, xb); ix = M_SHR(ix);",
+        "          a2 += w[k + 2] * M_PERM(xa, ix, xb); ix = M_SHR(ix);",
+        "          a3 += w[k + 3] * M_PERM(xa, ix, xb); ix = M_SHR(ix);",
+        "        }",
+        "      }",
+        "      if (n) { /* the last steps, rotating through the accumulators */",
+        "        mi ix = *iv++;",
+        "        for (k = 0; k < n; ++k) {",
+        "          mv t = a0 + w[k] * M_PERM(xa, ix, xb);",
+        "          ix = M_SHR(ix);",
+        "          a0 = a1; a1 = a2; a2 = a3; a3 = t;",
+        "        }",
+        "        w += n;",
+        "      }",
+        "    }",
+        "    s = (a0 + a1) + (a2 + a3);",
+        f"    g[b] = {act};",
+        "  }",
+    ]
+    if nb % 2:
+        L.append(f"  g[{nb}] = (mv){{0}}; /* the next layer's last window reads two vectors */")
+    return L + ["}"]
 
 
 def _ints(v, per_line: int = 16) -> str:

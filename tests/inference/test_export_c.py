@@ -169,6 +169,38 @@ def test_export_compiles_and_matches_jax(netfile, tmp_path, flags):
     assert rc.tolist() == [0, 7, 0] and np.isnan(Y[1]).all() and np.isfinite(Y[[0, 2]]).all()
 
 
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_windowed_layers_as_loops_and_straight_line_agree(real, tmp_path):
+    """The AVX-512 path writes small layers as straight-line code and large ones as loops over
+    their (block, window) pairs: both compile and give the exact forward pass."""
+    if not _has_avx512f():
+        pytest.skip("this CPU has no AVX-512F")
+    from moth_ocp.inference import compact_layers, dense_forward, network_c_source
+
+    rng = np.random.default_rng(4)
+    ws, bs = [], []
+    for a, b in zip((10, 70, 45), (70, 45, 7), strict=True):
+        w = rng.normal(size=(a, b)) * 0.3
+        w[rng.random((a, b)) < 0.8] = 0.0
+        ws.append(w)
+        bs.append(rng.normal(size=b) * 0.1)
+    cw, cb, _ = compact_layers(ws, bs)
+    ident_x, ident_y = np.r_[np.ones(10), np.zeros(10)], np.r_[np.ones(7), np.zeros(7)]
+    X = rng.uniform(-0.5, 0.5, (50, 10))
+    ref = dense_forward(cw, cb, X)
+    tol = 1e-12 if real == "double" else 1e-5
+    sources = {n: network_c_source(cw, cb, "tanh", ident_x, ident_y, real=real, header="predict.h",
+                                   straight_line_max_steps=n) for n in (0, 10**6)}
+    assert "for (b = 0;" in sources[0] and "for (b = 0;" not in sources[10**6]
+    for n, src in sources.items():
+        out = tmp_path / f"{real}{n}"
+        out.mkdir()
+        (out / "predict.c").write_text(src)
+        (out / "predict.h").write_text("int predict(const double in[10], double out[7]);\n")
+        Y, rc = _run(_compile(out, ["-O2", "-march=native"]), X, tmp_path)
+        assert (rc == 0).all() and np.abs(Y - ref).max() <= tol, (n, np.abs(Y - ref).max())
+
+
 def test_export_float_arithmetic(netfile, tmp_path):
     path, p, m = netfile
     out = tmp_path / "f"
