@@ -103,14 +103,14 @@ def bench_inverse_dataset(path: str, n: int, n_single: int, workers: int) -> dic
     forward integrator and inverse batch on the same rows in one run, then one problem at a time."""
     import h5py
 
-    from moth_ocp.ocp import InverseSettings, fast_target_residual_tol
+    from moth_ocp.ocp import InverseSettings, target_residual_tol
 
     with h5py.File(path, "r") as f:
         x0, xf, u = f["x0"][:n], f["xf"][:n], f["u"][:n]
         src_method = f.attrs.get("method")
         src_rtol = f.attrs.get("rtol")
     tg = xf[:, list(POSITION_INDEX)]
-    tol = fast_target_residual_tol(src_rtol) if str(src_method) == "fast" else 1e-8
+    tol = target_residual_tol(None if src_method is None else str(src_method), src_rtol)
     st = InverseSettings(residual_tol=tol)
     fwd = []
     for _ in range(2):

@@ -169,7 +169,7 @@ def run(args: argparse.Namespace) -> int:
     from .._version import __version__
     from ..data import add_dimensions, attach, refuse_overwrite, write_header
     from ..model import CONTROL_NAMES, STATE_NAMES, MothParams
-    from ..ocp import TARGET_NAMES, InverseBounds, InverseSettings, fast_target_residual_tol, solve_inverse
+    from ..ocp import TARGET_NAMES, InverseBounds, InverseSettings, solve_inverse, target_residual_tol
 
     check_output_path(args.output, "output")  # before any work: a read-only target fails now
     refuse_overwrite(args.output, args.overwrite, how="--overwrite")
@@ -178,9 +178,7 @@ def run(args: argparse.Namespace) -> int:
     if n == 0:
         raise ValueError(f"{args.input}: no problems to solve (0 rows after filtering)")
     bounds = InverseBounds(F=(0.0, args.F_max), tau=(-args.tau_max, args.tau_max))
-    tol = args.residual_tol
-    if tol is None:
-        tol = fast_target_residual_tol(made_rtol) if made_by == "fast" else 1e-8
+    tol = target_residual_tol(made_by, made_rtol) if args.residual_tol is None else args.residual_tol
     settings = InverseSettings(method=args.method, residual_tol=tol, time_budget=args.ipopt_time_budget)
     chunk = int(args.chunk_size)
     if chunk < 1:

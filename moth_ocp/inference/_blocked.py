@@ -181,12 +181,14 @@ def _aligned(a: ArrayLike, dtype: DTypeLike) -> np.ndarray:
 
 
 def window_order(weights: Sequence[ArrayLike], biases: Sequence[ArrayLike], vl: int,
-                 iters: int | None = None, seed: int = 1) -> tuple[list[np.ndarray], list[np.ndarray], dict]:
+                 iters: int | None = None, seed: int = 1, lib: ctypes.CDLL | None = None
+                 ) -> tuple[list[np.ndarray], list[np.ndarray], dict]:
     """The same network with its hidden neurons reordered for the windowed kernel (``wp_order`` of
     ``_kernels.c``: greedy swaps that lower the kernel's steps; deterministic).  iters: swaps tried
     (default 50 per hidden neuron, at most 100 000; 0: no reordering).  Returns (weights, biases,
     info) with info = {"steps_before", "steps_after", "perm"}: perm[l] the old index of the neuron
-    now at each position of hidden layer l.  Without a C compiler the order is kept."""
+    now at each position of hidden layer l.  lib: a compiled kernel (:func:`blocked_lib`; any
+    variant has ``wp_order``), else one is built.  Without a C compiler the order is kept."""
     ws = [np.asarray(w, np.float64) for w in weights]
     bs = [np.asarray(b, np.float64).ravel() for b in biases]
     hidden = sum(w.shape[1] for w in ws[:-1])
@@ -194,10 +196,11 @@ def window_order(weights: Sequence[ArrayLike], biases: Sequence[ArrayLike], vl: 
     masks = np.concatenate([(w != 0).astype(np.uint8).ravel() for w in ws]) if ws else np.zeros(0, np.uint8)
     dims = np.asarray([d for w in ws for d in w.shape], np.int32)
     perm = np.zeros(max(1, hidden), np.int32)
-    try:
-        lib = blocked_lib("double", 4)
-    except (RuntimeError, OSError):
-        lib = None
+    if lib is None:
+        try:
+            lib = blocked_lib("double", 4)
+        except (RuntimeError, OSError):
+            lib = None
     if lib is None or iters <= 0 or len(ws) < 2:
         return ws, bs, {"steps_before": None, "steps_after": None, "perm": None}
     steps0 = int(lib.wp_order(vl, len(ws), dims, masks.copy(), perm, 0, seed))
@@ -327,7 +330,9 @@ class BlockedKernel:
         self._weights = [np.asarray(w, np.float64) for w in weights]
         self._biases = [np.asarray(b, np.float64) for b in biases]
         self._activation = activation
-        self._xs_in, self._ys_in = np.asarray(xs, np.float64), np.asarray(ys, np.float64)
+        # the affine maps in float64, as the single-query kernels take them
+        self._xs64 = np.ascontiguousarray(xs, np.float64)
+        self._ys64 = np.ascontiguousarray(ys, np.float64)
         self._meta = np.asarray(meta, np.int32)
         self._rowptr = np.ascontiguousarray(np.concatenate(rowptr), np.int32)
         self._col = np.ascontiguousarray(np.concatenate(col + [np.zeros(1, np.int32)]), np.int32)
@@ -384,8 +389,6 @@ class BlockedKernel:
 
         self._sval = _aligned(np.concatenate([L["val"] for L in layers] + [np.zeros((1, vl))]), self.dtype)
         self._sbias = _aligned(np.concatenate([L["bias"] for L in layers]), self.dtype)
-        self._xs64 = np.ascontiguousarray(self._xs_in, np.float64)
-        self._ys64 = np.ascontiguousarray(self._ys_in, np.float64)
 
     def _one_handle(self):
         h = getattr(self, "_one", None)
@@ -397,7 +400,7 @@ class BlockedKernel:
     def _pack_window(self) -> None:
         """The single query's windowed-permute layout (see ``wp_forward``)."""
         vl = 64 // self.dtype.itemsize
-        ws, bs, self.window_order_info = window_order(self._weights, self._biases, vl)
+        ws, bs, self.window_order_info = window_order(self._weights, self._biases, vl, lib=self._lib)
         layers = window_layout(ws, bs, vl)
         wmeta = []
         for i, L in enumerate(layers):
@@ -412,8 +415,6 @@ class BlockedKernel:
         self._wbias = _aligned(np.concatenate([L["bias"] for L in layers]), self.dtype)
         win_in = 2 * -(-self.d_in // (2 * vl))
         self._wmaxb = int(max([win_in] + [-(-L["n_out"] // vl) for L in layers]))
-        self._xs64 = np.ascontiguousarray(self._xs_in, np.float64)
-        self._ys64 = np.ascontiguousarray(self._ys_in, np.float64)
 
     def _make_sell(self) -> int:
         self._pack_sell()

@@ -16,10 +16,11 @@ from ._inverse import (
     InverseSettings,
     fast_target_residual_tol,
     solve_inverse,
+    target_residual_tol,
 )
 from ._shooting import ShootingResult, ShootingSettings, position_sensitivity, shooting_solve
 
 __all__ = ["FAST_TARGET_RESIDUAL_PER_RTOL", "NLP_STATE_SCALE", "RADAU_A", "RADAU_C", "TARGET_NAMES",
            "InverseBounds", "InverseResult", "InverseSettings", "ShootingResult", "ShootingSettings",
            "fast_target_residual_tol", "force_vector_rhs", "position_sensitivity", "radau_equations",
-           "radau_mesh", "shooting_solve", "solve_inverse"]
+           "radau_mesh", "shooting_solve", "solve_inverse", "target_residual_tol"]

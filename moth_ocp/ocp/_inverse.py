@@ -71,8 +71,15 @@ def fast_target_residual_tol(rtol: float | None = None) -> float:
     return FAST_TARGET_RESIDUAL_PER_RTOL * r
 
 
-__all__ = ["FAST_TARGET_RESIDUAL_PER_RTOL", "fast_target_residual_tol", "InverseBounds", "InverseSettings",
-           "InverseResult", "solve_inverse", "TARGET_NAMES"]
+def target_residual_tol(made_by: str | None, rtol: float | None = None) -> float:
+    """The success threshold (cm / rad) for targets made by ``made_by`` (a dataset's ``method``
+    attribute): :func:`fast_target_residual_tol` of its ``rtol`` for "fast", else the exact
+    targets' default ``InverseSettings.residual_tol`` (1e-8)."""
+    return fast_target_residual_tol(rtol) if made_by == "fast" else InverseSettings.residual_tol
+
+
+__all__ = ["FAST_TARGET_RESIDUAL_PER_RTOL", "fast_target_residual_tol", "target_residual_tol",
+           "InverseBounds", "InverseSettings", "InverseResult", "solve_inverse", "TARGET_NAMES"]
 
 POS_IDX = POSITION_INDEX  # x, y, theta, phi
 VEL_IDX = VELOCITY_INDEX  # xdot, ydot, thetadot, phidot
