@@ -64,6 +64,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     b.add_argument("--startup-rollouts", type=int, default=100,
                    help="rollouts per learner and start-up round")
     b.add_argument("--startup-duration", type=float, default=1.5, help="s per start-up rollout")
+    b.add_argument("--no-merge", dest="merge", action="store_false",
+                   help="choose the result among all rounds' candidates by the selection flights, instead "
+                   "of merging the last round's --final-candidates networks into one (their exact average "
+                   "as a single sparse network, block-diagonal in its hidden layers: the networks lose the "
+                   "moth on different flights, their average on far fewer)")
+    b.add_argument("--merge-sparsity", type=float, default=0.0,
+                   help="prune the last round's networks on to this sparsity (levels of about 2%%, "
+                   "retrained) before they are merged (0: as trained, at --sparsity)")
     b.add_argument("--sparsity", type=float, default=0.9, help="final sparsity (fraction of weights pruned)")
     b.add_argument("--networks", type=int, default=2,
                    help="networks trained at once; the best on validation kept")
@@ -110,7 +118,8 @@ def run(args: argparse.Namespace) -> int:
                       steady_rollouts=args.steady_rollouts, steady_duration=args.steady_duration,
                       final_rounds=args.final_rounds, final_candidates=args.final_candidates,
                       startup_rounds=args.startup_rounds, startup_rollouts=args.startup_rollouts,
-                      startup_duration=args.startup_duration,
+                      startup_duration=args.startup_duration, merge_candidates=args.merge,
+                      merge_sparsity=args.merge_sparsity,
                       train=PolicyTrainConfig(hidden=hidden, n_networks=args.networks, seed=args.seed,
                                               schedule=schedule, level_epochs=args.level_epochs,
                                               max_epochs=args.max_epochs, batch_size=args.batch_size,
@@ -131,7 +140,9 @@ def run(args: argparse.Namespace) -> int:
                                                           "startup_rounds", "startup_rollouts",
                                                           "startup_duration",
                                                           "features", "input_scaling",
-                                                          "label_scaling", "lr_schedule"))
+                                                          "label_scaling", "lr_schedule",
+                                                          "merge_sparsity")) \
+        + ("" if args.merge else " --no-merge")
     final = build_policy(args.out, cfg, command=command)
     if args.copy_to:
         shutil.copyfile(final, args.copy_to)

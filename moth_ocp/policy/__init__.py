@@ -8,6 +8,7 @@ controller through the sparse inference path.
 * ``_controller.py``: the policy file (:func:`save_policy`, :func:`load_policy`), :class:`PolicyController`.
 * ``_teacher.py``: :class:`SQPTeacher` (the MPC problem by converged SQP: a fast labeller).
 * ``_fly.py``: :func:`fly` (one flight with the summary and divergence check).
+* ``_merge.py``: :func:`merge_policies` (K networks' exact average as one block-diagonal network).
 """
 
 from ._controller import POLICY_FORMAT, Policy, PolicyController, initial_w_prev, load_policy, save_policy
@@ -28,6 +29,7 @@ from ._features import (
            transform_inputs,
 )
 from ._fly import DIVERGENCE_LIMITS, flight_summary, fly
+from ._merge import merge_policies
 from ._teacher import SQPTeacher
 from ._train import (
            BuildConfig,
@@ -44,5 +46,6 @@ __all__ = ["BuildConfig", "DIVERGENCE_LIMITS", "FEATURE_SETS", "NOISE_UNIT", "PO
            "data_phase_seeds",
            "flight_summary",
            "fly", "generate_policy_data", "initial_w_prev", "labels_from_controls", "load_policy",
+           "merge_policies",
            "plant_params", "policy_input_names", "policy_inputs", "policy_rollout", "read_policy_data",
            "save_policy", "top_up_sparsity", "train_policy", "transform_inputs"]

@@ -18,6 +18,7 @@ from ..data import MinMaxScaler
 from ._controller import Policy, load_policy, save_policy
 from ._data import PolicyDataSpec, _sha256, generate_policy_data, read_policy_data
 from ._features import FEATURE_SETS, input_columns, policy_input_names, transform_inputs
+from ._merge import merge_policies
 
 __all__ = ["PolicyTrainConfig", "train_policy", "BuildConfig", "build_policy", "data_phase_seeds"]
 
@@ -127,13 +128,16 @@ def train_policy(data_paths: Iterable[str | os.PathLike[str]], out_path: str | o
                  cfg: PolicyTrainConfig | None = None, *, command: str = "",
                  log: Callable[[str], None] = print, extra_meta: dict | None = None,
                  dense_path: str | os.PathLike[str] | None = None,
-                 every_network: str | os.PathLike[str] | None = None) -> Policy:
+                 every_network: str | os.PathLike[str] | None = None,
+                 every_level: str | os.PathLike[str] | None = None) -> Policy:
     """Train ``cfg.n_networks`` policies on the datasets, prune them to ``cfg.schedule[-1]``, keep
     the best on the validation rollouts and write it to ``out_path``.  Deterministic for a seed.
     dense_path: also write the same network as it was before pruning (the dense phase's result),
     to compare the two in closed loop.  every_network: also write each of the ``n_networks`` pruned
     networks to ``every_network.format(i)`` (candidates for a closed-loop choice: the validation
-    loss does not rank the networks' robustness in flight)."""
+    loss does not rank the networks' robustness in flight).  every_level: also write each network
+    after each pruning level to ``every_level.format(level=round(100 * sparsity), i=i)`` (to compare
+    the levels in closed loop)."""
     import jax
 
     import nets
@@ -178,10 +182,13 @@ def train_policy(data_paths: Iterable[str | os.PathLike[str]], out_path: str | o
         f"pruning to {cfg.schedule[-1]:.0%}")
     t0 = time.perf_counter()
     dense: list = []
+    levels: list = []
 
     def keep_dense(level, eff, masks) -> None:
         if level == 0:
             dense.append(jax.device_get(eff))
+        elif every_level is not None:
+            levels.append((level, jax.device_get(eff)))
 
     res = nets.run_sequence(params, splits, mlp, tc, pc, eval_train=False, on_level=keep_dense)
     for lvl, s in enumerate(res.sparsity):
@@ -209,6 +216,14 @@ def train_policy(data_paths: Iterable[str | os.PathLike[str]], out_path: str | o
                                        xs, ys, dict(meta, pruned=False,
                                                     note="the kept network before pruning (dense phase)"),
                                        compress, out_compress))
+    for level, eff in levels:  # every_level: the masked (pruned) weights after each level
+        pct = int(round(100 * float(res.sparsity[level])))
+        for i in range(cfg.n_networks):
+            save_policy(os.fspath(every_level).format(level=pct, i=i),
+                        Policy([np.asarray(w[i], np.float64) for w in eff.weights],
+                               [np.asarray(b[i], np.float64) for b in eff.biases], cfg.activation, xs, ys,
+                               dict(meta, chosen_network=i, pruning_level=level,
+                                    val_loss=float(res.val_loss[i, level])), compress, out_compress))
     if every_network is not None:
         for i in range(cfg.n_networks):
             wi = [np.asarray(w[i], np.float64) * (np.asarray(mk[i]) > 0)
@@ -260,6 +275,15 @@ class BuildConfig:
     fresh ones (:data:`STARTUP_PHASE_SEED_BASE` on: the other data use 0..99, so 100 flower paths
     and their 100 start-ups), the MPC labels the states, and final_candidates networks are
     retrained on all data; each is a candidate (0: no such round).
+    merge_candidates: the result is the merge of the last round's final_candidates networks into one
+    (:func:`merge_policies`: their exact average as a single network, block-diagonal in its hidden
+    layers), not the selection's pick: the networks lose the moth on different flights, and their
+    average on none of the 200 validation flights where each alone lost 1 to 5 (measured); the
+    selection flights are then flown by the merged policy alone, as a record (False, or a single
+    candidate: the selection picks).  merge_sparsity: with merge_candidates, the last round's
+    networks are pruned on (sequential magnitude pruning with retraining, levels of about 2 %, each
+    written as ``..._l{level}_net{i}.npz``) to this sparsity before the merge, so that the merged
+    network has fewer nonzeros (0: the networks as the round prunes them, to the final sparsity).
     select_seeds / select_duration: the
     rounds' policies fly flower tasks with these phase seeds (neither data, 0..99 and the start-up
     rounds', nor the benchmark's 1000..) with the nominal moth and with mass 1.2 / noise 1; the one
@@ -295,6 +319,8 @@ class BuildConfig:
     startup_rounds: int = 3
     startup_rollouts: int = 100
     startup_duration: float = 1.5
+    merge_candidates: bool = True
+    merge_sparsity: float = 0.0
     select_seeds: tuple[int, ...] = tuple(range(500, 600))
     select_duration: float = 4.0
 
@@ -311,6 +337,13 @@ class BuildConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v >= 0.02 and v == v and v != float("inf")):
                 raise ValueError(f"BuildConfig.{name} must be a finite duration >= 0.02 s, got {v!r}")
+        if not isinstance(self.merge_candidates, bool):
+            raise ValueError(f"BuildConfig.merge_candidates must be a bool, got {self.merge_candidates!r}")
+        final_s = self.train.schedule[-1]
+        if not (isinstance(self.merge_sparsity, (int, float)) and (self.merge_sparsity == 0.0
+                                                                   or final_s < self.merge_sparsity < 1.0)):
+            raise ValueError(f"BuildConfig.merge_sparsity must be 0 or in ({final_s}, 1) (above the final "
+                             f"sparsity), got {self.merge_sparsity!r}")
         for name in ("beta", "dagger_nominal_fraction", "final_nominal_fraction"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
@@ -361,6 +394,7 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
                 "final_rounds": cfg.final_rounds, "final_nominal_fraction": cfg.final_nominal_fraction,
                 "final_candidates": cfg.final_candidates, "startup_rounds": cfg.startup_rounds,
                 "startup_rollouts": cfg.startup_rollouts, "startup_duration": cfg.startup_duration,
+                "merge_candidates": cfg.merge_candidates, "merge_sparsity": cfg.merge_sparsity,
                 "rollouts": cfg.rollouts, "duration": cfg.duration, "dagger_rounds": cfg.dagger_rounds,
                 "dagger_rollouts": cfg.dagger_rollouts, "dagger_duration": cfg.dagger_duration,
                 "dagger_nominal_fraction": cfg.dagger_nominal_fraction, "beta": cfg.beta,
@@ -405,9 +439,19 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
             log(f"[{what}] train + prune {rcfg.n_networks} {fh} policies on all {len(data)} datasets "
                 f"-> {path}")
             if not all(os.path.exists(q) for q in [path, *outs]):
+                levels = None if every is None else every.replace("_net{}", "_l{level}_net{i}")
                 train_policy(data, path, rcfg, command=command, log=log, extra_meta=extra,
-                             dense_path=path[:-4] + "_dense.npz", every_network=every)
+                             dense_path=path[:-4] + "_dense.npz", every_network=every, every_level=levels)
             return outs
+
+        def last_round(rcfg: PolicyTrainConfig, path: str) -> tuple[PolicyTrainConfig, str]:
+            """The last round's training, pruned on to merge_sparsity (if set) for the merge."""
+            if not (cfg.merge_candidates and cfg.merge_sparsity):
+                return rcfg, path
+            s0, s1 = rcfg.schedule[-1], cfg.merge_sparsity
+            n = max(1, int(np.ceil((s1 - s0) / 0.02 - 1e-9)))
+            more = tuple(float(v) for v in np.round(np.linspace(s0, s1, n + 1)[1:], 4))
+            return replace(rcfg, schedule=rcfg.schedule + more), path[:-4] + f"_to{round(100 * s1)}.npz"
 
         if cfg.steady_rollouts > 0:
             spath = os.path.join(out_dir, "data", "steady.h5")
@@ -435,6 +479,8 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
             if r == cfg.final_rounds and cfg.final_candidates > 1:  # the last round: each network a candidate
                 rcfg = replace(final_cfg, n_networks=cfg.final_candidates)
                 pol_path = pol_path[:-4] + f"_{cfg.final_candidates}nets.npz"
+                if cfg.startup_rounds == 0:
+                    rcfg, pol_path = last_round(rcfg, pol_path)
                 every = pol_path[:-4] + "_net{}.npz"
             outs = train_round("final", pol_path, rcfg, every)
             rounds += outs
@@ -454,9 +500,23 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
             rcfg = replace(final_cfg, n_networks=cfg.final_candidates)
             pol_path = os.path.join(out_dir,
                                     f"policy_startup{r}_{fh}_{len(data)}data_{rcfg.n_networks}nets.npz")
+            if r == cfg.startup_rounds:
+                rcfg, pol_path = last_round(rcfg, pol_path)
             outs = train_round("start-up", pol_path, rcfg, pol_path[:-4] + "_net{}.npz")
             rounds += outs
             learners = outs
+    rule = "fewest divergences, then the lowest score"
+    if cfg.merge_candidates and cfg.final_hidden and len(outs) > 1:
+        pol_path = pol_path[:-4] + "_merged.npz"
+        members = [load_policy(q) for q in outs]
+        if not (os.path.exists(pol_path)
+                and load_policy(pol_path).meta.get("merged_from_sha256") == [_sha256(q) for q in outs]):
+            log(f"[merge] the {len(outs)} networks of the last round -> {pol_path}")
+            merged = merge_policies(members)
+            merged.meta.update(merged_from=[os.path.basename(q) for q in outs],
+                               merged_from_sha256=[_sha256(q) for q in outs])
+            save_policy(pol_path, merged)
+        rounds, rule = [pol_path], f"the merge of the last round's {len(outs)} networks (not a choice)"
     pol = load_policy(pol_path)
     if cfg.select_seeds:
         log(f"[select] flying the {len(rounds)} candidate policies on phase seeds {list(cfg.select_seeds)}")
@@ -465,7 +525,7 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
                    key=lambda i: (scores[i]["diverged"], scores[i]["score"]))
         pol = load_policy(rounds[best])
         pol.meta["selection"] = {"seeds": list(cfg.select_seeds), "duration_s": cfg.select_duration,
-                                 "conditions": [[1.0, 0.0], [1.2, 1.0]],
+                                 "conditions": [[1.0, 0.0], [1.2, 1.0]], "rule": rule,
                                  "chosen": os.path.basename(rounds[best]),
                                  "candidates": [os.path.basename(r) for r in rounds], "scores": scores}
         log(f"  chose {os.path.basename(rounds[best])}: {scores[best]}")

@@ -233,7 +233,16 @@ def test_policy_build_end_to_end(tmp_path):
               # two networks retrained
               "policy_startup1_8_6data_2nets_net0.npz", "policy_startup1_8_6data_2nets_net1.npz",
               "policy_startup2_8_8data_2nets_net0.npz", "policy_startup2_8_8data_2nets_net1.npz"]
-    assert pol.meta["selection"]["candidates"] == ["policy_round0.npz", "policy_round1.npz", *finals]
+    # the result: the last round's two networks merged into one (their average; hidden widths 2 x 8)
+    merged = "policy_startup2_8_8data_2nets_merged.npz"
+    assert pol.meta["selection"]["candidates"] == [merged] and "merge" in pol.meta["selection"]["rule"]
+    assert pol.meta["merged_from"] == finals[-2:] and pol.meta["merged_members"] == 2
+    assert [w.shape for w in pol.weights] == [(26, 16), (16, 3)]
+    members = [policy.load_policy(os.path.join(out, f)) for f in finals[-2:]]
+    raw = np.random.default_rng(3).normal(0, 1, (5, 26))
+    pre = [(m.predict_dense(raw) - m.out_compress[0]) / m.out_compress[1] for m in members]
+    assert np.allclose(pol.predict_dense(raw),
+                       pol.out_compress[0] + pol.out_compress[1] * np.sinh(np.mean(np.arcsinh(pre), axis=0)))
     settings = pol.meta["build_settings"]
     assert settings["final_rounds"] == 1 and settings["final_candidates"] == 2
     names = sorted(os.listdir(out))
@@ -255,20 +264,77 @@ def test_policy_build_end_to_end(tmp_path):
     assert policy.data_phase_seeds(pol) == set(range(100)) | {3000, 3001, 13000, 13001}
     final0 = policy.load_policy(os.path.join(out, finals[0]))
     assert final0.meta["train_config"]["lr_schedule"] == "cosine" and final0.out_compress is not None
-    kept = ("policy_round0.npz", "policy_round1.npz", *finals)
+    kept = ("policy_round0.npz", "policy_round1.npz", *finals, merged)
     stamp = {n: os.path.getmtime(os.path.join(out, n)) for n in kept}
     assert main(argv) == 0  # resumes: the rounds are not retrained
     assert stamp == {n: os.path.getmtime(os.path.join(out, n)) for n in stamp}
     again = policy.load_policy(os.path.join(out, "flower_policy.npz"))
     for a, b in zip(pol.weights + pol.biases, again.weights + again.biases, strict=True):
         assert np.array_equal(a, b)
-    # a build from scratch with the same settings is bit-identical (data, training, selection)
+    # --no-merge: the selection flights choose among every round's candidates (resumed: nothing retrained)
+    assert main([*argv[:-2], "--no-merge", "--copy-to", str(tmp_path / "q.npz")]) == 0
+    picked = policy.load_policy(str(tmp_path / "q.npz"))
+    assert picked.meta["selection"]["candidates"] == ["policy_round0.npz", "policy_round1.npz", *finals]
+    assert picked.meta["selection"]["chosen"] in picked.meta["selection"]["candidates"]
+    assert "--no-merge" in picked.meta["command"]
+    assert stamp == {n: os.path.getmtime(os.path.join(out, n)) for n in stamp}
+    # --merge-sparsity: only the last round is retrained, pruned on to 95 % (levels 92, 93, 95) and merged
+    assert main([*argv[:-2], "--merge-sparsity", "0.95", "--copy-to", str(tmp_path / "r.npz")]) == 0
+    thin = policy.load_policy(str(tmp_path / "r.npz"))
+    assert thin.meta["merged_from"] == [f"policy_startup2_8_8data_2nets_to95_net{i}.npz" for i in (0, 1)]
+    for i in (0, 1):
+        assert policy.load_policy(os.path.join(out, thin.meta["merged_from"][i])).sparsity >= 0.949
+        assert {f"policy_startup2_8_8data_2nets_to95_l{lv}_net{i}.npz" for lv in (90, 92, 93, 95)} <= set(
+            os.listdir(out))
+    assert thin.n_nonzero < pol.n_nonzero and thin.meta["build_settings"]["merge_sparsity"] == 0.95
+    assert stamp == {n: os.path.getmtime(os.path.join(out, n)) for n in stamp}
+    # a build from scratch with the same settings is bit-identical (data, training, merge)
     fresh = str(tmp_path / "fresh")
     assert main([fresh if a == out else a for a in argv[:-2]]) == 0
     other = policy.load_policy(os.path.join(fresh, "flower_policy.npz"))
     for a, b in zip(pol.weights + pol.biases + [pol.x_scaler.lo, pol.y_scaler.hi],
                     other.weights + other.biases + [other.x_scaler.lo, other.y_scaler.hi], strict=True):
         assert np.array_equal(a, b)
+
+
+def test_merge_policies_is_the_members_average(tmp_path):
+    """merge_policies: K networks of two hidden layers -> one network whose output (before the label
+    decompression) is the mean of theirs, hidden layers block-diagonal, sparser than its members;
+    the sparse C path flies it like any policy; members that differ are named."""
+    rng = np.random.default_rng(7)
+    sizes = (19, 12, 10, 3)
+    xs = MinMaxScaler(np.full(19, -10.0), np.full(19, 10.0))
+    ys = MinMaxScaler(np.array([-0.1, 0.0, -0.1]), np.array([0.1, 0.3, 0.1]))
+    oc = (np.array([0.04, 0.04, -0.2]), np.array([0.05, 0.06, 0.3]))
+    members = []
+    for _ in range(3):
+        ws = [rng.normal(0, 0.4, (a, b)) * (rng.random((a, b)) < 0.3)
+              for a, b in zip(sizes[:-1], sizes[1:], strict=True)]
+        members.append(policy.Policy(ws, [rng.normal(0, 0.1, b) for b in sizes[1:]], "tanh", xs, ys,
+                                     {"horizon": 2}, None, oc))
+    m = policy.merge_policies(members)
+    assert [w.shape for w in m.weights] == [(19, 36), (36, 30), (30, 3)]
+    assert m.n_nonzero == sum(p.n_nonzero for p in members) and m.sparsity > max(p.sparsity for p in members)
+    assert m.meta["merged_members"] == 3 and np.count_nonzero(m.weights[1][:12, 10:]) == 0
+    X = rng.normal(0, 3, (50, 19))
+    pre = np.mean([np.arcsinh((p.forward(X) - oc[0]) / oc[1]) for p in members], axis=0)
+    assert np.allclose(m.forward(X), oc[0] + oc[1] * np.sinh(pre), rtol=0, atol=1e-12)
+    policy.save_policy(tmp_path / "m.npz", m)
+    ctl = policy.PolicyController(str(tmp_path / "m.npz"))
+    task = control.flower_task(duration=0.1, phase_seed=5)
+    x, goal = task.x0, task.goal(0.02 * np.arange(1, 3))
+    raw = policy.policy_inputs(x, goal, policy.initial_w_prev(x, ctl.model.params))
+    assert np.allclose(ctl.step(x, 0.0, goal), policy.controls_from_labels(m.predict_dense(raw[None])[0]),
+                       rtol=1e-5)
+    other = policy.Policy(members[0].weights, members[0].biases, "arctan", xs, ys, {"horizon": 2}, None, oc)
+    with pytest.raises(ValueError, match="policy 1 differs from policy 0 in its activation"):
+        policy.merge_policies([members[0], other])
+    shifted = policy.Policy(members[0].weights, members[0].biases, "tanh", MinMaxScaler(xs.lo - 1, xs.hi), ys,
+                            {"horizon": 2}, None, oc)
+    with pytest.raises(ValueError, match="input scaler"):
+        policy.merge_policies([members[0], shifted])
+    with pytest.raises(ValueError, match="no policies"):
+        policy.merge_policies([])
 
 
 @pytest.mark.parametrize("field,value,match", [
@@ -282,6 +348,7 @@ def test_policy_build_end_to_end(tmp_path):
     ("startup_duration", float("nan"), "startup_duration must be a finite duration"),
     ("startup_rollouts", 3000, r"final_candidates x startup_rollouts must be at most 10000"),
     ("select_seeds", (500, 3001), r"select_seeds \[3001\] are phase seeds of the data"),
+    ("merge_candidates", 1, "merge_candidates must be a bool"),
 ])
 def test_build_config_rejects_bad_settings(field, value, match):
     with pytest.raises(ValueError, match=match):
