@@ -307,7 +307,13 @@ class PolicyController:
         self._w_prev: np.ndarray | None = None
         self.last_solve_time = 0.0
         self.last_status = ""
-        self.last_w: np.ndarray | None = None
+        self._last_w: np.ndarray | None = None
+
+    @property
+    def last_w(self) -> np.ndarray | None:
+        """The last stroke's scaled control (Fx / F_max, Fy / F_max, tau / tau_max), a copy; None
+        before the first stroke."""
+        return None if self._last_w is None else self._last_w.copy()
 
     def inputs(self, x, goal) -> np.ndarray:
         """The network inputs for state x (8,) and goal (H, 8) (fills and returns the input
@@ -337,6 +343,17 @@ class PolicyController:
         (F g*cm/s^2, alpha rad, tau g*cm^2/s^2) of this stroke.  ``last_solve_time`` (s) is the
         whole call (inputs, network, bounds)."""
         t0 = time.perf_counter()
+        if self._w_prev is self._w:  # the C step after its first stroke: one C call, little Python
+            # (in flight, between the plant's integrations, every line here runs cold: 5-6 us of
+            # Python around the call were measured, more than the network itself)
+            try:
+                self._cstep(x, goal, self._w, self._u)
+            except TypeError:  # not 8 / 8 H float64 values in C order: converted below
+                pass
+            else:
+                u = self._u.copy()
+                self.last_solve_time = time.perf_counter() - t0
+                return u
         if type(x) is not np.ndarray or x.dtype != np.float64:
             x = np.asarray(x, np.float64)
         if type(goal) is not np.ndarray or goal.dtype != np.float64 or goal.shape != (self.H, 8):
@@ -348,8 +365,7 @@ class PolicyController:
             if self._w_prev is not w:  # set from outside (a DAgger rollout) or the first stroke
                 w[:] = self._w_prev
             self._cstep(x, goal, w, self._u)  # a non-finite input keeps the previous control in w
-            self._w_prev = w
-            self.last_w = w.copy()
+            self._w_prev = self._last_w = w
             u = self._u.copy()
             self.last_solve_time = time.perf_counter() - t0
             self.last_status = "policy"
@@ -372,7 +388,7 @@ class PolicyController:
         if r > 1.0:
             wx, wy, r = wx / r, wy / r, 1.0
         wt = -1.0 if wt < -1.0 else (1.0 if wt > 1.0 else wt)
-        self._w_prev = self.last_w = np.array([wx, wy, wt])
+        self._w_prev = self._last_w = np.array([wx, wy, wt])
         u = np.array([r * F_MAX, math.atan2(wy, wx) % (2 * math.pi), wt * TAU_MAX])
         self.last_solve_time = time.perf_counter() - t0
         self.last_status = "policy"

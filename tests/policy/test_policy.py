@@ -297,6 +297,30 @@ def test_policy_build_end_to_end(tmp_path):
         assert np.array_equal(a, b)
 
 
+def test_c_step_fast_path_matches_numpy_over_strokes():
+    """After its first stroke the C step runs in one call with little Python; over several strokes
+    (inputs as lists, float32 goals and an outside-set previous control on the way) it gives the
+    numpy reference's controls; last_w is a copy."""
+    pol = _tiny_policy()
+    fast, ref = policy.PolicyController(pol), policy.PolicyController(pol, sparse=False)
+    assert fast.compute_path == "c-step"
+    task = control.flower_task(duration=0.2, phase_seed=9)
+    x = task.x0.copy()
+    for k in range(6):
+        goal = task.goal(0.02 * k + 0.02 * np.arange(1, 3))
+        xin, gin = (x.tolist(), goal) if k == 2 else (x, goal.astype(np.float32) if k == 3 else goal)
+        if k == 4:  # a DAgger rollout sets the previous control from outside
+            fast._w_prev = ref._w_prev = np.array([0.05, 0.3, -0.1])
+        u, r = fast.step(xin, 0.02 * k, gin), ref.step(x, 0.02 * k, gin)
+        assert np.allclose(u, r, rtol=1e-5, atol=1e-9) and fast.last_solve_time > 0
+        w = fast.last_w
+        w[0] = 99.0
+        assert fast.last_w[0] != 99.0 and np.allclose(fast.last_w, ref.last_w, rtol=1e-5, atol=1e-9)
+        x = x + 0.01 * np.arange(8) * (k + 1)
+    with pytest.raises(ValueError):
+        fast.step(x, 0.2, np.zeros((3, 8)))  # a goal of the wrong size is named, as before
+
+
 def test_merge_policies_is_the_members_average(tmp_path):
     """merge_policies: K networks of two hidden layers -> one network whose output (before the label
     decompression) is the mean of theirs, hidden layers block-diagonal, sparser than its members;
