@@ -282,8 +282,11 @@ class BuildConfig:
     selection flights are then flown by the merged policy alone, as a record (False, or a single
     candidate: the selection picks).  merge_sparsity: with merge_candidates, the last round's
     networks are pruned on (sequential magnitude pruning with retraining, levels of about 2 %, each
-    written as ``..._l{level}_net{i}.npz``) to this sparsity before the merge, so that the merged
-    network has fewer nonzeros (0: the networks as the round prunes them, to the final sparsity).
+    written as ``..._l{level}_net{i}.npz``) to this sparsity, and the merges at each level from the
+    final sparsity on are the candidates of the selection (fewer nonzeros, but pruned further the
+    members fly worse: measured, the merge of 4 networks at 93 % lost none of 400 validation flights, at
+    95 % one);
+    0: the one merge of the networks as the round prunes them.
     select_seeds / select_duration: the
     rounds' policies fly flower tasks with these phase seeds (neither data, 0..99 and the start-up
     rounds', nor the benchmark's 1000..) with the nominal moth and with mass 1.2 / noise 1; the one
@@ -444,6 +447,8 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
                              dense_path=path[:-4] + "_dense.npz", every_network=every, every_level=levels)
             return outs
 
+        merge_levels: list[int] = []  # merge_sparsity: the last round's levels from the final sparsity on (%)
+
         def last_round(rcfg: PolicyTrainConfig, path: str) -> tuple[PolicyTrainConfig, str]:
             """The last round's training, pruned on to merge_sparsity (if set) for the merge."""
             if not (cfg.merge_candidates and cfg.merge_sparsity):
@@ -451,6 +456,7 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
             s0, s1 = rcfg.schedule[-1], cfg.merge_sparsity
             n = max(1, int(np.ceil((s1 - s0) / 0.02 - 1e-9)))
             more = tuple(float(v) for v in np.round(np.linspace(s0, s1, n + 1)[1:], 4))
+            merge_levels[:] = [round(100 * v) for v in (s0, *more)]
             return replace(rcfg, schedule=rcfg.schedule + more), path[:-4] + f"_to{round(100 * s1)}.npz"
 
         if cfg.steady_rollouts > 0:
@@ -507,16 +513,25 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
             learners = outs
     rule = "fewest divergences, then the lowest score"
     if cfg.merge_candidates and cfg.final_hidden and len(outs) > 1:
-        pol_path = pol_path[:-4] + "_merged.npz"
-        members = [load_policy(q) for q in outs]
-        if not (os.path.exists(pol_path)
-                and load_policy(pol_path).meta.get("merged_from_sha256") == [_sha256(q) for q in outs]):
-            log(f"[merge] the {len(outs)} networks of the last round -> {pol_path}")
-            merged = merge_policies(members)
-            merged.meta.update(merged_from=[os.path.basename(q) for q in outs],
-                               merged_from_sha256=[_sha256(q) for q in outs])
-            save_policy(pol_path, merged)
-        rounds, rule = [pol_path], f"the merge of the last round's {len(outs)} networks (not a choice)"
+        # one merged network, or with merge_sparsity one per pruning level from the final sparsity on
+        groups = [("", outs)] if not merge_levels else [
+            (f"_l{lv}", [q.replace("_net", f"_l{lv}_net") for q in outs]) for lv in merge_levels]
+        rounds = []
+        for tag, members in groups:
+            mpath = pol_path[:-4] + tag + "_merged.npz"
+            digests = [_sha256(q) for q in members]
+            if not (os.path.exists(mpath) and load_policy(mpath).meta.get("merged_from_sha256") == digests):
+                at = f" at level {tag[2:]} %" if tag else ""
+                log(f"[merge] the {len(members)} networks of the last round{at} -> {mpath}")
+                merged = merge_policies([load_policy(q) for q in members])
+                merged.meta.update(merged_from=[os.path.basename(q) for q in members],
+                                   merged_from_sha256=digests)
+                save_policy(mpath, merged)
+            rounds.append(mpath)
+        pol_path = rounds[-1]
+        rule = (f"the merge of the last round's {len(outs)} networks (not a choice)" if len(rounds) == 1 else
+                f"the merges of the last round's {len(outs)} networks at its pruning levels "
+                f"{merge_levels} %: fewest divergences, then the lowest score")
     pol = load_policy(pol_path)
     if cfg.select_seeds:
         log(f"[select] flying the {len(rounds)} candidate policies on phase seeds {list(cfg.select_seeds)}")

@@ -719,6 +719,10 @@ def _policy_section(doc: _Doc, res: Path) -> None:
         f"({s.get('nonzero_weights')} of {s.get('dense_weights')} weights).  Flower tasks of "
         f"{s.get('duration_s')} s with held-out phase seeds (data: {s['seeds'].get('data_phase_seeds')}).  "
         "Unlike the one-stroke inverse map above, the policy imitates what the MPC does over its horizon."
+        + (f"  The network is the exact average of {s['merged_members']} pruned networks trained alike "
+           f"(hidden layers block-diagonal; members {s.get('member_sizes')}, "
+           f"{s.get('member_nonzero')} nonzeros each): the members lose the moth on different flights."
+           if s.get("merged_members") else "")
     )
     rows = []
     for cond, R in s["results"].items():

@@ -278,15 +278,18 @@ def test_policy_build_end_to_end(tmp_path):
     assert picked.meta["selection"]["chosen"] in picked.meta["selection"]["candidates"]
     assert "--no-merge" in picked.meta["command"]
     assert stamp == {n: os.path.getmtime(os.path.join(out, n)) for n in stamp}
-    # --merge-sparsity: only the last round is retrained, pruned on to 95 % (levels 92, 93, 95) and merged
+    # --merge-sparsity: only the last round is retrained, pruned on to 95 % (levels 92, 93, 95); the
+    # merges at 90, 92, 93 and 95 % are the selection's candidates
     assert main([*argv[:-2], "--merge-sparsity", "0.95", "--copy-to", str(tmp_path / "r.npz")]) == 0
     thin = policy.load_policy(str(tmp_path / "r.npz"))
-    assert thin.meta["merged_from"] == [f"policy_startup2_8_8data_2nets_to95_net{i}.npz" for i in (0, 1)]
+    stem = "policy_startup2_8_8data_2nets_to95"
+    assert thin.meta["selection"]["candidates"] == [f"{stem}_l{lv}_merged.npz" for lv in (90, 92, 93, 95)]
+    lv = thin.meta["selection"]["chosen"].split("_")[-2]
+    assert thin.meta["merged_from"] == [f"{stem}_{lv}_net{i}.npz" for i in (0, 1)]
     for i in (0, 1):
-        assert policy.load_policy(os.path.join(out, thin.meta["merged_from"][i])).sparsity >= 0.949
-        assert {f"policy_startup2_8_8data_2nets_to95_l{lv}_net{i}.npz" for lv in (90, 92, 93, 95)} <= set(
-            os.listdir(out))
-    assert thin.n_nonzero < pol.n_nonzero and thin.meta["build_settings"]["merge_sparsity"] == 0.95
+        assert policy.load_policy(os.path.join(out, f"{stem}_l95_net{i}.npz")).sparsity >= 0.949
+        assert policy.load_policy(os.path.join(out, f"{stem}_l93_net{i}.npz")).sparsity >= 0.929
+    assert thin.meta["build_settings"]["merge_sparsity"] == 0.95
     assert stamp == {n: os.path.getmtime(os.path.join(out, n)) for n in stamp}
     # a build from scratch with the same settings is bit-identical (data, training, merge)
     fresh = str(tmp_path / "fresh")
