@@ -141,7 +141,12 @@ def run(args: argparse.Namespace) -> int:
     s = summary
     print(f"{res.controller} on {args.task}: RMS y {s['rms_y_cm']:.4f} cm, x {s['rms_x_cm']:.4f} cm, "
           f"theta {s['rms_theta_rad']:.4f} rad; compute per stroke median "
-          f"{s['stroke_time_median_s'] * 1e3:.1f} ms"
+          f"{_duration(s['stroke_time_median_s'])}"
           f"{'; DIVERGED at ' + format(s['diverged_at_s'], '.2f') + ' s' if s['diverged'] else ''}"
           f" -> {args.output}, {png}")
     return 0
+
+
+def _duration(t: float) -> str:
+    """Seconds as ms, or as us below 1 ms (a policy's stroke takes microseconds)."""
+    return f"{t * 1e3:.1f} ms" if not t < 1e-3 else f"{t * 1e6:.1f} us"

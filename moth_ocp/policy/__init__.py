@@ -11,7 +11,15 @@ controller through the sparse inference path.
 * ``_merge.py``: :func:`merge_policies` (K networks' exact average as one block-diagonal network).
 """
 
-from ._controller import POLICY_FORMAT, Policy, PolicyController, initial_w_prev, load_policy, save_policy
+from ._controller import (
+           POLICY_FORMAT,
+           Policy,
+           PolicyController,
+           initial_w_prev,
+           load_policy,
+           order_for_kernel,
+           save_policy,
+)
 from ._data import (
            NOISE_UNIT,
            PolicyDataSpec,
@@ -46,6 +54,6 @@ __all__ = ["BuildConfig", "DIVERGENCE_LIMITS", "FEATURE_SETS", "NOISE_UNIT", "PO
            "data_phase_seeds",
            "flight_summary",
            "fly", "generate_policy_data", "initial_w_prev", "labels_from_controls", "load_policy",
-           "merge_policies",
+           "merge_policies", "order_for_kernel",
            "plant_params", "policy_input_names", "policy_inputs", "policy_rollout", "read_policy_data",
            "save_policy", "top_up_sparsity", "train_policy", "transform_inputs"]

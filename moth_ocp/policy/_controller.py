@@ -31,7 +31,7 @@ from numpy.typing import ArrayLike
 from .._util import atomic_write, build_extension
 from ..control import PredictionModel
 from ..data import MinMaxScaler
-from ..inference import SparseConfig, SparseNetwork
+from ..inference import SparseConfig, SparseNetwork, window_order
 from ..model import MothParams
 from ._features import (
     _STATE_IDX,
@@ -46,7 +46,8 @@ from ._features import (
 
 _GOAL_COLS = [0, 2, 1, 3, 4]  # x_g, y_g, xdot_g, ydot_g, theta_g (minus x, y, 0, 0, theta)
 
-__all__ = ["POLICY_FORMAT", "Policy", "load_policy", "save_policy", "PolicyController", "initial_w_prev"]
+__all__ = ["POLICY_FORMAT", "Policy", "load_policy", "save_policy", "PolicyController", "initial_w_prev",
+           "order_for_kernel"]
 
 POLICY_FORMAT = "moth_ocp.policy"
 POLICY_VERSION = 1
@@ -141,6 +142,25 @@ def save_policy(path: str | os.PathLike[str], policy: Policy) -> str:
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))  # type: ignore[arg-type]  # numpy's stub matches **kwds against allow_pickle: bool
     return path
+
+
+def order_for_kernel(policy: Policy, iters_per_neuron: int = 3000, max_iters: int = 8_000_000) -> Policy:
+    """The same policy (the same function: its hidden neurons permuted, each layer's outputs and the
+    next layer's inputs alike) in the order the single-query kernel wants, searched longer than
+    :class:`moth_ocp.inference.SparseNetwork` does on construction (``window_order`` with
+    ``iters_per_neuron`` x hidden neurons swaps, at most ``max_iters``; float lanes): fewer kernel
+    steps, so a shorter weight stream for each stroke to fetch from a cache the plant's integration
+    has cooled.  Measured on a merged 4 x 256-256 policy: 3 304 steps at the construction's 100 000
+    swaps, 2 425 after 6.1 M (6 s).  The choice of order is recorded in ``meta["kernel_order"]``."""
+    hidden = sum(int(np.shape(w)[1]) for w in policy.weights[:-1])
+    iters = min(int(max_iters), int(iters_per_neuron) * hidden)
+    ws, bs, info = window_order(policy.weights, policy.biases, 16, iters=iters)
+    if info["perm"] is None:  # no compiler, or nothing to order
+        return policy
+    meta = dict(policy.meta, kernel_order={"swaps": iters, "steps_before": info["steps_before"],
+                                           "steps_after": info["steps_after"], "lanes": 16})
+    return Policy(ws, bs, policy.activation, policy.x_scaler, policy.y_scaler, meta, policy.compress,
+                  policy.out_compress)
 
 
 def load_policy(path: str | os.PathLike[str]) -> Policy:

@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from ..data import MinMaxScaler
-from ._controller import Policy, load_policy, save_policy
+from ._controller import Policy, load_policy, order_for_kernel, save_policy
 from ._data import PolicyDataSpec, _sha256, generate_policy_data, read_policy_data
 from ._features import FEATURE_SETS, input_columns, policy_input_names, transform_inputs
 from ._merge import merge_policies
@@ -550,7 +550,7 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
     if trained != {"command": command, "build_settings": settings}:
         pol.meta["trained_by"] = trained
     pol.meta.update(command=command, build_settings=settings, data_phase_seeds=cfg.data_phase_seeds())
-    pol = top_up_sparsity(pol, cfg.train.schedule[-1])
+    pol = order_for_kernel(top_up_sparsity(pol, cfg.train.schedule[-1]))
     save_policy(final, pol)
     log(f"done: {final} (sparsity {pol.sparsity:.3f}, {pol.n_nonzero} nonzero weights)")
     return final

@@ -346,7 +346,10 @@ def test_merge_policies_is_the_members_average(tmp_path):
     X = rng.normal(0, 3, (50, 19))
     pre = np.mean([np.arcsinh((p.forward(X) - oc[0]) / oc[1]) for p in members], axis=0)
     assert np.allclose(m.forward(X), oc[0] + oc[1] * np.sinh(pre), rtol=0, atol=1e-12)
-    policy.save_policy(tmp_path / "m.npz", m)
+    o = policy.order_for_kernel(m)  # the same function, hidden neurons in the kernel's order
+    assert np.allclose(o.forward(X), m.forward(X), rtol=0, atol=1e-12) and o.n_nonzero == m.n_nonzero
+    assert o.meta["kernel_order"]["steps_after"] <= o.meta["kernel_order"]["steps_before"]
+    policy.save_policy(tmp_path / "m.npz", o)
     ctl = policy.PolicyController(str(tmp_path / "m.npz"))
     task = control.flower_task(duration=0.1, phase_seed=5)
     x, goal = task.x0, task.goal(0.02 * np.arange(1, 3))
