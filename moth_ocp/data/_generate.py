@@ -321,7 +321,6 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
     ctx = mp.get_context("spawn") if threaded else mp.get_context("fork")
     data_r, data_w = ctx.Pipe(duplex=False)
     stat_r, stat_w = ctx.Pipe(duplex=False)
-    _widen_pipe(data_w)
     writer = ctx.Process(target=_stream_child, name="moth-ocp-write",
                          args=(data_r, stat_w, tmp, journal, spec, identity, chunk_size, nchunks, mhash,
                                (data_w, stat_r)))
@@ -414,27 +413,6 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
             wbar.close()
         if not committed:
             remove_quietly(tmp)
-
-
-def _widen_pipe(conn) -> None:
-    """Give the pipe to the writer the largest buffer an unprivileged process may set (Linux: up to
-    /proc/sys/fs/pipe-max-size, 1 MiB by default, against 64 KiB): a chunk of 16 384 rows (2.5 MB)
-    then crosses in a few writes instead of about 40, each of which woke the writer on a core an
-    integrator thread was using.  Best effort: elsewhere the default buffer stays."""
-    try:
-        import fcntl
-
-        setsz = getattr(fcntl, "F_SETPIPE_SZ", None)
-        if setsz is None:
-            return
-        try:
-            with open("/proc/sys/fs/pipe-max-size") as fh:
-                size = int(fh.read())
-        except (OSError, ValueError):
-            size = 1 << 20
-        fcntl.fcntl(conn.fileno(), setsz, min(size, 1 << 22))
-    except (OSError, ValueError, ImportError):
-        pass
 
 
 def _run_chunks_ordered(todo, identity, chunk_size, workers, threads, store, next_needed, window) -> None:
