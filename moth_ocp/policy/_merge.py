@@ -2,9 +2,10 @@
 activation is a single wider network, block-diagonal in its hidden layers.
 
 Why: independently trained and pruned policies lose the moth on *different* flights (measured on
-200 validation flower tasks: each network of one training round lost 1 to 5 nominal flights, no
-seed twice), so their imitation errors are largely independent, and their average flies where each
-alone sometimes tips over (the average of the four lost none of the 200; pairs lost one each).
+200 validation flower tasks: networks of one training round lost 2 to 5 nominal flights each, the
+lost seeds barely overlapping), so their imitation errors are largely independent, and their
+average flies where each alone sometimes tips over (the merge of four lost none of the 200:
+benchmarks/results/policy_validation_merged_l90.json).
 
 Construction, for networks k = 1..K with layers (W_l^k, b_l^k), l = 0..L-1:
 
@@ -19,8 +20,7 @@ The average is taken in the network's output space, before the min-max label sca
 (affine, so the same as after it) and before the asinh label decompression of policies trained with
 ``label_scaling="asinh"`` (``w = o_center + o_scale sinh(output)``): the merged policy's control is
 that decompression of the members' mean output - a single network, unlike the mean of the members'
-decompressed controls (equal where the members agree; both averages of the same four members flew
-the 200 validation flights without a loss).
+decompressed controls (equal where the members agree).
 
 Sparsity: the zeros off the diagonal blocks count as pruned weights, so a merge of K networks at
 sparsity s has the K members' nonzeros among K^2 times their hidden-layer weights: sparsity above
