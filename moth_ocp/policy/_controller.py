@@ -363,11 +363,12 @@ class PolicyController:
         (F g*cm/s^2, alpha rad, tau g*cm^2/s^2) of this stroke.  ``last_solve_time`` (s) is the
         whole call (inputs, network, bounds)."""
         t0 = time.perf_counter()
-        if self._w_prev is self._w:  # the C step after its first stroke: one C call, little Python
-            # (in flight, between the plant's integrations, every line here runs cold: 5-6 us of
-            # Python around the call were measured, more than the network itself)
+        cstep = self._cstep
+        if cstep is not None and self._w_prev is self._w:  # after its first stroke: one C call
+            # (in flight, between the plant's integrations, every line here runs cold: the old step
+            # spent 4-6 us in Python around the call, more than the network itself)
             try:
-                self._cstep(x, goal, self._w, self._u)
+                cstep(x, goal, self._w, self._u)
             except TypeError:  # not 8 / 8 H float64 values in C order: converted below
                 pass
             else:

@@ -96,7 +96,7 @@ def merge_policies(policies: Sequence[Policy], meta: dict | None = None) -> Poli
                 W[r:r + w.shape[0], c:c + w.shape[1]] = w
                 r, c = r + w.shape[0], c + w.shape[1]
             b = np.concatenate(bs[li])
-        weights.append(W)
+        weights.append(np.asarray(W, np.float64))
         biases.append(np.asarray(b, np.float64))
     m = dict(p0.meta) if meta is None else dict(meta)
     m["merged_members"] = K

@@ -219,7 +219,7 @@ def train_policy(data_paths: Iterable[str | os.PathLike[str]], out_path: str | o
     for level, eff in levels:  # every_level: the masked (pruned) weights after each level
         pct = int(round(100 * float(res.sparsity[level])))
         for i in range(cfg.n_networks):
-            save_policy(os.fspath(every_level).format(level=pct, i=i),
+            save_policy(os.fspath(every_level or "").format(level=pct, i=i),
                         Policy([np.asarray(w[i], np.float64) for w in eff.weights],
                                [np.asarray(b[i], np.float64) for b in eff.biases], cfg.activation, xs, ys,
                                dict(meta, chosen_network=i, pruning_level=level,
