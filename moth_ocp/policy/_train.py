@@ -278,7 +278,7 @@ class BuildConfig:
     merge_candidates: the result is the merge of the last round's final_candidates networks into one
     (:func:`merge_policies`: their exact average as a single network, block-diagonal in its hidden
     layers), not the selection's pick: the networks lose the moth on different flights, and their
-    average on none of the 200 validation flights where each alone lost 1 to 5 (measured); the
+    average on none of the 200 validation flights where each alone lost 2 to 5 (measured); the
     selection flights are then flown by the merged policy alone, as a record (False, or a single
     candidate: the selection picks).  merge_sparsity: with merge_candidates, the last round's
     networks are pruned on (sequential magnitude pruning with retraining, levels of about 2 %, each
@@ -514,8 +514,12 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
     rule = "fewest divergences, then the lowest score"
     if cfg.merge_candidates and cfg.final_hidden and len(outs) > 1:
         # one merged network, or with merge_sparsity one per pruning level from the final sparsity on
+        def at_level(q: str, lv: int) -> str:  # ..._net{i}.npz -> ..._l{lv}_net{i}.npz (train_round's names)
+            head, tail = q.rsplit("_net", 1)
+            return f"{head}_l{lv}_net{tail}"
+
         groups = [("", outs)] if not merge_levels else [
-            (f"_l{lv}", [q.replace("_net", f"_l{lv}_net") for q in outs]) for lv in merge_levels]
+            (f"_l{lv}", [at_level(q, lv) for q in outs]) for lv in merge_levels]
         rounds = []
         for tag, members in groups:
             mpath = pol_path[:-4] + tag + "_merged.npz"
