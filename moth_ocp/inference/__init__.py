@@ -4,7 +4,7 @@ kernel with batch as the inner dimension, and the one-call single query), ``_exp
 export of one network), the float64 reference forward pass (:func:`dense_forward`) and the scalers
 stored with networks (``_predictor.py``)."""
 
-from ._blocked import BlockedKernel, window_order
+from ._blocked import BlockedKernel, thorough_swaps, window_order
 from ._export import export_network_c, network_c_source
 from ._predictor import scalers_from_meta
 from ._sparse import (
@@ -19,4 +19,4 @@ from ._sparse import (
 
 __all__ = ["BlockedKernel", "export_network_c", "network_c_source", "LaneKernel", "SparseConfig",
            "SparseNetwork", "compact_layers", "dense_forward", "layers_from_params", "network_function",
-           "scalers_from_meta", "window_order"]
+           "scalers_from_meta", "thorough_swaps", "window_order"]

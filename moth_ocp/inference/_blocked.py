@@ -180,6 +180,20 @@ def _aligned(a: ArrayLike, dtype: DTypeLike) -> np.ndarray:
     return out
 
 
+# a search done once (an export, a policy build) rather than on every construction: swaps per
+# hidden neuron, and at most this many swaps (about 1 s per million)
+THOROUGH_SWAPS_PER_NEURON = 3000
+THOROUGH_SWAPS_MAX = 8_000_000
+
+
+def thorough_swaps(weights: Sequence[ArrayLike]) -> int:
+    """The swaps of a thorough :func:`window_order` search for a network of these weights
+    (:data:`THOROUGH_SWAPS_PER_NEURON` per hidden neuron, at most :data:`THOROUGH_SWAPS_MAX`; the
+    construction's default is 50 per neuron, at most 100 000)."""
+    hidden = sum(int(np.shape(w)[1]) for w in list(weights)[:-1])
+    return min(THOROUGH_SWAPS_MAX, THOROUGH_SWAPS_PER_NEURON * hidden)
+
+
 def window_order(weights: Sequence[ArrayLike], biases: Sequence[ArrayLike], vl: int,
                  iters: int | None = None, seed: int = 1, lib: ctypes.CDLL | None = None
                  ) -> tuple[list[np.ndarray], list[np.ndarray], dict]:

@@ -177,10 +177,6 @@ def network_c_header(name: str, d_in: int, d_out: int, guard: str, comment: str)
     )
 
 
-# the exported layout's neuron order: swaps per hidden neuron of the search (network_c_source)
-EXPORT_SWAPS_PER_NEURON = 3000
-
-
 def network_c_source(
     weights: Sequence[ArrayLike],
     biases: Sequence[ArrayLike],
@@ -202,9 +198,9 @@ def network_c_source(
     code, a larger one a loop (default :data:`STRAIGHT_LINE_MAX_STEPS`);
     real: "double" or "float" arithmetic; header: a file name to #include (the export);
     order_swaps: swaps the search for the AVX-512 layout's neuron order tries (``window_order``;
-    default :data:`EXPORT_SWAPS_PER_NEURON` per hidden neuron, at most 8 M: the export runs once, so
-    it searches 60x longer than a :class:`SparseNetwork` does on construction - on the 93 % paper
-    network 1 204 float steps instead of 1 317, in about a second).
+    default :func:`thorough_swaps`: the export runs once, so it searches 60x longer than a
+    :class:`SparseNetwork` does on construction - on the 93 % paper network 1 204 float steps
+    instead of 1 317, in about a second).
     """
     if activation not in ("tanh", "arctan"):
         raise ValueError(f"activation must be 'tanh' or 'arctan', got {activation!r}")
@@ -269,7 +265,7 @@ def network_c_source(
         "#endif",
         "",
     ]
-    from ._blocked import window_layout, window_order
+    from ._blocked import thorough_swaps, window_layout, window_order
 
     spb = 8 if real == "double" else 4  # permute steps per index vector (one byte each)
     pfun, vtype, sfun = (("_mm512_permutex2var_pd", "__m512d", "_mm512_srli_epi64") if real == "double"
@@ -283,8 +279,7 @@ def network_c_source(
         f"#define M_PERM(a, i, b) ((mv){pfun}(({vtype})(a), (__m512i)(i), ({vtype})(b)))",
         f"#define M_SHR(i) ((mi){sfun}((__m512i)(i), 8))",
     ]
-    hidden = sum(int(np.shape(w)[1]) for w in ws[:-1])
-    swaps = min(8_000_000, EXPORT_SWAPS_PER_NEURON * hidden) if order_swaps is None else int(order_swaps)
+    swaps = thorough_swaps(ws) if order_swaps is None else int(order_swaps)
     wws, wbs, _ = window_order(ws, bs, tile, iters=swaps)  # the same network, hidden neurons reordered
     for li, W in enumerate(window_layout(wws, wbs, tile)):
         nb = len(W["bcnt"])

@@ -31,7 +31,7 @@ from numpy.typing import ArrayLike
 from .._util import atomic_write, build_extension
 from ..control import PredictionModel
 from ..data import MinMaxScaler
-from ..inference import SparseConfig, SparseNetwork, window_order
+from ..inference import SparseConfig, SparseNetwork, thorough_swaps, window_order
 from ..model import MothParams
 from ._features import (
     _STATE_IDX,
@@ -144,16 +144,15 @@ def save_policy(path: str | os.PathLike[str], policy: Policy) -> str:
     return path
 
 
-def order_for_kernel(policy: Policy, iters_per_neuron: int = 3000, max_iters: int = 8_000_000) -> Policy:
+def order_for_kernel(policy: Policy) -> Policy:
     """The same policy (the same function: its hidden neurons permuted, each layer's outputs and the
     next layer's inputs alike) in the order the single-query kernel wants, searched longer than
     :class:`moth_ocp.inference.SparseNetwork` does on construction (``window_order`` with
-    ``iters_per_neuron`` x hidden neurons swaps, at most ``max_iters``; float lanes): fewer kernel
+    :func:`moth_ocp.inference.thorough_swaps` swaps; float lanes): fewer kernel
     steps, so a shorter weight stream for each stroke to fetch from a cache the plant's integration
     has cooled.  Measured on a merged 4 x 256-256 policy: 3 304 steps at the construction's 100 000
     swaps, 2 425 after 6.1 M (6 s).  The choice of order is recorded in ``meta["kernel_order"]``."""
-    hidden = sum(int(np.shape(w)[1]) for w in policy.weights[:-1])
-    iters = min(int(max_iters), int(iters_per_neuron) * hidden)
+    iters = thorough_swaps(policy.weights)
     ws, bs, info = window_order(policy.weights, policy.biases, 16, iters=iters)
     if info["perm"] is None:  # no compiler, or nothing to order
         return policy

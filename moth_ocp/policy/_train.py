@@ -435,14 +435,16 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
         fh = "x".join(str(h) for h in cfg.final_hidden)
         final_cfg = cfg.final_train()
 
-        def train_round(what: str, path: str, rcfg: PolicyTrainConfig, every: str | None) -> list[str]:
+        def train_round(what: str, path: str, rcfg: PolicyTrainConfig, every: str | None,
+                        each_level: bool = False) -> list[str]:
             """Train (unless done) rcfg.n_networks final policies on all data so far -> the candidates
-            (``path``, or each network's file ``every``)."""
+            (``path``, or each network's file ``every``; each_level: also each network after each
+            pruning level, for the merges of merge_sparsity)."""
             outs = [path] if every is None else [every.format(i) for i in range(rcfg.n_networks)]
             log(f"[{what}] train + prune {rcfg.n_networks} {fh} policies on all {len(data)} datasets "
                 f"-> {path}")
             if not all(os.path.exists(q) for q in [path, *outs]):
-                levels = None if every is None else every.replace("_net{}", "_l{level}_net{i}")
+                levels = every.replace("_net{}", "_l{level}_net{i}") if every and each_level else None
                 train_policy(data, path, rcfg, command=command, log=log, extra_meta=extra,
                              dense_path=path[:-4] + "_dense.npz", every_network=every, every_level=levels)
             return outs
@@ -488,7 +490,7 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
                 if cfg.startup_rounds == 0:
                     rcfg, pol_path = last_round(rcfg, pol_path)
                 every = pol_path[:-4] + "_net{}.npz"
-            outs = train_round("final", pol_path, rcfg, every)
+            outs = train_round("final", pol_path, rcfg, every, each_level=bool(merge_levels))
             rounds += outs
         learners = outs
         for r in range(1, cfg.startup_rounds + 1):
@@ -508,7 +510,8 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
                                     f"policy_startup{r}_{fh}_{len(data)}data_{rcfg.n_networks}nets.npz")
             if r == cfg.startup_rounds:
                 rcfg, pol_path = last_round(rcfg, pol_path)
-            outs = train_round("start-up", pol_path, rcfg, pol_path[:-4] + "_net{}.npz")
+            outs = train_round("start-up", pol_path, rcfg, pol_path[:-4] + "_net{}.npz",
+                               each_level=bool(merge_levels))
             rounds += outs
             learners = outs
     rule = "fewest divergences, then the lowest score"
