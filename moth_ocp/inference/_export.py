@@ -278,6 +278,11 @@ def network_c_source(
         f"   packed one byte per step, {spb} steps per lane of an index vector. */",
         f"#define M_PERM(a, i, b) ((mv){pfun}(({vtype})(a), (__m512i)(i), ({vtype})(b)))",
         f"#define M_SHR(i) ((mi){sfun}((__m512i)(i), 8))",
+        "/* a pointer the compiler must treat as unknown: the straight-line layers then load weights and",
+        "   permute indices from a register base (one-byte displacements) and shift the packed indices",
+        "   at run time, instead of folding every step's shifted index into a constant of its own (two",
+        "   64-byte loads per step, which bound the query: 1.33 against 1.03 us in float, measured) */",
+        "#define M_OPAQUE(p) __asm__(\"\" : \"+r\"(p))",
     ]
     swaps = thorough_swaps(ws) if order_swaps is None else int(order_swaps)
     wws, wbs, _ = window_order(ws, bs, tile, iters=swaps)  # the same network, hidden neurons reordered
@@ -378,7 +383,9 @@ STRAIGHT_LINE_MAX_STEPS = 4096
 
 def _window_straight(li: int, W: dict, nb: int, spb: int, act: str) -> list[str]:
     """One layer of the windowed kernel as straight-line code (the steps, windows and accumulators
-    are known here: the kernel has no loop of its own)."""
+    are known here: the kernel has no loop of its own).  The weight and index pointers are opaque
+    to the compiler (``M_OPAQUE``) and moved on every ``_REBASE`` vectors, so that each load has a
+    one-byte (vector-scaled) displacement from a register."""
     L = [
         f"static void m_layer{li}(const m_real *hr, m_real *gr) {{",
         "  const mv *h = (const mv *)hr;",
@@ -387,8 +394,10 @@ def _window_straight(li: int, W: dict, nb: int, spb: int, act: str) -> list[str]
         f"  const mi *iv = m_wi{li};",
         "  mv a0, a1, a2, a3, xa, xb, s;",
         "  mi ix;",
+        "  M_OPAQUE(w); M_OPAQUE(iv);",
     ]
     q = step = ivec = 0
+    wbase = ibase = 0  # the vectors w and iv point at
     for blk in range(nb):
         L.append(f"  a0 = m_wb{li}[{blk}]; a1 = a2 = a3 = (mv){{0}};")
         k = 0  # the block's step: accumulator k % 4
@@ -397,11 +406,17 @@ def _window_straight(li: int, W: dict, nb: int, spb: int, act: str) -> list[str]
             L.append(f"  xa = h[{2 * wi}]; xb = h[{2 * wi + 1}];")
             for j in range(n):
                 if j % spb == 0:
-                    L.append(f"  ix = iv[{ivec}];")
+                    if ivec - ibase >= _REBASE:
+                        L.append(f"  iv += {ivec - ibase}; M_OPAQUE(iv);")
+                        ibase = ivec
+                    L.append(f"  ix = iv[{ivec - ibase}];")
                     ivec += 1
                 else:
                     L.append("  ix = M_SHR(ix);")
-                L.append(f"  a{k % 4} += w[{step}] * M_PERM(xa, ix, xb);")
+                if step - wbase >= _REBASE:
+                    L.append(f"  w += {step - wbase}; M_OPAQUE(w);")
+                    wbase = step
+                L.append(f"  a{k % 4} += w[{step - wbase}] * M_PERM(xa, ix, xb);")
                 k += 1
                 step += 1
             q += 1
@@ -409,6 +424,11 @@ def _window_straight(li: int, W: dict, nb: int, spb: int, act: str) -> list[str]
     if nb % 2:
         L.append(f"  g[{nb}] = (mv){{0}}; /* the next layer's last window reads two vectors */")
     return L + ["  (void)w; (void)iv; (void)xa; (void)xb; (void)ix;", "}"]
+
+
+# straight-line layers move their weight and index pointers on every this many vectors: AVX-512's
+# compressed displacement reaches 127 vectors from the base
+_REBASE = 127
 
 
 def _window_loop(li: int, W: dict, nb: int, spb: int, act: str) -> list[str]:

@@ -170,6 +170,35 @@ def test_export_compiles_and_matches_jax(netfile, tmp_path, flags):
 
 
 @pytest.mark.parametrize("real", ["double", "float"])
+def test_long_straight_line_layers_move_their_pointers(real, tmp_path):
+    """A straight-line layer longer than the loads' short displacements reach moves its weight and
+    index pointers on the way (``w += ``, ``iv += ``) and still gives the exact forward pass."""
+    if not _has_avx512f():
+        pytest.skip("this CPU has no AVX-512F")
+    from moth_ocp.inference import compact_layers, dense_forward, network_c_source
+
+    rng = np.random.default_rng(5)
+    ws, bs = [], []
+    for a, b in zip((10, 192, 192), (192, 192, 7), strict=True):
+        w = rng.normal(size=(a, b)) * 0.15
+        w[rng.random((a, b)) < 0.5] = 0.0
+        ws.append(w)
+        bs.append(rng.normal(size=b) * 0.1)
+    cw, cb, _ = compact_layers(ws, bs)
+    ident_x, ident_y = np.r_[np.ones(10), np.zeros(10)], np.r_[np.ones(7), np.zeros(7)]
+    X = rng.uniform(-0.5, 0.5, (50, 10))
+    ref = dense_forward(cw, cb, X)
+    src = network_c_source(cw, cb, "tanh", ident_x, ident_y, real=real, header="predict.h",
+                           straight_line_max_steps=10**6, order_swaps=0)
+    assert "w += " in src and "iv += " in src and "for (b = 0;" not in src
+    (tmp_path / "predict.c").write_text(src)
+    (tmp_path / "predict.h").write_text("int predict(const double in[10], double out[7]);\n")
+    Y, rc = _run(_compile(tmp_path, ["-O2", "-march=native"]), X, tmp_path)
+    tol = 1e-12 if real == "double" else 1e-5
+    assert (rc == 0).all() and np.abs(Y - ref).max() <= tol, np.abs(Y - ref).max()
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
 def test_windowed_layers_as_loops_and_straight_line_agree(real, tmp_path):
     """The AVX-512 path writes small layers as straight-line code and large ones as loops over
     their (block, window) pairs: both compile and give the exact forward pass."""
