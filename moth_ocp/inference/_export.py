@@ -385,26 +385,34 @@ def _window_straight(li: int, W: dict, nb: int, spb: int, act: str) -> list[str]
     """One layer of the windowed kernel as straight-line code (the steps, windows and accumulators
     are known here: the kernel has no loop of its own).  The weight and index pointers are opaque
     to the compiler (``M_OPAQUE``) and moved on every ``_REBASE`` vectors, so that each load has a
-    one-byte (vector-scaled) displacement from a register."""
+    one-byte (vector-scaled) displacement from a register.  A block's activation is written halfway
+    through the next block's steps (its tanh then runs beside independent work: float 1.04 -> 1.00 us,
+    double 2.69 -> 2.53 us for the 93 % paper network, measured)."""
     L = [
         f"static void m_layer{li}(const m_real *hr, m_real *gr) {{",
         "  const mv *h = (const mv *)hr;",
         "  mv *g = (mv *)gr;",
         f"  const mv *w = m_wv{li};",
         f"  const mi *iv = m_wi{li};",
-        "  mv a0, a1, a2, a3, xa, xb, s;",
+        "  mv a0, a1, a2, a3, xa, xb, s, s0, s1;",
         "  mi ix;",
         "  M_OPAQUE(w); M_OPAQUE(iv);",
     ]
     q = step = ivec = 0
     wbase = ibase = 0  # the vectors w and iv point at
+    lag = act != "s"  # the activation of block b is written amid block b + 1's steps
+    pending = None
     for blk in range(nb):
         L.append(f"  a0 = m_wb{li}[{blk}]; a1 = a2 = a3 = (mv){{0}};")
         k = 0  # the block's step: accumulator k % 4
+        half = sum(W["pn"][q : q + W["bcnt"][blk]]) // 2
         for _ in range(W["bcnt"][blk]):
             wi, n = W["pwin"][q], W["pn"][q]
             L.append(f"  xa = h[{2 * wi}]; xb = h[{2 * wi + 1}];")
             for j in range(n):
+                if pending is not None and k == half:
+                    L.append(pending)
+                    pending = None
                 if j % spb == 0:
                     if ivec - ibase >= _REBASE:
                         L.append(f"  iv += {ivec - ibase}; M_OPAQUE(iv);")
@@ -420,10 +428,20 @@ def _window_straight(li: int, W: dict, nb: int, spb: int, act: str) -> list[str]
                 k += 1
                 step += 1
             q += 1
-        L.append(f"  s = (a0 + a1) + (a2 + a3); g[{blk}] = {act};")
+        if pending is not None:  # a block without steps
+            L.append(pending)
+        if lag:
+            sv = f"s{blk % 2}"
+            L.append(f"  {sv} = (a0 + a1) + (a2 + a3);")
+            pending = f"  g[{blk}] = {act.replace('(s)', f'({sv})')};"
+        else:
+            L.append(f"  s = (a0 + a1) + (a2 + a3); g[{blk}] = {act};")
+            pending = None
+    if pending is not None:
+        L.append(pending)
     if nb % 2:
         L.append(f"  g[{nb}] = (mv){{0}}; /* the next layer's last window reads two vectors */")
-    return L + ["  (void)w; (void)iv; (void)xa; (void)xb; (void)ix;", "}"]
+    return L + ["  (void)w; (void)iv; (void)xa; (void)xb; (void)ix; (void)s; (void)s0; (void)s1;", "}"]
 
 
 # straight-line layers move their weight and index pointers on every this many vectors: AVX-512's
