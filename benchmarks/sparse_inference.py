@@ -139,6 +139,97 @@ def gather_floor(nnz: int) -> dict:
     return out
 
 
+_FLOORS = r"""
+#include <immintrin.h>
+#include <time.h>
+static double now(void) {
+  struct timespec t;
+  clock_gettime(CLOCK_MONOTONIC, &t);
+  return t.tv_sec + 1e-9 * t.tv_nsec;
+}
+static float fbuf[4096] __attribute__((aligned(64))); /* 16 KB: in L1 */
+/* best seconds per 512-bit float FMA, 8 independent accumulators: operands in registers (mode 0),
+   or one operand a 64-byte load from L1 (mode 1, the vectors of a 16 KB buffer in turn: the
+   batched kernel's FMA stream, one load per FMA) */
+#define F8(X) X(0) X(1) X(2) X(3) X(4) X(5) X(6) X(7)
+#define DECL(k) __m512 a##k = _mm512_set1_ps(1e-3f * k);
+#define REG(k) a##k = _mm512_fmadd_ps(a##k, b, c);
+#define MEM(k) a##k = _mm512_fmadd_ps(_mm512_load_ps(fbuf + 16 * (v + k)), b, a##k);
+#define SUM(k) sink += _mm512_reduce_add_ps(a##k);
+double fma_s(int mode, int reps) {
+  for (int i = 0; i < 4096; ++i) fbuf[i] = 1e-3f * (i % 97);
+  const __m512 b = _mm512_set1_ps(0.999f), c = _mm512_set1_ps(1e-3f);
+  double best = 1e30;
+  float sink = 0;
+  for (int r = 0; r < reps; ++r) {
+    F8(DECL)
+    double t0 = now();
+    long n = 0;
+    if (mode == 0) {
+      for (int j = 0; j < 40000; ++j) { F8(REG) n += 8; }
+    } else {
+      for (int j = 0; j < 1250; ++j)
+        for (int v = 0; v < 256; v += 8) { F8(MEM) n += 8; }
+    }
+    double t = (now() - t0) / n;
+    F8(SUM)
+    if (t < best) best = t;
+  }
+  fbuf[0] += sink * 1e-30f;
+  return best;
+}
+/* best seconds per vector (16 floats) of the batched kernel's own tanh (vtanh of _kernels.c),
+   400 vectors in L1, as its deferred pass runs it */
+double tanh_s(int reps) {
+  static V o[400], src[400];
+  for (int q = 0; q < 400; ++q)
+    for (int j = 0; j < VL; ++j) src[q][j] = ((q * VL + j) % 1000) * 0.004f - 2.0f;
+  double best = 1e30;
+  for (int r = 0; r < reps; ++r) {
+    for (int q = 0; q < 400; ++q) o[q] = src[q];
+    double t0 = now();
+    for (int q = 0; q < 400; ++q) o[q] = vtanh(o[q]);
+    double t = (now() - t0) / 400;
+    if (t < best) best = t;
+  }
+  src[0][0] += o[7][3] * 1e-30f;
+  return best;
+}
+"""
+
+
+def machine_floors(nnz: int, hidden: int, cores: int) -> dict:
+    """What bounds the batched float32 kernel here, measured: the 512-bit FMA rate with register
+    operands and with one 64-byte load per FMA (the kernel's stream: every nonzero is one FMA per
+    vector of 16 queries, reading that vector of the input neuron's activations), and the cost of
+    the kernel's own tanh per vector.  ``queries_per_s_bound``: the rate if the kernel did nothing
+    but its loaded FMAs and its tanh (one per hidden neuron per query), unoverlapped, on all
+    cores; ``fma_only_queries_per_s_bound`` without the tanh.  Empty where there is no AVX-512."""
+    from moth_ocp._util import build_shared_library
+
+    try:
+        if "avx512f" not in Path("/proc/cpuinfo").read_text():
+            return {"unavailable": "no AVX-512F"}
+        kern = (ROOT / "moth_ocp" / "inference" / "_kernels.c").read_text()
+        src = "#define REAL float\n#define REAL_IS_DOUBLE 0\n#define NV 4\n" + kern + _FLOORS
+        lib = ctypes.CDLL(str(build_shared_library(src, "moth_floor_bench", ["-O2", "-march=native",
+                                                                             "-fno-math-errno", "-pthread"],
+                                                   link_flags=("-fPIC", "-shared"))))
+    except (RuntimeError, OSError) as e:
+        return {"unavailable": str(e)[-300:]}
+    lib.fma_s.restype = lib.tanh_s.restype = ctypes.c_double
+    lib.fma_s.argtypes = [ctypes.c_int, ctypes.c_int]
+    lib.tanh_s.argtypes = [ctypes.c_int]
+    reg, load = float(lib.fma_s(0, 200)), float(lib.fma_s(1, 200))
+    th = float(lib.tanh_s(3000))
+    fma_q, tanh_q = nnz / 16 * load, hidden / 16 * th  # seconds per query on one core
+    return {"fma_register_s": reg, "fma_from_l1_s": load, "tanh_per_vector_s": th,
+            "tanh_vector_in_fmas_from_l1": th / load, "cores": cores,
+            "fma_only_queries_per_s_bound": cores / fma_q,
+            "queries_per_s_bound": cores / (fma_q + tanh_q),
+            "tanh_share_of_bound": tanh_q / (fma_q + tanh_q)}
+
+
 def python_call_overhead(x, y, min_time: float) -> dict:
     """Seconds per call of the single-query callable's machinery alone: a ``moth_one_ext.Query``
     (the object predict_fast_one returns) bound to a C function that does nothing, q(x, out)."""
@@ -461,6 +552,14 @@ def measure(
                 "in_c_per_query_s": t_c, "compile_s": comp, "flags": fl}
             log(f"  exported C ({real} arithmetic, {' '.join(fl)}), timed in C: {t_c * 1e6:.2f} us")
     single["gather_floor"] = gather_floor(sp.nnz)
+    hidden = int(sum(sp.info["hidden_widths"]))
+    res["machine_floors"] = fl = machine_floors(sp.nnz, hidden, threads or len(os.sched_getaffinity(0)))
+    if "queries_per_s_bound" in fl:
+        fl["measured_float32_over_bound"] = batched["float32"]["queries_per_s"] / fl["queries_per_s_bound"]
+        log(f"  floors: FMA from L1 {fl['fma_from_l1_s'] * 1e9:.3f} ns, tanh "
+            f"{fl['tanh_per_vector_s'] * 1e9:.2f} ns per vector ({fl['tanh_share_of_bound']:.0%} of "
+            f"the bound); bound {fl['queries_per_s_bound'] / 1e6:.2f} M queries/s, measured "
+            f"{fl['measured_float32_over_bound']:.0%} of it")
     res["single_query"] = single
     best_py = min(nets, key=lambda dt: single[dt]["python_predict_fast_one_into"]["best_s"])
     r1 = single[best_py]["python_predict_fast_one_into"]
