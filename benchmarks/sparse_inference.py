@@ -19,7 +19,13 @@ Figures (best of repeated timings; the machine may be shared, see machine.load_a
                                 compares each dtype with the best dense pass of the same dtype
                                 (best wall times); sparse_over_dense_flops_per_cpu_s the same per
                                 CPU second (process time, all threads, median repeat), which
-                                depends less on the share of a loaded machine a timing gets
+                                depends less on the share of a loaded machine a timing gets;
+                                sparse_over_dense_flops_interleaved the same from --rounds rounds
+                                that time the sparse kernel and the in-process dense passes (torch,
+                                numpy BLAS) in alternation: the best of all rounds per side, and the
+                                median of the rounds' ratios (interleaved: the same machine state)
+  machine_floors                the 512-bit FMA rate with one 64-byte L1 load per FMA and the
+                                batched kernel's tanh per vector, and the batched rate they bound
   sparse_queries_per_s, single_query_python_s (the faster dtype of
   SparseNetwork.predict_fast_one()(x, out): one vectorcall, no allocation; q(x) and predict_one
   recorded too, with the kernel's own time measured inside C, and python_call_overhead_s, the
@@ -359,17 +365,11 @@ def _jax_float64(params, X, min_time: float) -> dict:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
-def dense_rates(mlp, params, X, min_time: float, log, dtype: str = "float32") -> dict:
-    """The dense forward passes available in ``dtype`` (JAX jit, numpy BLAS, torch), best and median
-    seconds per batch, queries/s and FLOP/s (2 x 330,512 per query) at batch len(X)."""
-    out = {}
-    dt = np.dtype(dtype)
-    Xj = np.asarray(X, dt)
-    if dt == np.float32:
-        f = jax_forward(mlp, params, None)
-        out["jax_jit"] = best_time(lambda: f(Xj), min_time=min_time)
-    else:
-        out["jax_jit"] = _jax_float64(params, Xj, min_time)
+def dense_forwards(params, Xj: np.ndarray) -> dict:
+    """The in-process dense forward passes of the paper network at batch Xj (its dtype): "numpy_blas"
+    and, where torch is installed, "torch" (zero-argument callables; "torch_threads"), else
+    "torch_unavailable"."""
+    dt = Xj.dtype
     ws = [np.asarray(w[0], dt) for w in params.weights]
     bs = [np.asarray(b[0], dt) for b in params.biases]
 
@@ -382,14 +382,14 @@ def dense_rates(mlp, params, X, min_time: float, log, dtype: str = "float32") ->
                 np.tanh(h, out=h)
         return h
 
-    out["numpy_blas"] = best_time(np_forward, min_time=min_time)
+    out: dict = {"numpy_blas": np_forward}
     try:
         import torch
 
         torch.set_grad_enabled(False)
-        tw = [torch.as_tensor(w) for w in ws]
-        tb = [torch.as_tensor(b) for b in bs]
-        tX = torch.as_tensor(Xj)
+        tw = [torch.as_tensor(w.copy()) for w in ws]
+        tb = [torch.as_tensor(b.copy()) for b in bs]
+        tX = torch.as_tensor(Xj.copy())
 
         def t_forward():
             h = tX
@@ -399,10 +399,61 @@ def dense_rates(mlp, params, X, min_time: float, log, dtype: str = "float32") ->
                     h = torch.tanh(h)
             return h
 
-        out["torch"] = best_time(t_forward, min_time=min_time)
-        out["torch"]["threads"] = torch.get_num_threads()
+        out["torch"] = t_forward
+        out["torch_threads"] = torch.get_num_threads()
     except ImportError as e:
-        out["torch"] = {"unavailable": str(e)}
+        out["torch_unavailable"] = str(e)
+    return out
+
+
+def interleaved(mp, X, nets: dict, rounds: int, min_time: float, log) -> dict:
+    """The sparse kernel and the in-process dense passes timed in alternation, ``rounds`` rounds of
+    best-of-``min_time`` each: the ratio under the same machine state (this VM's clock moves by up
+    to 2x within minutes, so rates from separate windows compare states as much as kernels).  Per
+    dtype: each round's sparse and best dense FLOP/s, their ratio; the ratio of the best of all
+    rounds and the median of the rounds' ratios."""
+    nnz = next(iter(nets.values())).nnz
+    out = {}
+    for dt, net in nets.items():
+        Xd = np.ascontiguousarray(X, dt)
+        fwd = {k: v for k, v in dense_forwards(mp[1], Xd).items() if k in ("numpy_blas", "torch")}
+        per = []
+        for _ in range(rounds):
+            d = {k: best_time(f, min_time=min_time)["best_s"] for k, f in fwd.items()}
+            sp = best_time(lambda net=net, Xd=Xd: net.predict(Xd), min_time=min_time)["best_s"]
+            dk = min(d, key=d.get)
+            per.append({"dense": dk, "dense_flops_per_s": 2 * N_DENSE * len(X) / d[dk],
+                        "sparse_flops_per_s": 2 * nnz * len(X) / sp})
+            per[-1]["ratio"] = per[-1]["sparse_flops_per_s"] / per[-1]["dense_flops_per_s"]
+        best_d = max(r["dense_flops_per_s"] for r in per)
+        best_s = max(r["sparse_flops_per_s"] for r in per)
+        out[dt] = {"rounds": per, "best_dense_flops_per_s": best_d, "best_sparse_flops_per_s": best_s,
+                   "ratio_of_bests": best_s / best_d,
+                   "median_ratio": float(np.median([r["ratio"] for r in per]))}
+        log(f"  interleaved {dt}: {rounds} rounds, best sparse {best_s / 1e9:.1f} / best dense "
+            f"{best_d / 1e9:.1f} GFLOP/s = {best_s / best_d:.2f}x; median of the rounds "
+            f"{out[dt]['median_ratio']:.2f}x")
+    return out
+
+
+def dense_rates(mlp, params, X, min_time: float, log, dtype: str = "float32") -> dict:
+    """The dense forward passes available in ``dtype`` (JAX jit, numpy BLAS, torch), best and median
+    seconds per batch, queries/s and FLOP/s (2 x 330,512 per query) at batch len(X)."""
+    out = {}
+    dt = np.dtype(dtype)
+    Xj = np.asarray(X, dt)
+    if dt == np.float32:
+        f = jax_forward(mlp, params, None)
+        out["jax_jit"] = best_time(lambda: f(Xj), min_time=min_time)
+    else:
+        out["jax_jit"] = _jax_float64(params, Xj, min_time)
+    fwd = dense_forwards(params, Xj)
+    out["numpy_blas"] = best_time(fwd["numpy_blas"], min_time=min_time)
+    if "torch" in fwd:
+        out["torch"] = best_time(fwd["torch"], min_time=min_time)
+        out["torch"]["threads"] = fwd["torch_threads"]
+    else:
+        out["torch"] = {"unavailable": fwd["torch_unavailable"]}
     for k, v in out.items():
         if "best_s" in v:
             v["queries_per_s"] = len(X) / v["best_s"]
@@ -627,6 +678,8 @@ def main(argv=None) -> int:
     ap.add_argument("--batch", type=int, default=10_000, help="batch of the rate measurements (>= 10000)")
     ap.add_argument("--min-time", type=float, default=1.0, help="seconds per timing (1.0)")
     ap.add_argument("--threads", type=int, default=None, help="threads of the sparse kernel (all cores)")
+    ap.add_argument("--rounds", type=int, default=8,
+                    help="rounds of the interleaved sparse/dense comparison (each pass --min-time / 4)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "sparse_inference.json"))
     args = ap.parse_args(argv)
     if args.batch < 10_000:
@@ -661,6 +714,13 @@ def main(argv=None) -> int:
         for dt in dense
     }
     compare(main_res, dense_best)
+    log("interleaved: the sparse kernel and the dense passes in alternation")
+    from moth_ocp.inference import SparseConfig, SparseNetwork, layers_from_params
+
+    ws, bs = layers_from_params(mp[1], mp[2], 0)
+    nets = {dt: SparseNetwork(ws, bs, mp[0].activation, config=SparseConfig(dtype=dt, threads=args.threads))
+            for dt in ("float32", "float64")}
+    out["interleaved"] = inter = interleaved(mp, X, nets, args.rounds, args.min_time / 4, log)
     out["dense_flops_per_s"] = main_res["dense_flops_per_s"]
     out["dense_flops_per_s_by_dtype"] = main_res["dense_flops_per_s_by_dtype"]
     out["main"] = main_res
@@ -683,6 +743,9 @@ def main(argv=None) -> int:
     agree = main_res["agreement_max_abs_scaled"]
     out["sparse_over_dense_flops"] = main_res["sparse_over_dense_flops"]
     out["sparse_over_dense_flops_per_cpu_s"] = main_res["sparse_over_dense_flops_per_cpu_s"]
+    out["sparse_over_dense_flops_interleaved"] = {
+        dt: {k: inter[dt][k] for k in ("ratio_of_bests", "median_ratio")} for dt in inter
+    }
     targets = {
         "sparse_effective_flops_per_s >= 0.5 x dense_flops_per_s (float32 vs best float32 dense)":
         main_res["sparse_over_dense_flops"]["float32"] >= 0.5,
@@ -691,6 +754,10 @@ def main(argv=None) -> int:
         "single_query_python_s <= 2e-6": out["single_query_python_s"] <= 2e-6,
         "single_query_c_s <= 1e-6": out["single_query_c_s"] <= 1e-6,
         "agreement float32 and float64 <= 1e-5": max(agree.values()) <= 1e-5,
+        "interleaved, float32: best sparse >= 0.5 x best dense of the same rounds":
+        inter["float32"]["ratio_of_bests"] >= 0.5,
+        "interleaved, float64: best sparse >= 0.5 x best dense of the same rounds":
+        inter["float64"]["ratio_of_bests"] >= 0.5,
     }
     if t_opt:
         out["speedup_vs_optimizer_single_query_python"] = t_opt / out["single_query_python_s"]
@@ -722,6 +789,7 @@ def main(argv=None) -> int:
             "dense_flops_per_s_by_dtype",
             "sparse_over_dense_flops",
             "sparse_over_dense_flops_per_cpu_s",
+            "sparse_over_dense_flops_interleaved",
             "sparse_effective_flops_per_s",
             "sparse_queries_per_s",
             "single_query_python_s",
