@@ -169,25 +169,33 @@ def test_export_compiles_and_matches_jax(netfile, tmp_path, flags):
     assert rc.tolist() == [0, 7, 0] and np.isnan(Y[1]).all() and np.isfinite(Y[[0, 2]]).all()
 
 
+def _random_compact_net(seed, widths, zero_fraction, scale):
+    """A random pruned 10-...-7 network, compacted, its identity scalers, 50 inputs and the exact
+    forward pass on them."""
+    from moth_ocp.inference import compact_layers, dense_forward
+
+    rng = np.random.default_rng(seed)
+    ws, bs = [], []
+    for a, b in zip(widths[:-1], widths[1:], strict=True):
+        w = rng.normal(size=(a, b)) * scale
+        w[rng.random((a, b)) < zero_fraction] = 0.0
+        ws.append(w)
+        bs.append(rng.normal(size=b) * 0.1)
+    cw, cb, _ = compact_layers(ws, bs)
+    ident_x, ident_y = np.r_[np.ones(10), np.zeros(10)], np.r_[np.ones(7), np.zeros(7)]
+    X = rng.uniform(-0.5, 0.5, (50, 10))
+    return cw, cb, ident_x, ident_y, X, dense_forward(cw, cb, X)
+
+
 @pytest.mark.parametrize("real", ["double", "float"])
 def test_long_straight_line_layers_move_their_pointers(real, tmp_path):
     """A straight-line layer longer than the loads' short displacements reach moves its weight and
     index pointers on the way (``w += ``, ``iv += ``) and still gives the exact forward pass."""
     if not _has_avx512f():
         pytest.skip("this CPU has no AVX-512F")
-    from moth_ocp.inference import compact_layers, dense_forward, network_c_source
+    from moth_ocp.inference import network_c_source
 
-    rng = np.random.default_rng(5)
-    ws, bs = [], []
-    for a, b in zip((10, 192, 192), (192, 192, 7), strict=True):
-        w = rng.normal(size=(a, b)) * 0.15
-        w[rng.random((a, b)) < 0.5] = 0.0
-        ws.append(w)
-        bs.append(rng.normal(size=b) * 0.1)
-    cw, cb, _ = compact_layers(ws, bs)
-    ident_x, ident_y = np.r_[np.ones(10), np.zeros(10)], np.r_[np.ones(7), np.zeros(7)]
-    X = rng.uniform(-0.5, 0.5, (50, 10))
-    ref = dense_forward(cw, cb, X)
+    cw, cb, ident_x, ident_y, X, ref = _random_compact_net(5, (10, 192, 192, 7), 0.5, 0.15)
     src = network_c_source(cw, cb, "tanh", ident_x, ident_y, real=real, header="predict.h",
                            straight_line_max_steps=10**6, order_swaps=0)
     assert "w += " in src and "iv += " in src and "for (b = 0;" not in src
@@ -204,19 +212,9 @@ def test_windowed_layers_as_loops_and_straight_line_agree(real, tmp_path):
     their (block, window) pairs: both compile and give the exact forward pass."""
     if not _has_avx512f():
         pytest.skip("this CPU has no AVX-512F")
-    from moth_ocp.inference import compact_layers, dense_forward, network_c_source
+    from moth_ocp.inference import network_c_source
 
-    rng = np.random.default_rng(4)
-    ws, bs = [], []
-    for a, b in zip((10, 70, 45), (70, 45, 7), strict=True):
-        w = rng.normal(size=(a, b)) * 0.3
-        w[rng.random((a, b)) < 0.8] = 0.0
-        ws.append(w)
-        bs.append(rng.normal(size=b) * 0.1)
-    cw, cb, _ = compact_layers(ws, bs)
-    ident_x, ident_y = np.r_[np.ones(10), np.zeros(10)], np.r_[np.ones(7), np.zeros(7)]
-    X = rng.uniform(-0.5, 0.5, (50, 10))
-    ref = dense_forward(cw, cb, X)
+    cw, cb, ident_x, ident_y, X, ref = _random_compact_net(4, (10, 70, 45, 7), 0.8, 0.3)
     tol = 1e-12 if real == "double" else 1e-5
     sources = {n: network_c_source(cw, cb, "tanh", ident_x, ident_y, real=real, header="predict.h",
                                    straight_line_max_steps=n) for n in (0, 10**6)}
