@@ -281,7 +281,7 @@ def network_c_source(
         "/* a pointer the compiler must treat as unknown: the straight-line layers then load weights and",
         "   permute indices from a register base (one-byte displacements) and shift the packed indices",
         "   at run time, instead of folding every step's shifted index into a constant of its own (two",
-        "   64-byte loads per step, which bound the query: 1.33 against 1.03 us in float, measured) */",
+        "   64-byte loads per step instead of one) */",
         "#define M_OPAQUE(p) __asm__(\"\" : \"+r\"(p))",
     ]
     swaps = thorough_swaps(ws) if order_swaps is None else int(order_swaps)
