@@ -218,9 +218,9 @@ def machine_floors(nnz: int, hidden: int, cores: int) -> dict:
             return {"unavailable": "no AVX-512F"}
         kern = (ROOT / "moth_ocp" / "inference" / "_kernels.c").read_text()
         src = "#define REAL float\n#define REAL_IS_DOUBLE 0\n#define NV 4\n" + kern + _FLOORS
-        lib = ctypes.CDLL(str(build_shared_library(src, "moth_floor_bench", ["-O2", "-march=native",
-                                                                             "-fno-math-errno", "-pthread"],
-                                                   link_flags=("-fPIC", "-shared"))))
+        flags = ["-O3", "-march=native", "-fno-math-errno", "-ffp-contract=fast", "-pthread"]  # as the kernel
+        path = build_shared_library(src, "moth_floor_bench", flags, link_flags=("-fPIC", "-shared"))
+        lib = ctypes.CDLL(str(path))
     except (RuntimeError, OSError) as e:
         return {"unavailable": str(e)[-300:]}
     lib.fma_s.restype = lib.tanh_s.restype = ctypes.c_double
