@@ -308,7 +308,7 @@ def network_c_source(
             )
             + "};"
         )
-        act = "m_tanh(s)" if li < nl - 1 else "s"
+        act = li < nl - 1  # hidden layers: the activation m_tanh (atan for arctan networks); last: linear
         smax = STRAIGHT_LINE_MAX_STEPS if straight_line_max_steps is None else int(straight_line_max_steps)
         if len(W["val"]) <= smax:
             L += _window_straight(li, W, nb, spb, act)
@@ -381,7 +381,7 @@ def network_c_source(
 STRAIGHT_LINE_MAX_STEPS = 4096
 
 
-def _window_straight(li: int, W: dict, nb: int, spb: int, act: str) -> list[str]:
+def _window_straight(li: int, W: dict, nb: int, spb: int, act: bool) -> list[str]:
     """One layer of the windowed kernel as straight-line code (the steps, windows and accumulators
     are known here: the kernel has no loop of its own).  The weight and index pointers are opaque
     to the compiler (``M_OPAQUE``) and moved on every ``_REBASE`` vectors, so that each load has a
@@ -400,7 +400,6 @@ def _window_straight(li: int, W: dict, nb: int, spb: int, act: str) -> list[str]
     ]
     q = step = ivec = 0
     wbase = ibase = 0  # the vectors w and iv point at
-    lag = act != "s"  # the activation of block b is written amid block b + 1's steps
     pending = None
     for blk in range(nb):
         L.append(f"  a0 = m_wb{li}[{blk}]; a1 = a2 = a3 = (mv){{0}};")
@@ -430,12 +429,12 @@ def _window_straight(li: int, W: dict, nb: int, spb: int, act: str) -> list[str]
             q += 1
         if pending is not None:  # a block without steps
             L.append(pending)
-        if lag:
+        if act:  # block b's tanh is written amid block b + 1's steps
             sv = f"s{blk % 2}"
             L.append(f"  {sv} = (a0 + a1) + (a2 + a3);")
-            pending = f"  g[{blk}] = {act.replace('(s)', f'({sv})')};"
+            pending = f"  g[{blk}] = m_tanh({sv});"
         else:
-            L.append(f"  s = (a0 + a1) + (a2 + a3); g[{blk}] = {act};")
+            L.append(f"  s = (a0 + a1) + (a2 + a3); g[{blk}] = s;")
             pending = None
     if pending is not None:
         L.append(pending)
@@ -449,7 +448,7 @@ def _window_straight(li: int, W: dict, nb: int, spb: int, act: str) -> list[str]
 _REBASE = 127
 
 
-def _window_loop(li: int, W: dict, nb: int, spb: int, act: str) -> list[str]:
+def _window_loop(li: int, W: dict, nb: int, spb: int, act: bool) -> list[str]:
     """One layer of the windowed kernel as a loop over its (block, window) pairs."""
     npairs = len(W["pn"])
     L = [
@@ -486,7 +485,7 @@ def _window_loop(li: int, W: dict, nb: int, spb: int, act: str) -> list[str]:
         "      }",
         "    }",
         "    s = (a0 + a1) + (a2 + a3);",
-        f"    g[b] = {act};",
+        f"    g[b] = {'m_tanh(s)' if act else 's'};",
         "  }",
     ]
     if nb % 2:

@@ -382,6 +382,13 @@ class BuildConfig:
                        label_scaling=self.final_label_scaling)
 
 
+def _level_path(member: str, level) -> str:
+    """A last-round member's file after pruning level ``level`` (%): ``..._net{i}.npz`` ->
+    ``..._l{level}_net{i}.npz`` (only the last ``_net``: a folder's name may contain one)."""
+    head, tail = member.rsplit("_net", 1)
+    return f"{head}_l{level}_net{tail}"
+
+
 def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None, *, command: str = "",
                  log: Callable[[str], None] | None = None) -> str:
     """Data, training, pruning and DAgger rounds into ``out_dir``; every finished step is kept and a
@@ -444,7 +451,8 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
             log(f"[{what}] train + prune {rcfg.n_networks} {fh} policies on all {len(data)} datasets "
                 f"-> {path}")
             if not all(os.path.exists(q) for q in [path, *outs]):
-                levels = every.replace("_net{}", "_l{level}_net{i}") if every and each_level else None
+                levels = (_level_path(every, "{level}").replace("{}", "{i}")  # train_policy's fields
+                          if every and each_level else None)
                 train_policy(data, path, rcfg, command=command, log=log, extra_meta=extra,
                              dense_path=path[:-4] + "_dense.npz", every_network=every, every_level=levels)
             return outs
@@ -517,12 +525,8 @@ def build_policy(out_dir: str | os.PathLike[str], cfg: BuildConfig | None = None
     rule = "fewest divergences, then the lowest score"
     if cfg.merge_candidates and cfg.final_hidden and len(outs) > 1:
         # one merged network, or with merge_sparsity one per pruning level from the final sparsity on
-        def at_level(q: str, lv: int) -> str:  # ..._net{i}.npz -> ..._l{lv}_net{i}.npz (train_round's names)
-            head, tail = q.rsplit("_net", 1)
-            return f"{head}_l{lv}_net{tail}"
-
         groups = [("", outs)] if not merge_levels else [
-            (f"_l{lv}", [at_level(q, lv) for q in outs]) for lv in merge_levels]
+            (f"_l{lv}", [_level_path(q, lv) for q in outs]) for lv in merge_levels]
         rounds = []
         for tag, members in groups:
             mpath = pol_path[:-4] + tag + "_merged.npz"
