@@ -97,6 +97,7 @@ def blocked_lib(real: str, nv: int) -> ctypes.CDLL:
                 ctypes.c_int,
             ]
             lib.blk_lanes.restype = ctypes.c_int
+            lib.blk_vbytes.restype = ctypes.c_int
             lib.one_make.restype = vp
             dp = np.ctypeslib.ndpointer(np.float64, flags="C_CONTIGUOUS")
             lib.one_make.argtypes = [ctypes.c_int, ip, ip, ip, ip, rp, rp, dp, dp, ctypes.c_int]
@@ -381,8 +382,8 @@ class BlockedKernel:
 
     # ------------------------------------------------------------ single query
     def _pack_sell(self) -> None:
-        """The single query's layout (SELL-C-sigma, C = one vector; see ``one_forward``)."""
-        vl = 64 // self.dtype.itemsize
+        """The single query's layout (SELL-C-sigma, C = one vector of the build; see ``one_forward``)."""
+        vl = int(self._lib.blk_vbytes()) // self.dtype.itemsize
         layers = sell_layout(self._weights, self._biases, vl)
         smeta, off_g, off_s = [], 0, 0
         glen, goff = [], []

@@ -1,12 +1,13 @@
 /* Batched inference kernel for (compacted, pruned) MLPs: batch as the inner, contiguous dimension.
  *
  * Compiled by moth_ocp/inference/_blocked.py with -DREAL=double|float -DNV=<vectors per block>.
- * Activations are stored feature-major per block of B = NV * VL queries (VL = 64 bytes / sizeof
- * REAL): h[k * B + j] is feature k of query j.  A sparse layer walks its CSR rows (one row per
- * output neuron) and does, per nonzero, one broadcast-FMA on NV vectors held in registers; a dense
+ * Activations are stored feature-major per block of B = NV * VL queries (VL = VBYTES / sizeof
+ * REAL, VBYTES the build's vector register: 64 bytes with AVX-512, 32 with AVX/AVX2, else 16):
+ * h[k * B + j] is feature k of query j.  A sparse layer walks its CSR rows (one row per output
+ * neuron) and does, per nonzero, one broadcast-FMA on NV vectors held in registers; a dense
  * layer (chosen where it is faster) blocks 4 output neurons x NV vectors.  The activation is
- * applied to the accumulators before they are stored (tanh: exp-based, |error| < 1e-15 in double,
- * < 1e-7 in float; arctan: libm).  Query blocks are split over pthreads.
+ * applied to the accumulators before they are stored (tanh: exp-based, |error| < 1e-15 in double;
+ * a rational in float, |error| < 5e-7; arctan: libm).  Query blocks are split over pthreads.
  *
  * col holds each nonzero's input feature times B (its element offset in a block's activations).
  * meta, 8 ints per layer: n_in, n_out, rowptr offset, nnz offset, bias offset, activation
@@ -22,20 +23,36 @@
 #include <time.h>
 #if defined(__AVX512F__)
 #include <immintrin.h>
+#define VBYTES 64
+#elif defined(__AVX__)
+#include <immintrin.h>
+#define VBYTES 32
+#else
+#define VBYTES 16
 #endif
 
 typedef REAL real;
-#define VL ((int)(64 / sizeof(real)))
+/* one vector = one register of the build's widest SIMD (64 bytes with AVX-512, 32 with AVX/AVX2,
+   16 otherwise): wider generic vectors are split by the compiler into register pairs, which with
+   NV of them in flight spill to the stack (measured: an AVX2 build with 64-byte vectors ran the
+   batched float kernel at 2.6 effective GFLOP/s per core) */
+#define VL ((int)(VBYTES / sizeof(real)))
 #define B (NV * VL)
-#ifndef DEFER /* 1: the activation in a pass over the whole layer after its FMAs (measured faster than
-                 per row, beside the next row's FMAs, in float and double) */
+#ifndef DEFER /* 1: the activation in a pass over the whole layer after its FMAs; 0: per row, beside
+                 the next row's FMAs.  Measured: with AVX-512 (Ice Lake) the pass is faster in float
+                 and double; with AVX2 (Zen 1) per row is faster in float (14.1 against 12.7
+                 effective GFLOP/s per core) and the same in double */
+#if defined(__AVX512F__)
 #define DEFER 1
-#endif
-typedef real V __attribute__((vector_size(64)));
-#if REAL_IS_DOUBLE
-typedef long long VI __attribute__((vector_size(64)));
 #else
-typedef int VI __attribute__((vector_size(64)));
+#define DEFER 0
+#endif
+#endif
+typedef real V __attribute__((vector_size(VBYTES)));
+#if REAL_IS_DOUBLE
+typedef long long VI __attribute__((vector_size(VBYTES)));
+#else
+typedef int VI __attribute__((vector_size(VBYTES)));
 #endif
 
 static inline V splat(real a) { return a - (V){0}; }
@@ -50,6 +67,9 @@ static inline V vrecip(V d) {
   V r = (V)_mm512_rcp14_ps((__m512)d);
   return r * (2 - d * r);
 #endif
+#elif defined(__AVX__) && !REAL_IS_DOUBLE
+  V r = (V)_mm256_rcp_ps((__m256)d); /* 12 bits; one Newton step: relative error < 2e-7 */
+  return r * (2 - d * r);
 #else
   return 1 / d;
 #endif
@@ -64,6 +84,9 @@ static inline V vtanh(V x) {
 #elif defined(__AVX512F__)
   x = (V)_mm512_min_ps(_mm512_max_ps((__m512)x, _mm512_set1_ps(-7.99881172180175781f)),
                        _mm512_set1_ps(7.99881172180175781f));
+#elif defined(__AVX__)
+  x = (V)_mm256_min_ps(_mm256_max_ps((__m256)x, _mm256_set1_ps(-7.99881172180175781f)),
+                       _mm256_set1_ps(7.99881172180175781f));
 #else
   const VI lo = x < (real)-7.99881172180175781f, hi = x > (real)7.99881172180175781f;
   x = (V)(((VI)x & ~(lo | hi)) | ((VI)splat(-7.99881172180175781f) & lo) | ((VI)splat(7.99881172180175781f) & hi));
@@ -154,8 +177,9 @@ static inline V vtanh(V x) {
   p = p * r + 0.5;
   p = p * r + 1.0;
   p = p * r + 1.0;
-  VI n = __builtin_convertvector(nf, VI);
-  V sc = (V)((n + 1023) << 52);
+  /* 2^n from t's bits: t = magic + n exactly, so (bits(t) + 1023) << 52 = (n + 1023) << 52 (the
+     shift drops magic's bits; no double-to-int64 conversion, which AVX2 lacks) */
+  V sc = (V)(((VI)t + 1023) << 52);
   V e = p * sc;
   V th = 1 - 2 * vrecip(e + 1);
   return (V)((VI)th | xs);
@@ -294,6 +318,9 @@ static void *worker(void *arg) {
 }
 
 int blk_lanes(void) { return B; }
+
+/* bytes per vector of this build (the SELL kernel's group width is VBYTES / sizeof(real)) */
+int blk_vbytes(void) { return VBYTES; }
 
 /* n queries x (n, d_in) row-major -> y (n, d_out); nthreads >= 1.  Returns 0, or -1 (memory). */
 int blk_forward(long n, const real *x, real *y, int nl, const int *meta, const int *rowptr, const int *col,
