@@ -9,7 +9,9 @@ first non-finite input (the outputs are then NaN).  Two implementations in one f
   layout of :func:`moth_ocp.inference._blocked.window_layout`: output neurons in blocks of one
   vector, inputs in windows of two, one two-register permute and one FMA per step, no gathers),
   and a vectorised tanh (exp-based in double, |error| < 1e-15; a rational in float); with AVX2:
-  CSR loops and the vectorised tanh.
+  straight-line SELL-C code (the layout of :func:`moth_ocp.inference._blocked.sell_layout`, one
+  32-byte vector per group: the inputs gathered from known offsets, one FMA per step; CSR loops
+  when a layer is longer than ``straight_line_max_steps``) and the vectorised tanh.
 * otherwise (any C99 compiler, e.g. a microcontroller): CSR loops over the nonzeros (four partial
   sums) and libm's tanh/atan.
 
@@ -121,14 +123,14 @@ static mv m_tanh(mv x) {
     const mv nf = t - 6755399441055744.0;
     const mv r = y - nf * 0.6931471803691238 - nf * 1.9082149292705877e-10;
     mv p = (mv){0} + 1.0 / 479001600.0;
-    mi n;
     mv e;
     p = p * r + 1.0 / 39916800.0; p = p * r + 1.0 / 3628800.0; p = p * r + 1.0 / 362880.0;
     p = p * r + 1.0 / 40320.0; p = p * r + 1.0 / 5040.0; p = p * r + 1.0 / 720.0;
     p = p * r + 1.0 / 120.0; p = p * r + 1.0 / 24.0; p = p * r + 1.0 / 6.0;
     p = p * r + 0.5; p = p * r + 1.0; p = p * r + 1.0;
-    n = __builtin_convertvector(nf, mi);
-    e = p * (mv)((n + 1023) << 52);
+    /* 2^n from t's bits (t = 1.5 * 2^52 + n exactly; the shift drops the rest): no double-to-int64
+       conversion, which AVX2 lacks */
+    e = p * (mv)(((mi)t + 1023) << 52);
     return (mv)((mi)(1 - 2 * m_recip(e + 1)) | xs);
   }
 }
@@ -195,7 +197,8 @@ def network_c_source(
 
     weights (n_in, n_out) / biases per layer (zeros = pruned); xs/ys from :func:`affine_maps`;
     straight_line_max_steps: an AVX-512 layer of at most this many windowed steps is straight-line
-    code, a larger one a loop (default :data:`STRAIGHT_LINE_MAX_STEPS`);
+    code, a larger one a loop; AVX2 builds use the straight-line SELL-C code when no layer has more
+    SELL steps than this, else CSR loops (default :data:`STRAIGHT_LINE_MAX_STEPS`);
     real: "double" or "float" arithmetic; header: a file name to #include (the export);
     order_swaps: swaps the search for the AVX-512 layout's neuron order tries (``window_order``;
     default :func:`thorough_swaps`: the export runs once, so it searches 60x longer than a
@@ -265,7 +268,7 @@ def network_c_source(
         "#endif",
         "",
     ]
-    from ._blocked import thorough_swaps, window_layout, window_order
+    from ._blocked import sell_layout, thorough_swaps, window_layout, window_order
 
     spb = 8 if real == "double" else 4  # permute steps per index vector (one byte each)
     pfun, vtype, sfun = (("_mm512_permutex2var_pd", "__m512d", "_mm512_srli_epi64") if real == "double"
@@ -284,6 +287,7 @@ def network_c_source(
         "   64-byte loads per step instead of one) */",
         "#define M_OPAQUE(p) __asm__(\"\" : \"+r\"(p))",
     ]
+    smax = STRAIGHT_LINE_MAX_STEPS if straight_line_max_steps is None else int(straight_line_max_steps)
     swaps = thorough_swaps(ws) if order_swaps is None else int(order_swaps)
     wws, wbs, _ = window_order(ws, bs, tile, iters=swaps)  # the same network, hidden neurons reordered
     for li, W in enumerate(window_layout(wws, wbs, tile)):
@@ -309,11 +313,21 @@ def network_c_source(
             + "};"
         )
         act = li < nl - 1  # hidden layers: the activation m_tanh (atan for arctan networks); last: linear
-        smax = STRAIGHT_LINE_MAX_STEPS if straight_line_max_steps is None else int(straight_line_max_steps)
         if len(W["val"]) <= smax:
             L += _window_straight(li, W, nb, spb, act)
         else:
             L += _window_loop(li, W, nb, spb, act)
+    # AVX2: straight-line SELL-C (C = one 32-byte vector) when every layer is short enough
+    sell_vl = 32 // (8 if real == "double" else 4)
+    sell = sell_layout(ws, bs, sell_vl)
+    if all(len(S["val"]) <= smax for S in sell):
+        L += ["#elif MOTH_VEC && MOTH_VB == 32",
+              "/* SELL-C straight-line (AVX2): each hidden layer's neurons sorted by their number of",
+              "   nonzeros (the next layer's inputs follow), in groups of one vector; step k of a group",
+              "   gives each lane its k-th nonzero: the inputs at known offsets gathered into one vector",
+              "   (no index loads) and one FMA with the step's weight vector */"]
+        for li, S in enumerate(sell):
+            L += _sell_straight(li, S, sell_vl, real, li < nl - 1)
     L += ["#else /* CSR over the nonzeros */"]
     for li, (w, b) in enumerate(zip(ws, bs, strict=True)):
         wt = w.T
@@ -441,6 +455,36 @@ def _window_straight(li: int, W: dict, nb: int, spb: int, act: bool) -> list[str
     if nb % 2:
         L.append(f"  g[{nb}] = (mv){{0}}; /* the next layer's last window reads two vectors */")
     return L + ["  (void)w; (void)iv; (void)xa; (void)xb; (void)ix; (void)s; (void)s0; (void)s1;", "}"]
+
+
+def _sell_straight(li: int, S: dict, vl: int, real: str, act: bool) -> list[str]:
+    """One layer of the AVX2 SELL-C kernel as straight-line code (``sell_layout`` with C = vl):
+    per group of vl output neurons, its steps as gathers from known offsets and FMAs into two
+    accumulators, then the activation (hidden layers)."""
+    ng = len(S["glen"])
+    steps = len(S["val"])
+    vals = S["val"] if steps else np.zeros((1, vl))
+    L = [
+        f"static const mv m_sv{li}[{len(vals)}] = {{\n  "
+        + ",\n  ".join("{" + ", ".join(_num(v, real) for v in r) + "}" for r in vals)
+        + "};",
+        f"static const mv m_sb{li}[{ng}] = {{\n  "
+        + ",\n  ".join("{" + ", ".join(_num(v, real) for v in r) + "}"
+                        for r in np.asarray(S["bias"]).reshape(ng, vl))
+        + "};",
+        f"static void m_layer{li}(const m_real *h, m_real *gr) {{",
+        "  mv *g = (mv *)gr;",
+        "  mv a0, a1;",
+    ]
+    k = 0
+    for grp, n in enumerate(S["glen"]):
+        L.append(f"  a0 = m_sb{li}[{grp}]; a1 = (mv){{0}};")
+        for j in range(n):
+            lanes = ", ".join(f"h[{int(i)}]" for i in S["idx"][k])
+            L.append(f"  a{j % 2} += m_sv{li}[{k}] * (mv){{{lanes}}};")
+            k += 1
+        L.append(f"  g[{grp}] = {'m_tanh(a0 + a1)' if act else 'a0 + a1'};")
+    return L + ["}"]
 
 
 # straight-line layers move their weight and index pointers on every this many vectors: AVX-512's

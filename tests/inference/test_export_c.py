@@ -228,6 +228,26 @@ def test_windowed_layers_as_loops_and_straight_line_agree(real, tmp_path):
         assert (rc == 0).all() and np.abs(Y - ref).max() <= tol, (n, np.abs(Y - ref).max())
 
 
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_avx2_sell_straight_line_and_csr_loops_agree(real, tmp_path):
+    """AVX2 builds use straight-line SELL-C code when every layer is short enough, CSR loops
+    otherwise: both compile and give the exact forward pass."""
+    from moth_ocp.inference import network_c_source
+
+    cw, cb, ident_x, ident_y, X, ref = _random_compact_net(5, (10, 70, 45, 7), 0.8, 0.3)
+    tol = 1e-12 if real == "double" else 1e-5
+    sources = {n: network_c_source(cw, cb, "tanh", ident_x, ident_y, real=real, header="predict.h",
+                                   straight_line_max_steps=n, order_swaps=0) for n in (0, 10**6)}
+    assert "MOTH_VB == 32" not in sources[0] and "MOTH_VB == 32" in sources[10**6]
+    for n, src in sources.items():
+        out = tmp_path / f"{real}{n}"
+        out.mkdir()
+        (out / "predict.c").write_text(src)
+        (out / "predict.h").write_text("int predict(const double in[10], double out[7]);\n")
+        Y, rc = _run(_compile(out, ["-O2", "-mavx2", "-mfma"]), X, tmp_path)
+        assert (rc == 0).all() and np.abs(Y - ref).max() <= tol, (n, np.abs(Y - ref).max())
+
+
 def test_export_float_arithmetic(netfile, tmp_path):
     path, p, m = netfile
     out = tmp_path / "f"
