@@ -124,6 +124,27 @@ def blocked_lib(real: str, nv: int) -> ctypes.CDLL:
         return _LIBS[key]
 
 
+# the calling convention of the single-query kernels around the generated network function
+_CODE_WRAPPER = r"""
+int code_forward(void *h, const double *x, double *y) {
+  (void)h;
+  return moth_code_predict(x, y);
+}
+
+int code_serial(void *h, long n, const double *x, double *y) {
+  long r;
+  (void)h;
+  for (r = 0; r < n; ++r) {
+    int rc = moth_code_predict(x + r * D_IN, y + r * D_OUT);
+    if (rc) return rc;
+  }
+  return 0;
+}
+
+void code_free(void *h) { (void)h; }
+"""
+
+
 def sell_layout(weights: Sequence[ArrayLike], biases: Sequence[ArrayLike], vl: int) -> list[dict]:
     """SELL-C-sigma of a network, C = vl: per layer the output neurons sorted by their number of
     nonzeros (hidden layers only; the next layer's column indices follow the new order), in groups
@@ -309,8 +330,8 @@ class BlockedKernel:
         dense_above: float = 0.6,
         single: str = "auto",
     ) -> None:
-        if single not in ("auto", "sell", "window"):
-            raise ValueError(f"single must be 'auto', 'sell' or 'window', got {single!r}")
+        if single not in ("auto", "sell", "window", "code"):
+            raise ValueError(f"single must be 'auto', 'sell', 'window' or 'code', got {single!r}")
         self._single = single
         if activation not in _ACT:
             raise ValueError(f"activation must be one of {sorted(_ACT)}, got {activation!r}")
@@ -448,18 +469,51 @@ class BlockedKernel:
             raise MemoryError("the single-query kernel could not allocate its buffers")
         return h
 
+    def _make_code(self) -> int:
+        """The single query as straight-line C generated from this network's nonzeros: the source of
+        ``moth-ocp export-c`` (windowed permutes with AVX-512, SELL-C with AVX2, CSR loops
+        otherwise), compiled for this host once and cached.  Its functions ignore the handle."""
+        from ._export import network_c_source
+
+        real = "double" if self.dtype == np.float64 else "float"
+        hidden = sum(np.shape(w)[1] for w in self._weights[:-1])
+        # the AVX-512 neuron order only where that path is compiled, with the construction's search
+        swaps = min(100_000, 50 * hidden) if self._lib.wp_available() else 0
+        src = network_c_source(self._weights, self._biases, self._activation, self._xs64, self._ys64,
+                               name="moth_code_predict", real=real, order_swaps=swaps)
+        src += _CODE_WRAPPER.replace("D_IN", str(self.d_in)).replace("D_OUT", str(self.d_out))
+        # the export's recommended flags (with the batched kernel's, -pthread and the fp flags, the
+        # same source ran at 5.0 instead of 3.9 us per float query on a Zen 1: measured, not explained)
+        path = build_shared_library(src, f"moth_code_{real}", ["-O3", "-march=native", "-std=gnu99"],
+                                    link_flags=("-fPIC", "-shared"),
+                                    what="this network's straight-line single-query code")
+        lib = ctypes.CDLL(str(path))
+        vp = ctypes.c_void_p
+        lib.code_forward.restype = ctypes.c_int
+        lib.code_forward.argtypes = [vp, vp, vp]
+        lib.code_serial.restype = ctypes.c_int
+        lib.code_serial.argtypes = [vp, ctypes.c_long, vp, vp]
+        lib.code_free.restype = None
+        lib.code_free.argtypes = [vp]
+        self._code_lib = lib  # kept: the functions live as long as this kernel
+        return 1  # a handle that is never dereferenced
+
     def _make_one_handle(self):
         h = getattr(self, "_one", None)
         if h is None:
             lib = self._lib
-            kinds = {"sell": ["sell"], "window": ["window"],
-                     "auto": ["window", "sell"] if lib.wp_available() else ["sell"]}[self._single]
+            kinds = {"sell": ["sell"], "window": ["window"], "code": ["code"],
+                     "auto": (["window", "sell", "code"] if lib.wp_available() else ["sell", "code"])
+                     }[self._single]
             if kinds == ["window"] and not lib.wp_available():
                 raise ValueError("single='window' needs an AVX-512 build of the kernel (this CPU or "
-                                 "compiler has none); use 'sell' or 'auto'")
-            made = {k: (self._make_window() if k == "window" else self._make_sell()) for k in kinds}
+                                 "compiler has none); use 'sell', 'code' or 'auto'")
+            make = {"window": self._make_window, "sell": self._make_sell, "code": self._make_code}
+            made = {k: make[k]() for k in kinds}
+            code = self._code_lib if "code" in made else None
             fns = {"window": (lib.wp_forward, lib.wp_serial, lib.wp_free),
-                   "sell": (lib.one_forward, lib.one_serial, lib.one_free)}
+                   "sell": (lib.one_forward, lib.one_serial, lib.one_free),
+                   **({"code": (code.code_forward, code.code_serial, code.code_free)} if code else {})}
             self.single_times = {}
             if len(made) > 1:  # time both on the same queries, best of 5 runs of 64, keep the faster
                 X = np.zeros((64, self.d_in))

@@ -10,10 +10,12 @@ outgoing weights is removed.  Then the compiled paths (the default ones first):
   tanh applied to the registers, per layer the sparse or the dense kernel (timed at load), blocks
   split over pthreads.
 * ``c`` (single query): one C call for the whole network, called through a tiny CPython
-  extension (ctypes where Python's headers are missing).  Two kernels (``single_kernel``): windowed
-  permutes (AVX-512: output neurons in blocks of one vector, inputs in windows of two vectors, a
-  two-register permute and an FMA per step, no gathers) and SELL-C-sigma (neurons sorted by their
-  nonzeros, one vector of neurons per group, gathered inputs: the fallback without AVX-512).
+  extension (ctypes where Python's headers are missing).  Three kernels (``single_kernel``):
+  windowed permutes (AVX-512: output neurons in blocks of one vector, inputs in windows of two
+  vectors, a two-register permute and an FMA per step, no gathers), SELL-C-sigma (neurons sorted
+  by their nonzeros, one vector of neurons per group, gathered inputs: the fallback without
+  AVX-512) and the network's own straight-line C (``_export.py``'s source: the steps of those
+  layouts with the weights, offsets and windows known to the compiler), compiled on first use.
 
 * ``sx``: the network as a CasADi SX expression (:func:`network_function`): pruned weights are
   structural zeros of the weight matrices, so they never enter the graph.  CasADi's own code
@@ -304,13 +306,16 @@ class SparseConfig:
     (None: all cores); compact: apply :func:`compact_layers`; min_rows_per_thread: smaller batches
     run on one thread.
 
-    kernel: "blocked" (``_kernels.c``: batch as the inner dimension, blocks of ``vectors`` 64-byte
-    vectors of queries, per layer sparse or dense as ``layer_modes`` says: "auto" times both at
-    load time, or "sparse"/"dense") or "csr" (the earlier kernel, ``lanes`` queries per block).
+    kernel: "blocked" (``_kernels.c``: batch as the inner dimension, blocks of ``vectors`` vector
+    registers of queries (64 bytes each with AVX-512, 32 with AVX2), per layer sparse or dense as
+    ``layer_modes`` says: "auto" times both at load time, or "sparse"/"dense") or "csr" (the
+    earlier kernel, ``lanes`` queries per block).
     single_query: "c" (one C call for the whole network, in ``dtype``), "sx" (CasADi codegen,
     compiled -O2) or "csr" (the CSR kernel with one lane).  single_kernel: the "c" path's kernel:
     "window" (windowed two-register permutes, no gathers; AVX-512 builds only), "sell"
-    (SELL-C-sigma with vector gathers) or "auto" (times both on first use, keeps the faster)."""
+    (SELL-C-sigma with vector gathers), "code" (the network's own straight-line C, the source of
+    ``moth-ocp export-c``, compiled on first use and cached: about 2 s for the 93 % paper network)
+    or "auto" (makes those this build has, times them on first use, keeps the fastest)."""
 
     dtype: str = "float64"
     lanes: int = 16
@@ -337,8 +342,8 @@ class SparseConfig:
             raise ValueError(f"SparseConfig.kernel must be 'blocked' or 'csr', got {self.kernel!r}")
         if not isinstance(self.vectors, int) or not 1 <= self.vectors <= 8:
             raise ValueError(f"SparseConfig.vectors must be an integer in [1, 8], got {self.vectors!r}")
-        if self.single_kernel not in ("auto", "window", "sell"):
-            raise ValueError("SparseConfig.single_kernel must be 'auto', 'window' or 'sell', "
+        if self.single_kernel not in ("auto", "window", "sell", "code"):
+            raise ValueError("SparseConfig.single_kernel must be 'auto', 'window', 'sell' or 'code', "
                              f"got {self.single_kernel!r}")
         if self.layer_modes not in ("auto", "sparse", "dense"):
             raise ValueError("SparseConfig.layer_modes must be 'auto', 'sparse' or 'dense', "
@@ -584,7 +589,7 @@ void net_serial(long n, const double *x, double *y) {{
 
     @property
     def single_query_kernel(self) -> str:
-        """The "c" single-query path's kernel: "window" or "sell" (built, and with "auto" chosen by
+        """The "c" single-query path's kernel: "window", "sell" or "code" (built, and with "auto" chosen by
         timing, on first use)."""
         k = self._one_kernel()
         k._one_handle()

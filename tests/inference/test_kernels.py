@@ -102,7 +102,7 @@ def _lib_has_window() -> bool:
 
 
 SINGLE_KERNELS = ["sell", pytest.param("window", marks=pytest.mark.skipif(
-    not _lib_has_window(), reason="the windowed-permute kernel needs an AVX-512 build")), "auto"]
+    not _lib_has_window(), reason="the windowed-permute kernel needs an AVX-512 build")), "code", "auto"]
 
 
 @pytest.mark.parametrize("kernel", SINGLE_KERNELS)
@@ -115,7 +115,7 @@ def test_single_query_and_serial_match(kernel, which):
     for dtype in ("float64", "float32"):
         net = SparseNetwork(ws, bs, x_scaler=xs, y_scaler=ys,
                             config=SparseConfig(dtype=dtype, single_kernel=kernel))
-        assert net.single_query_kernel in (("window", "sell") if kernel == "auto" else (kernel,))
+        assert net.single_query_kernel in (("window", "sell", "code") if kernel == "auto" else (kernel,))
         Xp = xs.inverse_transform(X_ALL[:7])
         ref_s = dense_forward(ws, bs, X_ALL[:7])
         tol = 1e-12 if dtype == "float64" else 1e-5  # scaled outputs
