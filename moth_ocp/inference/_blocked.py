@@ -8,7 +8,7 @@ import ctypes
 import os
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -329,10 +329,14 @@ class BlockedKernel:
         modes: str | Sequence[str] = "auto",
         dense_above: float = 0.6,
         single: str = "auto",
+        code_source: Callable[..., str] | None = None,
     ) -> None:
         if single not in ("auto", "sell", "window", "code"):
             raise ValueError(f"single must be 'auto', 'sell', 'window' or 'code', got {single!r}")
         self._single = single
+        # network_c_source (``_export.py``, given by SparseNetwork): the "code" single-query kernel's
+        # source; None: that kernel is not offered
+        self._code_source = code_source
         if activation not in _ACT:
             raise ValueError(f"activation must be one of {sorted(_ACT)}, got {activation!r}")
         self.dtype = np.dtype(dtype)
@@ -473,13 +477,12 @@ class BlockedKernel:
         """The single query as straight-line C generated from this network's nonzeros: the source of
         ``moth-ocp export-c`` (windowed permutes with AVX-512, SELL-C with AVX2, CSR loops
         otherwise), compiled for this host once and cached.  Its functions ignore the handle."""
-        from ._export import network_c_source
-
         real = "double" if self.dtype == np.float64 else "float"
         hidden = sum(np.shape(w)[1] for w in self._weights[:-1])
         # the AVX-512 neuron order only where that path is compiled, with the construction's search
         swaps = min(100_000, 50 * hidden) if self._lib.wp_available() else 0
-        src = network_c_source(self._weights, self._biases, self._activation, self._xs64, self._ys64,
+        assert self._code_source is not None
+        src = self._code_source(self._weights, self._biases, self._activation, self._xs64, self._ys64,
                                name="moth_code_predict", real=real, order_swaps=swaps)
         src += _CODE_WRAPPER.replace("D_IN", str(self.d_in)).replace("D_OUT", str(self.d_out))
         # the export's recommended flags (with the batched kernel's, -pthread and the fp flags, the
@@ -502,9 +505,11 @@ class BlockedKernel:
         h = getattr(self, "_one", None)
         if h is None:
             lib = self._lib
+            auto = ["window", "sell"] if lib.wp_available() else ["sell"]
             kinds = {"sell": ["sell"], "window": ["window"], "code": ["code"],
-                     "auto": (["window", "sell", "code"] if lib.wp_available() else ["sell", "code"])
-                     }[self._single]
+                     "auto": auto + (["code"] if self._code_source is not None else [])}[self._single]
+            if kinds == ["code"] and self._code_source is None:
+                raise ValueError("single='code' needs the network's C source generator (code_source)")
             if kinds == ["window"] and not lib.wp_available():
                 raise ValueError("single='window' needs an AVX-512 build of the kernel (this CPU or "
                                  "compiler has none); use 'sell', 'code' or 'auto'")

@@ -50,6 +50,7 @@ from numpy.typing import ArrayLike
 from .._util import as_batch, build_shared_library
 from ..integrate import sx_to_lane_c
 from ._blocked import BlockedKernel
+from ._export import network_c_source
 
 if TYPE_CHECKING:
     from ..data import MinMaxScaler
@@ -407,7 +408,7 @@ class SparseNetwork:
         if self.config.kernel == "blocked":
             self._blk = BlockedKernel(self.weights, self.biases, activation, self._xs, self._ys, self._dt,
                                       self.config.vectors, self.config.layer_modes,
-                                      single=self.config.single_kernel)
+                                      single=self.config.single_kernel, code_source=network_c_source)
         self._one: BlockedKernel | None = None
         self._query: Callable[..., np.ndarray] | None = None  # predict_one_into's bound callable
         self._sx_lib: ctypes.CDLL | None = None
@@ -566,7 +567,7 @@ void net_serial(long n, const double *x, double *y) {{
                 if self._one is None:
                     self._one = self._blk if self._blk is not None else BlockedKernel(
                         self.weights, self.biases, self.activation, self._xs, self._ys, self._dt, 1,
-                        "sparse", single=self.config.single_kernel)
+                        "sparse", single=self.config.single_kernel, code_source=network_c_source)
         return self._one
 
     def predict_fast_one(self):
