@@ -102,8 +102,9 @@ def sx_to_lane_c(f: ca.Function, name: str, lanes_macro: str = "LANES") -> str:
     return "\n".join(lines).replace("= inf;", "= INFINITY;").replace("= nan;", "= NAN;")
 
 
-# Helpers that ``sx_to_vector_c``'s output calls: ``vd`` is a GCC vector of LANES doubles (one
-# SIMD register on AVX-512 with LANES = 8, two on AVX2), ``vl`` the matching integer mask type.
+# Helpers that ``sx_to_vector_c``'s output calls: ``vd`` is a GCC vector of LANES doubles (the
+# Rodas4 kernel: one SIMD register, LANES = 8 on AVX-512 and 4 on AVX2), ``vl`` the matching
+# integer mask type.
 # Element-wise functions without a vector instruction go through a lane loop, which the
 # compiler turns into libmvec calls for sin/cos when ``MOTH_USE_MVEC`` declares them SIMD.
 VECTOR_C_PRELUDE = r"""

@@ -4,8 +4,9 @@
  * _codegen.py) and prepended to this file as moth_f and moth_fj.
  *
  * LANES trajectories advance side by side: every state component, Jacobian entry and LU factor
- * is one GCC vector ``vd`` of LANES doubles (a zmm register on AVX-512), so each operation below
- * is one SIMD instruction; each lane has its own time, step size and error control, and a lane
+ * is one GCC vector ``vd`` of LANES doubles (8: a zmm register on AVX-512; 4: a ymm register
+ * otherwise), so each operation below is one SIMD instruction; each lane has its own time, step
+ * size and error control, and a lane
  * that finishes is refilled with the next trajectory.  No arithmetic mixes lanes, so each
  * trajectory's result is bit-identical whatever the batch, lane or thread it ran in.
  *

@@ -30,7 +30,14 @@ from ._types import Status
 
 __all__ = ["fast_integrate", "FAST_RTOL", "FAST_ATOL", "TOLERANCE_SCALE", "compile_kernel"]
 
-LANES = 8
+# trajectories side by side: one ``vd`` is one vector register of the build (8 doubles with
+# AVX-512, 4 otherwise: on a Zen 1 (AVX2), 4 lanes ran 1.13x faster than 8 split into register
+# halves, same results; benchmarks.kernel_ab, one core)
+_LANES_C = """#if defined(__AVX512F__)
+#define LANES 8
+#else
+#define LANES 4
+#endif"""
 # Characteristic magnitude of each state over the sampling box (cm, cm/s, rad, rad/s): the
 # absolute tolerance is FAST_ATOL * TOLERANCE_SCALE, so one number sets a uniform relative accuracy.
 # (Not the NLP scaling of the collocation problems: that is ``ocp.NLP_TOLERANCE_SCALE``.)
@@ -65,7 +72,7 @@ def _source(params: MothParams) -> str:
         + ", ".join(f"{k}={v!r}" for k, v in params.to_dict().items()) + " */",
         "#include <math.h>",
         _VECTOR_MATH,
-        f"#define LANES {LANES}",
+        _LANES_C,
         VECTOR_C_PRELUDE,
         sx_to_vector_c(f, "moth_f"),
         sx_to_vector_c(fj, "moth_fj"),
@@ -80,7 +87,11 @@ __attribute__((simd("notinbranch"))) double sin(double);
 __attribute__((simd("notinbranch"))) double cos(double);
 #endif"""
 
-_CFLAGS = ["-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-fPIC", "-shared"]
+# -mprefer-vector-width=256: the sin/cos lane loops are vectorised at 4 doubles (libmvec's AVX2
+# variants) where the host's tuning prefers 128 bits (GCC for Zen 1: the SSE variants, 2 doubles per
+# call; 1.27x slower kernel, measured with benchmarks.kernel_ab); the default on AVX-512 Intel tunings
+_CFLAGS = ["-O3", "-march=native", "-mprefer-vector-width=256", "-ffp-contract=off", "-fno-math-errno",
+           "-fPIC", "-shared"]
 
 
 def compile_kernel(params: MothParams | None = None) -> Path:
