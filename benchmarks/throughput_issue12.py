@@ -145,9 +145,23 @@ def _tree_rss(pid: int) -> int:
     return total
 
 
+def _has_avx512f() -> bool:
+    try:
+        with open("/proc/cpuinfo") as fh:
+            return " avx512f" in fh.read()
+    except OSError:
+        return False
+
+
 def kernel_model(steps_per_traj: float, rejected_per_traj: float, traj_per_s: float, cores: int,
-                 ghz: float) -> dict:
-    """Operation counts of one Rodas4 step (from the generated C) and the implied limit."""
+                 ghz: float, lanes: int | None = None, vector_ops_per_cycle: float | None = None) -> dict:
+    """Operation counts of one Rodas4 step (from the generated C) and the implied limit.
+
+    lanes: doubles per vector of the kernel's build (default: 8 with AVX-512, else 4);
+    vector_ops_per_cycle: vector add/mul/FMA issued per cycle and core (default 2: two FMA units of
+    the vector's width; a Zen 1 does one 256-bit operation per cycle on its two 128-bit pipes)."""
+    lanes = (8 if _has_avx512f() else 4) if lanes is None else int(lanes)
+    vpc = 2.0 if vector_ops_per_cycle is None else float(vector_ops_per_cycle)
     from moth_ocp.integrate._rosenbrock import _lane_functions, _source
 
     src = _source(mo.MothParams())
@@ -172,15 +186,16 @@ def kernel_model(steps_per_traj: float, rejected_per_traj: float, traj_per_s: fl
                 "divisions_after_reciprocals": divs.get("moth_fj", 0) + 5 * divs.get("moth_f", 0) + 14,
                 "sqrt": cj["sqrt"] + 5 * cf["sqrt"]}
     arith = cj["arith"] + 5 * cf["arith"] + la
-    trig_ops = 30 * per_step["trig_calls"]  # libmvec's 8-lane sin/cos: about 30 vector ops each
-    # assumption: 2 zmm add/mul/FMA per cycle per core (two 512-bit FMA units), 8 lanes per op,
-    # divider and square root overlapping with them
-    cycles_per_block_step = (arith + trig_ops) / 2.0
+    trig_ops = 30 * per_step["trig_calls"]  # libmvec's vector sin/cos: about 30 vector ops each
+    # assumption: vpc vector add/mul/FMA per cycle per core, `lanes` lanes per op, divider and
+    # square root overlapping with them
+    cycles_per_block_step = (arith + trig_ops) / vpc
     lane_steps = steps_per_traj + rejected_per_traj
-    limit = cores * ghz * 1e9 / (cycles_per_block_step * lane_steps / 8.0)
+    limit = cores * ghz * 1e9 / (cycles_per_block_step * lane_steps / lanes)
     return {"per_step_vector_ops": per_step, "vector_ops_per_step_total": arith + trig_ops,
             "flops_per_trajectory_step": arith + trig_ops,
-            "cycles_per_8_lane_step_at_2_zmm_per_cycle": cycles_per_block_step,
+            "lanes": lanes, "vector_ops_per_cycle": vpc,
+            "cycles_per_lane_block_step": cycles_per_block_step,
             "lane_steps_per_trajectory": lane_steps, "clock_ghz": ghz, "cores": cores,
             "limit_traj_per_s_full_simd": limit, "measured_traj_per_s": traj_per_s,
             "fraction_of_limit": traj_per_s / limit}
@@ -194,6 +209,9 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--ghz", type=float, default=2.1, help="core clock for the limit (cpuinfo: 2.1)")
+    ap.add_argument("--vector-ops-per-cycle", type=float, default=2.0,
+                    help="vector add/mul/FMA per cycle and core for the limit (2: two FMA units of the "
+                         "vector width, AVX-512 Intel; a Zen 1: 1)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "throughput_issue12.json"))
     a = ap.parse_args(argv)
     W = a.workers
@@ -261,10 +279,10 @@ def main(argv=None) -> int:
                                 if best["library_elapsed_s"] else None)}
     d = res["fast_default"]
     res["physical_limit_default"] = kernel_model(d["steps_mean"], d["rejected_per_traj"], d["traj_per_s"],
-                                                 W, a.ghz)
+                                                 W, a.ghz, vector_ops_per_cycle=a.vector_ops_per_cycle)
     d = res["fast_rtol_1e-6"]
     res["physical_limit_rtol_1e-6"] = kernel_model(d["steps_mean"], d["rejected_per_traj"], d["traj_per_s"],
-                                                   W, a.ghz)
+                                                   W, a.ghz, vector_ops_per_cycle=a.vector_ops_per_cycle)
     res["target"] = {"ratio_over_seed_independent": 100, "max_scaled_error": 1e-6, "uncertified": 0,
                      "generate_fraction": 0.9}
     res["machine"]["load_average_at_end"] = os.getloadavg()
@@ -288,7 +306,8 @@ def main(argv=None) -> int:
               f"file {g['file_mb']:.0f} MB")
     for k in ("physical_limit_default", "physical_limit_rtol_1e-6"):
         m = res[k]
-        print(f"{k}: {m['vector_ops_per_step_total']} vector ops per 8-lane step, "
+        print(f"{k}: {m['vector_ops_per_step_total']} vector ops per {m['lanes']}-lane step "
+              f"({m['vector_ops_per_cycle']:g} per cycle), "
               f"{m['lane_steps_per_trajectory']:.1f} steps/traj -> "
               f"limit {m['limit_traj_per_s_full_simd']:.0f}/s; "
               f"measured {m['fraction_of_limit']:.0%} of it")
