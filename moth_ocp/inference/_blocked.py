@@ -124,6 +124,10 @@ def blocked_lib(real: str, nv: int) -> ctypes.CDLL:
         return _LIBS[key]
 
 
+# "auto" tries the "code" single-query kernel up to this many nonzeros (its source and compile time
+# grow with them: about 2 s at -O3 for the 93 % paper network's 11 592)
+CODE_AUTO_MAX_NNZ = 50_000
+
 # the calling convention of the single-query kernels around the generated network function
 _CODE_WRAPPER = r"""
 int code_forward(void *h, const double *x, double *y) {
@@ -308,13 +312,16 @@ class BlockedKernel:
 
     weights: (n_in, n_out) float64 per layer (zeros = pruned); biases (n_out,); activation of the
     hidden layers; xs/ys: (2 d,) affine maps (scale, shift) of inputs and outputs.  dtype: float64
-    or float32; nv: 64-byte vectors per query block (block = nv * 8 float64 or nv * 16 float32
-    queries).  modes: per layer "sparse", "dense" or "auto" (time both on one block at load time
-    and keep the faster; a layer denser than ``dense_above`` is dense without timing).
+    or float32; nv: vector registers per query block (64 bytes each with AVX-512, 32 with AVX2:
+    a block is nv * 8 float64 or nv * 16 float32 queries with AVX-512, half that with AVX2).
+    modes: per layer "sparse", "dense" or "auto" (time both on one block at load time and keep the
+    faster; a layer denser than ``dense_above`` is dense without timing).
     single: the single-query kernel: "window" (windowed permutes, ``wp_forward``; AVX-512 builds
-    only), "sell" (SELL-C-sigma with gathers, ``one_forward``) or "auto" (on first use, time both
-    where the window kernel is available and keep the faster; ``single_kernel`` and
-    ``single_times`` say which and why).
+    only), "sell" (SELL-C-sigma with gathers, ``one_forward``), "code" (the network's straight-line
+    C from ``code_source``, :func:`moth_ocp.inference.network_c_source`, compiled on first use) or
+    "auto" (on first use, make those available - "code" up to :data:`CODE_AUTO_MAX_NNZ` nonzeros -,
+    time them and keep the fastest; ``single_kernel``, ``single_times`` and ``single_skipped`` (a
+    kernel that failed to build, with the error) say which and why).
     """
 
     def __init__(
@@ -506,21 +513,31 @@ class BlockedKernel:
         if h is None:
             lib = self._lib
             auto = ["window", "sell"] if lib.wp_available() else ["sell"]
-            kinds = {"sell": ["sell"], "window": ["window"], "code": ["code"],
-                     "auto": auto + (["code"] if self._code_source is not None else [])}[self._single]
+            nnz = sum(int(np.count_nonzero(w)) for w in self._weights)
+            if self._code_source is not None and nnz <= CODE_AUTO_MAX_NNZ:
+                auto.append("code")
+            kinds = {"sell": ["sell"], "window": ["window"], "code": ["code"], "auto": auto}[self._single]
             if kinds == ["code"] and self._code_source is None:
                 raise ValueError("single='code' needs the network's C source generator (code_source)")
             if kinds == ["window"] and not lib.wp_available():
                 raise ValueError("single='window' needs an AVX-512 build of the kernel (this CPU or "
                                  "compiler has none); use 'sell', 'code' or 'auto'")
             make = {"window": self._make_window, "sell": self._make_sell, "code": self._make_code}
-            made = {k: make[k]() for k in kinds}
+            made = {}
+            self.single_skipped: dict[str, str] = {}
+            for k in kinds:
+                try:
+                    made[k] = make[k]()
+                except (RuntimeError, OSError) as e:  # the generated code did not compile or load
+                    if len(kinds) == 1:
+                        raise
+                    self.single_skipped[k] = str(e)  # "auto" goes on with the other kernels
             code = self._code_lib if "code" in made else None
             fns = {"window": (lib.wp_forward, lib.wp_serial, lib.wp_free),
                    "sell": (lib.one_forward, lib.one_serial, lib.one_free),
                    **({"code": (code.code_forward, code.code_serial, code.code_free)} if code else {})}
             self.single_times = {}
-            if len(made) > 1:  # time both on the same queries, best of 5 runs of 64, keep the faster
+            if len(made) > 1:  # time them on the same queries, best of 5 runs of 64, keep the fastest
                 X = np.zeros((64, self.d_in))
                 Y = np.empty((64, self.d_out))
                 for k, hk in made.items():

@@ -284,3 +284,23 @@ def test_vectorised_tanh_accuracy(dtype, tol):
         assert np.abs(net.predict(x) - ref).max() <= tol
     assert np.abs(net.predict_serial(x[::10], path="c") - ref[::10]).max() <= tol
     assert np.array_equal(net.predict(np.array([[0.0]]))[0, n // 2 - 1 : n // 2 + 1] > 0, [False, True])
+
+
+def test_auto_single_query_goes_on_when_the_code_kernel_fails_to_build():
+    """"auto" makes the network's straight-line code beside the other kernels; when that code does
+    not compile it keeps the others and says why; asked for alone, the failure is raised."""
+    from moth_ocp.inference import BlockedKernel
+
+    ws, bs = _random(sparsity=0.9)
+    ident_x = np.concatenate([np.ones(10), np.zeros(10)])
+    ident_y = np.concatenate([np.ones(7), np.zeros(7)])
+
+    def broken(*args, **kwargs):
+        return "this is not C;\n"
+
+    k = BlockedKernel(ws, bs, "tanh", ident_x, ident_y, single="auto", code_source=broken)
+    y = k.one(X_ALL[0])
+    assert np.abs(y - dense_forward(ws, bs, X_ALL[:1])[0]).max() <= 1e-12
+    assert k.single_kernel != "code" and "code" in k.single_skipped
+    with pytest.raises(RuntimeError):
+        BlockedKernel(ws, bs, "tanh", ident_x, ident_y, single="code", code_source=broken).one(X_ALL[0])
