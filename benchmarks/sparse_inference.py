@@ -35,7 +35,10 @@ Figures (best of repeated timings; the machine may be shared, see machine.load_a
   named by single_query_c_arithmetic: both take and return double; the double arithmetic's time
   as single_query_c_double_arithmetic_s; -O2 -march=native / plain -O2 recorded too),
   agreement_max_abs_scaled (against the JAX forward pass), compaction (nonzeros, hidden widths,
-  per-layer density and the kernel chosen per layer), speedup over the optimizer per query, and
+  per-layer density and the kernel chosen per layer), speedup over the optimizer per query (against
+  the optimizer time committed in network_vs_optimizer.json, and, as speedup_vs_optimizer_in_run,
+  against the optimizer timed in this run on --optimizer-single fresh problems solved one at a
+  time and a batch of --optimizer-batch on all cores: optimizer_in_run), and
   gather_floor (the AVX-512 gather rate here x nonzeros: a lower bound of a gather-based single
   query, which the windowed-permute kernel avoids).
 Writes JSON (default benchmarks/results/sparse_inference.json).
@@ -671,6 +674,38 @@ def optimizer_latency() -> dict:
     return out
 
 
+def optimizer_in_run(n_single: int, n_batch: int, seed: int, workers: int, log) -> dict:
+    """The optimizer (``solve_inverse``, default settings) timed in this run on this machine, on
+    fresh exact-target problems (``benchmarks.inverse_mpc.inverse_problems``: uniform in the sampling
+    box, reference-integrator targets): ``n_single`` solved one at a time (a query's latency) and
+    ``n_batch`` in one call on all cores (the amortised cost per problem)."""
+    from benchmarks.inverse_mpc import inverse_problems
+    from moth_ocp.model import POSITION_INDEX
+    from moth_ocp.ocp import solve_inverse
+
+    x0, _, xf = inverse_problems(max(n_single, n_batch), seed)
+    tg = xf[:, list(POSITION_INDEX)]
+    solve_inverse(x0[0], tg[0], workers=1)  # compile outside the timing
+    single = []
+    for i in range(min(n_single, len(x0))):
+        t = time.perf_counter()
+        solve_inverse(x0[i], tg[i], workers=1)
+        single.append(time.perf_counter() - t)
+    nb = min(n_batch, len(x0))
+    t = time.perf_counter()
+    res = solve_inverse(x0[:nb], tg[:nb], workers=workers)
+    wall = time.perf_counter() - t
+    single = np.array(single)
+    out = {"seed": seed, "n_single": int(single.size), "n_batch": nb, "workers": workers,
+           "one_at_a_time_p50_s": float(np.median(single)), "one_at_a_time_mean_s": float(single.mean()),
+           "one_at_a_time_p99_s": float(np.percentile(single, 99)),
+           "amortised_s": wall / nb, "batch_success_rate": float(np.mean(res.success))}
+    log(f"optimizer in this run: one at a time p50 {out['one_at_a_time_p50_s'] * 1e3:.2f} ms "
+        f"(mean {out['one_at_a_time_mean_s'] * 1e3:.2f}), amortised {out['amortised_s'] * 1e3:.3f} ms "
+        f"per problem ({nb} problems, {workers} workers)")
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sparsity", type=float, default=0.93, help="sparsity of the main measurement (0.93)")
@@ -678,6 +713,12 @@ def main(argv=None) -> int:
     ap.add_argument("--batch", type=int, default=10_000, help="batch of the rate measurements (>= 10000)")
     ap.add_argument("--min-time", type=float, default=1.0, help="seconds per timing (1.0)")
     ap.add_argument("--threads", type=int, default=None, help="threads of the sparse kernel (all cores)")
+    ap.add_argument("--optimizer-single", type=int, default=100,
+                    help="problems the optimizer solves one at a time in this run (100)")
+    ap.add_argument("--optimizer-batch", type=int, default=1000,
+                    help="problems of the optimizer's batch in this run (1000)")
+    ap.add_argument("--optimizer-seed", type=int, default=600,
+                    help="seed of those fresh problems (600: never used for data, tuning or selection)")
     ap.add_argument("--rounds", type=int, default=8,
                     help="rounds of the interleaved sparse/dense comparison (each pass --min-time / 4)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "sparse_inference.json"))
@@ -759,6 +800,19 @@ def main(argv=None) -> int:
         "interleaved, float64: best sparse >= 0.5 x best dense of the same rounds":
         inter["float64"]["ratio_of_bests"] >= 0.5,
     }
+    # the optimizer on this machine in this run: a single query against one problem solved alone,
+    # the batched kernel's rate against the amortised cost of a batch on all cores
+    oir = out["optimizer_in_run"] = optimizer_in_run(args.optimizer_single, args.optimizer_batch,
+                                                     args.optimizer_seed, os.cpu_count() or 1, log)
+    out["speedup_vs_optimizer_in_run"] = {
+        "single_query_python_vs_one_at_a_time_p50": oir["one_at_a_time_p50_s"] / out["single_query_python_s"],
+        "single_query_c_vs_one_at_a_time_p50": oir["one_at_a_time_p50_s"] / out["single_query_c_s"],
+        "batched_vs_amortised": oir["amortised_s"] * out["sparse_queries_per_s"],
+        "single_query_python_vs_amortised": oir["amortised_s"] / out["single_query_python_s"],
+    }
+    targets["in this run: single query (Python) >= 1000 x faster than one problem solved alone (p50)"] = (
+        out["speedup_vs_optimizer_in_run"]["single_query_python_vs_one_at_a_time_p50"] >= 1000
+    )
     if t_opt:
         out["speedup_vs_optimizer_single_query_python"] = t_opt / out["single_query_python_s"]
         out["speedup_vs_optimizer_single_query_c"] = t_opt / out["single_query_c_s"]
