@@ -581,7 +581,7 @@ def measure(
         agree[f"single_query_sell_{dt}"] = float(np.abs(sell.predict_serial(X[:200], path="c")
                                                         - ref[:200]).max())
         single[dt] = {
-            "kernel": net.single_query_kernel,  # "window" (AVX-512 permutes) or "sell" (gathers)
+            "kernel": net.single_query_kernel,  # "window" (AVX-512 permutes), "sell" (gathers) or "code"
             "kernel_choice_times_s": getattr(net._one_kernel(), "single_times", {}),
             "python_predict_fast_one_into": r0,  # q(x, out): the headline single_query_python_s
             "python_predict_fast_one": r1,
