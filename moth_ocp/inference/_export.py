@@ -1,9 +1,10 @@
-"""C source of one compacted network, generated from its nonzeros: the single-query kernel and the
-dependency-free C99 export (``moth-ocp export-c``).
+"""C source of one compacted network, generated from its nonzeros: the "code" single-query kernel
+of :class:`moth_ocp.inference.SparseNetwork` and the dependency-free C99 export (``moth-ocp
+export-c``, ``_export_file.py``).
 
 :func:`network_c_source` writes ``int NAME(const double in[d_in], double out[d_out])``: physical
 inputs to physical outputs (the min-max scalers baked in), returning 0, or 1 + the index of the
-first non-finite input (the outputs are then NaN).  Two implementations in one file:
+first non-finite input (the outputs are then NaN).  The preprocessor picks one implementation:
 
 * with GCC/Clang and AVX-512 (unless ``MOTH_PORTABLE`` is defined): windowed permutes (the
   layout of :func:`moth_ocp.inference._blocked.window_layout`: output neurons in blocks of one
