@@ -38,6 +38,10 @@ typedef REAL real;
    batched float kernel at 2.6 effective GFLOP/s per core) */
 #define VL ((int)(VBYTES / sizeof(real)))
 #define B (NV * VL)
+#ifndef TANH_K /* vectors of one double tanh evaluation in lock step (vtanh_n, builds without
+                  AVX-512), at most */
+#define TANH_K 4
+#endif
 #ifndef DEFER /* 1: the activation in a pass over the whole layer after its FMAs; 0: per row, beside
                  the next row's FMAs.  Measured: with AVX-512 (Ice Lake) the pass is faster in float
                  and double; with AVX2 (Zen 1) per row is faster in float (14.1 against 12.7
@@ -152,37 +156,46 @@ static inline V vtanh(V x) {
                                                           _mm512_castpd_si512(sgn), 0xf8));
 }
 #else
-/* tanh(x) = sign(x) (1 - 2 / (exp(2|x|) + 1)); exp(y) = 2^n p(r), |r| <= ln2/2 */
-static inline V vtanh(V x) {
+/* tanh(x) = sign(x) (1 - 2 / (exp(2|x|) + 1)); exp(y) = 2^n p(r), |r| <= ln2/2.  vtanh_n: n <= TANH_K
+   vectors in lock step (n is a constant at every call: the loops unroll and the n chains of the
+   degree-12 Horner polynomial, latency-bound one at a time, interleave; on a Zen 1, four side by
+   side: 1.5x faster in a microbenchmark, the batched float64 kernel 3.4-4.0 -> 4.4 effective
+   GFLOP/s per core) */
+static inline __attribute__((always_inline)) void vtanh_n(V *o, const V *a, const int n) {
+  static const real c[13] = {1.0 / 479001600.0, 1.0 / 39916800.0, 1.0 / 3628800.0, 1.0 / 362880.0,
+                             1.0 / 40320.0, 1.0 / 5040.0, 1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0,
+                             1.0 / 6.0, 0.5, 1.0, 1.0};
   const real clampv = 19.5, magic = 6755399441055744.0; /* 1.5 * 2^52 */
   const VI sgn = (VI){0} + (long long)0x8000000000000000ULL;
-  const VI xs = (VI)x & sgn;
-  V ax = (V)((VI)x ^ xs);
-  const VI lt = ax < clampv;
-  ax = (V)(((VI)ax & lt) | ((VI)splat(clampv) & ~lt));
-  V y = ax + ax;
-  V t = y * (real)1.4426950408889634 + magic;
-  V nf = t - magic;
-  V r = y - nf * (real)0.6931471803691238 - nf * (real)1.9082149292705877e-10;
-  V p = splat(1.0 / 479001600.0);
-  p = p * r + 1.0 / 39916800.0;
-  p = p * r + 1.0 / 3628800.0;
-  p = p * r + 1.0 / 362880.0;
-  p = p * r + 1.0 / 40320.0;
-  p = p * r + 1.0 / 5040.0;
-  p = p * r + 1.0 / 720.0;
-  p = p * r + 1.0 / 120.0;
-  p = p * r + 1.0 / 24.0;
-  p = p * r + 1.0 / 6.0;
-  p = p * r + 0.5;
-  p = p * r + 1.0;
-  p = p * r + 1.0;
-  /* 2^n from t's bits: t = magic + n exactly, so (bits(t) + 1023) << 52 = (n + 1023) << 52 (the
-     shift drops magic's bits; no double-to-int64 conversion, which AVX2 lacks) */
-  V sc = (V)(((VI)t + 1023) << 52);
-  V e = p * sc;
-  V th = 1 - 2 * vrecip(e + 1);
-  return (V)((VI)th | xs);
+  VI xs[TANH_K];
+  V t[TANH_K], r[TANH_K], p[TANH_K];
+  int k, i;
+  for (k = 0; k < n; ++k) {
+    xs[k] = (VI)a[k] & sgn;
+    V ax = (V)((VI)a[k] ^ xs[k]);
+    const VI lt = ax < clampv;
+    ax = (V)(((VI)ax & lt) | ((VI)splat(clampv) & ~lt));
+    const V y = ax + ax;
+    t[k] = y * (real)1.4426950408889634 + magic;
+    const V nf = t[k] - magic;
+    r[k] = y - nf * (real)0.6931471803691238 - nf * (real)1.9082149292705877e-10;
+    p[k] = splat(c[0]);
+  }
+  for (i = 1; i < 13; ++i)
+    for (k = 0; k < n; ++k) p[k] = p[k] * r[k] + c[i];
+  for (k = 0; k < n; ++k) {
+    /* 2^n from t's bits: t = magic + n exactly, so (bits(t) + 1023) << 52 = (n + 1023) << 52 (the
+       shift drops magic's bits; no double-to-int64 conversion, which AVX2 lacks) */
+    const V e = p[k] * (V)(((VI)t[k] + 1023) << 52);
+    const V th = 1 - 2 * vrecip(e + 1);
+    o[k] = (V)((VI)th | xs[k]);
+  }
+}
+
+static inline __attribute__((always_inline)) V vtanh(V x) {
+  V o;
+  vtanh_n(&o, &x, 1);
+  return o;
 }
 #endif
 
@@ -197,7 +210,11 @@ static inline V vact(V a, int act) {
 static inline void store_act(real *restrict g, V *a, int act) {
   V *o = (V *)g;
   if (act == 1) {
+#if REAL_IS_DOUBLE && !defined(__AVX512F__) /* the row's vectors in lock step */
+    for (int q = 0; q < NV; q += TANH_K) vtanh_n(o + q, a + q, NV - q < TANH_K ? NV - q : TANH_K);
+#else /* float: lock step measured slower on a Zen 1 (10.6 against 12.1 GFLOP/s, 4 chains; 10.2 with 2) */
     for (int q = 0; q < NV; ++q) o[q] = vtanh(a[q]);
+#endif
   } else if (act == 2) {
     for (int q = 0; q < NV; ++q) o[q] = vact(a[q], 2);
   } else {
