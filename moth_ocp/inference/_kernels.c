@@ -49,7 +49,7 @@ typedef REAL real;
 #if defined(__AVX512F__)
 #define DEFER 1
 #else
-#define DEFER 0
+#define DEFER REAL_IS_DOUBLE
 #endif
 #endif
 typedef real V __attribute__((vector_size(VBYTES)));
@@ -246,7 +246,11 @@ static void sparse_layer(const real *restrict h, real *restrict g, int no, int a
   }
   if (act == 1 && DEFER) {
     V *o = (V *)g;
-    for (long q = 0; q < (long)no * NV; ++q) o[q] = vtanh(o[q]);
+    long q = 0;
+#if REAL_IS_DOUBLE && !defined(__AVX512F__)
+    for (; q + TANH_K <= (long)no * NV; q += TANH_K) vtanh_n(o + q, o + q, TANH_K);
+#endif
+    for (; q < (long)no * NV; ++q) o[q] = vtanh(o[q]);
   }
 }
 
