@@ -45,7 +45,8 @@ typedef REAL real;
 #ifndef DEFER /* 1: the activation in a pass over the whole layer after its FMAs; 0: per row, beside
                  the next row's FMAs.  Measured: with AVX-512 (Ice Lake) the pass is faster in float
                  and double; with AVX2 (Zen 1) per row is faster in float (14.1 against 12.7
-                 effective GFLOP/s per core) and the same in double */
+                 effective GFLOP/s per core), the pass in double with its lock-step tanh (4.2-4.5
+                 against 3.2-4.4 over six interleaved pairs) */
 #if defined(__AVX512F__)
 #define DEFER 1
 #else
