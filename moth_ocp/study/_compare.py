@@ -189,8 +189,11 @@ def _accuracy(net: _Net, data, raw, io, phys_rows, log) -> dict:
     return out
 
 
-def _latency(net: _Net, dense: _Net, data, cfg: CompareConfig, t_opt: float | None, log) -> dict:
-    """Single-query and batched timings of JAX (dense, masked), torch and the sparse C kernels."""
+def _latency(net: _Net, dense: _Net, data, cfg: CompareConfig, t_opt: float | None, log,
+             t_opt_alone: float | None = None) -> dict:
+    """Single-query and batched timings of JAX (dense, masked), torch and the sparse C kernels.
+    t_opt: the optimizer's mean time per problem within its batch (s); t_opt_alone: its median time
+    for one problem solved alone (s), the latency a single query replaces."""
     import jax
     import jax.numpy as jnp
 
@@ -324,6 +327,9 @@ def _latency(net: _Net, dense: _Net, data, cfg: CompareConfig, t_opt: float | No
         out["summary"]["optimizer_solve_time_mean_s"] = t_opt
         out["summary"]["speedup_single_query_vs_optimizer"] = speedup(t_opt, best_single)
         out["summary"]["speedup_batched_vs_optimizer"] = speedup(t_opt, 1.0 / best_sparse_q)
+    if t_opt_alone is not None:
+        out["summary"]["optimizer_one_problem_alone_median_s"] = t_opt_alone
+        out["summary"]["speedup_single_query_vs_optimizer_alone"] = speedup(t_opt_alone, best_single)
     return out
 
 
@@ -438,7 +444,7 @@ def compare(
         if cfg.latency_level is None
         else "CompareConfig.latency_level",
     }
-    t_opt = None
+    t_opt = t_opt_alone = None
     if nopt:
         x0, u, xf = (a[:nopt] for a in raw)
         target = xf[:, list(POS_IDX)]
@@ -448,12 +454,20 @@ def compare(
         u_net = controls_from_outputs(_predictor(chosen, data).predict(io[0][:nopt]))
         log(f"optimizer: {nopt} problems, warm start from {chosen.label}")
         warm = solve_inverse(x0, target, settings=st, initial_guess=u_net, workers=cfg.workers)
+        # the same problems one at a time: what one query costs the optimizer (its batch shares
+        # the work across SIMD lanes and workers)
+        alone = []
+        for i in range(nopt):
+            t1 = time.perf_counter()
+            solve_inverse(x0[i], target[i], settings=st, workers=1)
+            alone.append(time.perf_counter() - t1)
         res["optimizer"] = {
             "n": int(nopt),
             "residual_tol": cfg.residual_tol,
             "residual": stats(cold.residual),
             "success_rate": float(np.mean(cold.success)),
             "solve_time": stats(cold.solve_time),
+            "solve_time_one_problem_alone": stats(np.asarray(alone)),
             "outcomes": {o: int(np.sum(cold.outcome == o)) for o in sorted(set(cold.outcome.tolist()))},
             "control_errors_vs_generating": control_errors(cold.controls, u),
             "warm_start": warm_start_summary(cold, warm),
@@ -464,6 +478,7 @@ def compare(
         d[:, 2:] = wrap_angle(d[:, 2:])
         res["optimizer"]["network_residual_same_problems"] = stats(np.max(np.abs(d), axis=1))
         t_opt = float(np.mean(cold.solve_time))
+        t_opt_alone = float(np.median(alone))
     if predictions_path is not None:
         Xt, Yt = io
         Yd = _predictor(dense, data).predict(Xt)
@@ -488,7 +503,7 @@ def compare(
         )
         res["predictions_file"] = str(predictions_path)
     log(f"latency of {chosen.label} against the dense network")
-    res["latency"] = _latency(chosen, dense, data, cfg, t_opt, log)
+    res["latency"] = _latency(chosen, dense, data, cfg, t_opt, log, t_opt_alone)
     res["seconds"] = time.perf_counter() - t_all
     return res
 

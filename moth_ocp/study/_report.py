@@ -525,10 +525,19 @@ def _compare_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
                 s["sparse_batched_queries_per_s"] >= t["batched_queries_per_s"],
             ],
         ]
+        if "speedup_single_query_vs_optimizer_alone" in s:
+            rows.append(
+                [
+                    "speed-up over the optimizer solving one problem alone, single query",
+                    s["speedup_single_query_vs_optimizer_alone"],
+                    t["speedup_vs_optimizer"],
+                    s["speedup_single_query_vs_optimizer_alone"] >= t["speedup_vs_optimizer"],
+                ]
+            )
         if "speedup_single_query_vs_optimizer" in s:
             rows.append(
                 [
-                    "speed-up over the optimizer, single query",
+                    "speed-up over the optimizer's time per problem in its batch, single query",
                     s["speedup_single_query_vs_optimizer"],
                     t["speedup_vs_optimizer"],
                     s["speedup_single_query_vs_optimizer"] >= t["speedup_vs_optimizer"],
@@ -536,7 +545,7 @@ def _compare_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
             )
             rows.append(
                 [
-                    "speed-up over the optimizer, batched",
+                    "speed-up over the optimizer's time per problem in its batch, batched",
                     s["speedup_batched_vs_optimizer"],
                     t["speedup_vs_optimizer"],
                     s["speedup_batched_vs_optimizer"] >= t["speedup_vs_optimizer"],

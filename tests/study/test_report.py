@@ -50,7 +50,9 @@ def test_compare_result_rows(results):
     assert len(res["levels"]) == 3  # dense + two levels
     assert all("physical" in lv for lv in res["levels"])
     assert res["optimizer"]["n"] == 2
+    assert res["optimizer"]["solve_time_one_problem_alone"]["n"] == 2  # one at a time, beside the batch
     lat = res["latency"]
+    assert lat["summary"]["speedup_single_query_vs_optimizer_alone"] > 0
     assert set(lat["rows"]) == {"1", "64"}
     assert max(lat["agreement_max_abs_scaled"].values()) <= 1e-5
 
