@@ -15,10 +15,11 @@
    and the one-call SELL single query "c"; the older CSR and CasADi SX single-query paths) and the
    dense blocked kernel, single query and batches up to --max-batch.
 The speed-up over the optimizer divides the optimizer's mean solve time of one inverse problem
-(trained.optimizer.solve_time.mean_abs; without a results folder, the one kept from the previous
-run in --out, ~1.05 ms) by the pruned network's best single-query time (summary
+within its batch (trained.optimizer.solve_time.mean_abs; without a results folder, the one kept from
+the previous run in --out, ~1.05 ms) by the pruned network's best single-query time (summary
 sparse_single_query_s: the fastest of the "c", "csr" and "sx" paths, timed inside C; the Python
-call is in single_query.sparse_fast_python_call).
+call is in single_query.sparse_fast_python_call); speedup_single_query_vs_optimizer_alone divides
+the median time of the same problems solved one at a time (solve_time_one_problem_alone) by it.
 Prints a summary and writes benchmarks/results/network_vs_optimizer.json.
 """
 
@@ -53,7 +54,8 @@ def _trained_network(path: str, index: int):
     return p, m, sparsity, f"trained, pruned {sparsity:.2f} ({Path(path).name} network {nid})"
 
 
-def paper_architecture(max_batch: int, t_opt: float | None, min_time: float, sparsity: float,
+def paper_architecture(max_batch: int, t_opt: float | None, t_opt_alone: float | None, min_time: float,
+                       sparsity: float,
                        networks_file: str | None = None, index: int = 0) -> dict:
     """Latency of the paper's architecture pruned: a trained network from ``networks_file`` (the
     paper study's optimally sparse networks, whose zeros sit where training put them), else a
@@ -82,7 +84,7 @@ def paper_architecture(max_batch: int, t_opt: float | None, min_time: float, spa
 
     cfg = CompareConfig(batch_sizes=tuple(sorted({1, 128, 10_000, max_batch})), min_time=min_time,
                         n_physical=0, n_optimizer=0)
-    return _latency(pruned, dense, Data, cfg, t_opt, print)
+    return _latency(pruned, dense, Data, cfg, t_opt, print, t_opt_alone)
 
 
 def _previous(path: Path):
@@ -115,16 +117,19 @@ def main(argv=None) -> int:
                              "load_average_at_start": os.getloadavg()}}
     t0 = time.perf_counter()
     ds, run = res_dir / "dataset.h5", res_dir / "montecarlo" / "batch_00000.h5"
-    t_opt = None
+    t_opt = t_alone = None
     if ds.exists() and run.exists():
         cfg = CompareConfig(n_physical=args.n_physical, n_optimizer=args.n_optimizer,
                             batch_sizes=tuple(sorted({1, 128, 10_000, args.max_batch})),
                             montecarlo=str(res_dir / "montecarlo"), min_time=args.min_time)
         out["trained"] = compare(ds, run, cfg, command=out["command"], log=print)
         t_opt = out["trained"].get("optimizer", {}).get("solve_time", {}).get("mean_abs")
+        opt = out["trained"].get("optimizer", {})
+        t_alone = opt.get("solve_time_one_problem_alone", {}).get("median_abs")
         out["optimizer_compared_to"] = ("trained.optimizer.solve_time.mean_abs: the optimizer's mean solve "
-                                        "time "
-                                        "of one inverse problem, measured in this run")
+                                        "time of one inverse problem within its batch, and "
+                                        "trained.optimizer.solve_time_one_problem_alone.median_abs: one "
+                                        "problem solved alone, both measured in this run")
     else:
         print(f"{res_dir}: no dataset.h5 / montecarlo/batch_00000.h5 (run `moth-ocp demo` first); "
               "only the paper-architecture timing is run", file=sys.stderr)
@@ -133,14 +138,16 @@ def main(argv=None) -> int:
             out["trained"] = prev["trained"]
             out["trained_from"] = prev.get("command", "an earlier run")
             t_opt = prev["trained"].get("optimizer", {}).get("solve_time", {}).get("mean_abs")
+            t_alone = prev["trained"].get("optimizer", {}).get("solve_time_one_problem_alone", {}).get(
+                "median_abs")
             out["optimizer_compared_to"] = (f"trained.optimizer.solve_time.mean_abs = {t_opt} s: the "
                                             "optimizer's mean "
                                             f"solve time of one inverse problem in the earlier run "
                                             f"`{out['trained_from']}` (kept in this file)")
     what = args.networks_file or f"a random initialisation at sparsity {args.sparsity}"
     print(f"paper architecture 10-400-400-400-16-7: {what}")
-    out["paper_architecture"] = paper_architecture(args.max_batch, t_opt, args.min_time, args.sparsity,
-                                                   args.networks_file, args.network_index)
+    out["paper_architecture"] = paper_architecture(args.max_batch, t_opt, t_alone, args.min_time,
+                                                   args.sparsity, args.networks_file, args.network_index)
     out["seconds"] = time.perf_counter() - t0
     p = Path(args.out)
     p.parent.mkdir(parents=True, exist_ok=True)
