@@ -525,32 +525,17 @@ def _compare_section(doc: _Doc, res: Path, fig: Path, cmds: dict) -> dict:
                 s["sparse_batched_queries_per_s"] >= t["batched_queries_per_s"],
             ],
         ]
-        if "speedup_single_query_vs_optimizer_alone" in s:
-            rows.append(
-                [
-                    "speed-up over the optimizer solving one problem alone, single query",
-                    s["speedup_single_query_vs_optimizer_alone"],
-                    t["speedup_vs_optimizer"],
-                    s["speedup_single_query_vs_optimizer_alone"] >= t["speedup_vs_optimizer"],
-                ]
-            )
-        if "speedup_single_query_vs_optimizer" in s:
-            rows.append(
-                [
-                    "speed-up over the optimizer's time per problem in its batch, single query",
-                    s["speedup_single_query_vs_optimizer"],
-                    t["speedup_vs_optimizer"],
-                    s["speedup_single_query_vs_optimizer"] >= t["speedup_vs_optimizer"],
-                ]
-            )
-            rows.append(
-                [
-                    "speed-up over the optimizer's time per problem in its batch, batched",
-                    s["speedup_batched_vs_optimizer"],
-                    t["speedup_vs_optimizer"],
-                    s["speedup_batched_vs_optimizer"] >= t["speedup_vs_optimizer"],
-                ]
-            )
+        # the speed-ups over the optimizer (target: t["speedup_vs_optimizer"]), those measured
+        speedups = [
+            ("speed-up over the optimizer solving one problem alone, single query",
+             "speedup_single_query_vs_optimizer_alone"),
+            ("speed-up over the optimizer's time per problem in its batch, single query",
+             "speedup_single_query_vs_optimizer"),
+            ("speed-up over the optimizer's time per problem in its batch, batched",
+             "speedup_batched_vs_optimizer"),
+        ]
+        rows += [[label, s[key], t["speedup_vs_optimizer"], s[key] >= t["speedup_vs_optimizer"]]
+                 for label, key in speedups if key in s]
         rows.append(
             [
                 "sparse over dense, same C kernel, batched",
