@@ -220,6 +220,12 @@ def thorough_swaps(weights: Sequence[ArrayLike]) -> int:
     return min(THOROUGH_SWAPS_MAX, THOROUGH_SWAPS_PER_NEURON * hidden)
 
 
+def _construction_swaps(weights: Sequence[ArrayLike]) -> int:
+    """The swaps of :func:`window_order`'s default search: 50 per hidden neuron, at most 100 000."""
+    hidden = sum(int(np.shape(w)[1]) for w in list(weights)[:-1])
+    return min(100_000, 50 * hidden)
+
+
 def window_order(weights: Sequence[ArrayLike], biases: Sequence[ArrayLike], vl: int,
                  iters: int | None = None, seed: int = 1, lib: ctypes.CDLL | None = None
                  ) -> tuple[list[np.ndarray], list[np.ndarray], dict]:
@@ -232,7 +238,7 @@ def window_order(weights: Sequence[ArrayLike], biases: Sequence[ArrayLike], vl: 
     ws = [np.asarray(w, np.float64) for w in weights]
     bs = [np.asarray(b, np.float64).ravel() for b in biases]
     hidden = sum(w.shape[1] for w in ws[:-1])
-    iters = min(100_000, 50 * hidden) if iters is None else int(iters)
+    iters = _construction_swaps(ws) if iters is None else int(iters)
     masks = np.concatenate([(w != 0).astype(np.uint8).ravel() for w in ws]) if ws else np.zeros(0, np.uint8)
     dims = np.asarray([d for w in ws for d in w.shape], np.int32)
     perm = np.zeros(max(1, hidden), np.int32)
@@ -485,9 +491,8 @@ class BlockedKernel:
         ``moth-ocp export-c`` (windowed permutes with AVX-512, SELL-C with AVX2, CSR loops
         otherwise), compiled for this host once and cached.  Its functions ignore the handle."""
         real = "double" if self.dtype == np.float64 else "float"
-        hidden = sum(np.shape(w)[1] for w in self._weights[:-1])
         # the AVX-512 neuron order only where that path is compiled, with the construction's search
-        swaps = min(100_000, 50 * hidden) if self._lib.wp_available() else 0
+        swaps = _construction_swaps(self._weights) if self._lib.wp_available() else 0
         assert self._code_source is not None
         src = self._code_source(self._weights, self._biases, self._activation, self._xs64, self._ys64,
                                name="moth_code_predict", real=real, order_swaps=swaps)
@@ -529,13 +534,14 @@ class BlockedKernel:
                 try:
                     made[k] = make[k]()
                 except (RuntimeError, OSError) as e:  # the generated code did not compile or load
-                    if len(kinds) == 1:
+                    if k != "code" or len(kinds) == 1:
                         raise
                     self.single_skipped[k] = str(e)  # "auto" goes on with the other kernels
-            code = self._code_lib if "code" in made else None
             fns = {"window": (lib.wp_forward, lib.wp_serial, lib.wp_free),
-                   "sell": (lib.one_forward, lib.one_serial, lib.one_free),
-                   **({"code": (code.code_forward, code.code_serial, code.code_free)} if code else {})}
+                   "sell": (lib.one_forward, lib.one_serial, lib.one_free)}
+            if "code" in made:
+                c = self._code_lib
+                fns["code"] = (c.code_forward, c.code_serial, c.code_free)
             self.single_times = {}
             if len(made) > 1:  # time them on the same queries, best of 5 runs of 64, keep the fastest
                 X = np.zeros((64, self.d_in))
