@@ -146,17 +146,17 @@ def _tree_rss(pid: int) -> int:
 
 
 def kernel_model(steps_per_traj: float, rejected_per_traj: float, traj_per_s: float, cores: int,
-                 ghz: float, lanes: int | None = None, vector_ops_per_cycle: float | None = None) -> dict:
+                 ghz: float, lanes: int | None = None, vector_ops_per_cycle: float = 2.0) -> dict:
     """Operation counts of one Rodas4 step (from the generated C) and the implied limit.
 
     lanes: doubles per vector of the kernel's build (default: 8 with AVX-512, else 4);
-    vector_ops_per_cycle: vector add/mul/FMA issued per cycle and core (default 2: two FMA units of
+    vector_ops_per_cycle: vector add/mul/FMA issued per cycle and core (2: two FMA units of
     the vector's width; a Zen 1 does one 256-bit operation per cycle on its two 128-bit pipes)."""
     if lanes is None:  # the kernel is built with -march=native: 8 lanes where the CPU has AVX-512F
         cpuinfo = Path("/proc/cpuinfo")
         lanes = 8 if cpuinfo.exists() and " avx512f" in cpuinfo.read_text() else 4
     lanes = int(lanes)
-    vpc = 2.0 if vector_ops_per_cycle is None else float(vector_ops_per_cycle)
+    vpc = float(vector_ops_per_cycle)
     from moth_ocp.integrate._rosenbrock import _lane_functions, _source
 
     src = _source(mo.MothParams())
