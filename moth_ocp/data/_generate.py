@@ -67,6 +67,7 @@ from ..model import CONTROL_NAMES, CONTROL_UNITS, STATE_NAMES, STATE_UNITS
 from ._convention import add_dimensions, attach
 from ._hdf5 import open_dataset
 from ._journal import _diff, _Lock, _manifest_hash, _part_path, _read_part, _write_part
+from ._ring import ChunkRing
 from ._spec import (
     _DATASETS,
     _STATUS_NAMES,
@@ -309,8 +310,9 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
 
     Each finished chunk goes to the journal first (atomically, as in :func:`_run_chunks`), then to
     a writer process (:func:`_stream_child`, forked like :func:`_write_isolated`) in row order,
-    with the inputs the worker sampled (no second sampling); chunks finished by an earlier run are
-    read from the journal by the writer.  Out-of-order results wait in a window of a few chunks,
+    with the inputs the worker sampled (no second sampling): through a few slots of shared memory
+    (:class:`ChunkRing`) to a forked writer, pickled through the pipe to a spawned one; chunks
+    finished by an earlier run are read from the journal by the writer.  Out-of-order results wait in a window of a few chunks,
     so memory stays bounded whatever N is.  On any failure or interruption the temp file is
     removed and the journal kept: the same command resumes.
     """
@@ -319,29 +321,33 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
     tmp = make_temp(path)
     threaded = any(m in sys.modules for m in ("jax", "torch"))  # forking them can deadlock
     ctx = mp.get_context("spawn") if threaded else mp.get_context("fork")
+    ring = None if threaded else ChunkRing(min(chunk_size, spec.n))  # shared with the forked writer
     data_r, data_w = ctx.Pipe(duplex=False)
     stat_r, stat_w = ctx.Pipe(duplex=False)
     writer = ctx.Process(target=_stream_child, name="moth-ocp-write",
                          args=(data_r, stat_w, tmp, journal, spec, identity, chunk_size, nchunks, mhash,
-                               (data_w, stat_r)))
+                               (data_w, stat_r), ring))
     writer.start()
     data_r.close()
     stat_w.close()
-    state: dict = {"next": 0, "final": None}
+    state: dict = {"next": 0, "final": None, "free": list(range(ring.slots)) if ring else []}
     ready: dict[int, tuple] = {}
     wbar = progress_bar(spec.n, "writing", "row") if progress else None
 
-    def drain(block: bool) -> None:
-        """Take the writer's messages: progress, then its final ("ok", counts) or error."""
-        while state["final"] is None and (block or stat_r.poll()):
+    def drain(block: bool, until=None) -> None:
+        """Take the writer's messages: progress, free ring slots, then its final ("ok", counts) or
+        error.  block: wait for messages until ``until()`` holds (always: until the final one)."""
+        while state["final"] is None and (block and not (until and until()) or stat_r.poll()):
             try:
                 msg = stat_r.recv()
             except (EOFError, OSError):
                 state["final"] = ("gone",)
-                return
+                break
             if msg[0] == "progress":
                 if wbar is not None:
                     wbar.update(msg[1])
+            elif msg[0] == "free":
+                state["free"].append(msg[1])
             else:
                 state["final"] = msg
         if state["final"] is not None and state["final"][0] != "ok":
@@ -365,7 +371,15 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
             if i in done:
                 send(("journal", i))
             elif i in ready:
-                send(("chunk", i, *ready.pop(i)))
+                x0, u, xf, st = ready.pop(i)
+                if ring is None:
+                    send(("chunk", i, x0, u, xf, st))
+                else:  # a free slot (the writer frees one as soon as it has copied a chunk out)
+                    drain(True, until=lambda: bool(state["free"]))
+                    if not state["free"]:
+                        raise RuntimeError(f"writing {tmp} failed: the writer ended before chunk {i}")
+                    k = state["free"].pop()
+                    send(("slot", i, k, ring.put(k, x0, u, xf, st)))
             else:
                 return
             state["next"] = i + 1
@@ -409,6 +423,8 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
     finally:
         data_w.close()
         stat_r.close()
+        if ring is not None:
+            ring.close()
         if wbar is not None:
             wbar.close()
         if not committed:
@@ -469,8 +485,10 @@ def _run_chunks_ordered(todo, identity, chunk_size, workers, threads, store, nex
 
 
 def _stream_child(data_conn, stat_conn, tmp, journal, spec, identity, chunk_size, nchunks, mhash,
-                  parent_ends=()) -> None:
-    """The writer process of :func:`_stream`: chunks arrive in row order on ``data_conn``.
+                  parent_ends=(), ring: ChunkRing | None = None) -> None:
+    """The writer process of :func:`_stream`: chunks arrive in row order on ``data_conn``, their
+    arrays in the message or (forked) in a slot of ``ring``, sent back free on ``stat_conn`` once
+    copied out.
 
     parent_ends: the parent's ends of the two pipes, closed here first (a forked child inherits
     them): then a parent that dies (SIGKILL) gives EOF here and this process exits, the temp
@@ -484,6 +502,10 @@ def _stream_child(data_conn, stat_conn, tmp, journal, spec, identity, chunk_size
         msg = data_conn.recv()
         if msg[0] == "journal" and msg[1] == i:
             return None  # read from the journal, checked against the seed's sample
+        if msg[0] == "slot" and msg[1] == i and ring is not None and msg[3] == rows[1] - rows[0]:
+            arrays = ring.take(msg[2], msg[3])
+            stat_conn.send(("free", msg[2]))
+            return arrays
         if msg[0] != "chunk" or msg[1] != i:
             raise RuntimeError(f"writer: expected chunk {i}, got {msg[:2]!r}")
         return msg[2:]
@@ -687,7 +709,7 @@ def _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash, report
                 while buffered >= H or (upto_all and buffered > 0):
                     m = min(H, buffered)
                     for k in dsets:
-                        a = np.concatenate(buf[k])
+                        a = buf[k][0] if len(buf[k]) == 1 else np.concatenate(buf[k])
                         dsets[k][written:written + m] = a[:m]
                         buf[k] = [a[m:]]
                     written += m

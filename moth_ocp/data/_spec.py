@@ -132,16 +132,21 @@ def sample_inputs(seed: int, ranges: SamplingRanges | None = None, start: int = 
     stop = start + 1 if stop is None else _int_field("sample_inputs", "stop", stop, start)
     if stop == start:
         return np.empty((0, 8)), np.empty((0, 3))
-    b0, b1 = start // SAMPLING_BLOCK, (stop - 1) // SAMPLING_BLOCK
-    blocks = [np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(b,))))
-              .random((SAMPLING_BLOCK, 11)) for b in range(b0, b1 + 1)]
-    U = np.concatenate(blocks)[start - b0 * SAMPLING_BLOCK: stop - b0 * SAMPLING_BLOCK]
     lo, hi = _bounds(ranges)
-    V = lo + (hi - lo) * U
+    V = np.empty((stop - start, 11))  # (n, 11): x0 columns then u columns
+    for b in range(start // SAMPLING_BLOCK, (stop - 1) // SAMPLING_BLOCK + 1):
+        g = np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(b,))))
+        r0, r1 = max(start, b * SAMPLING_BLOCK), min(stop, (b + 1) * SAMPLING_BLOCK)  # rows of block b
+        if r1 - r0 == SAMPLING_BLOCK:  # the whole block: drawn in place
+            g.random(out=V[r0 - start: r1 - start])
+        else:  # the block's numbers are drawn in full (row i never depends on start/stop)
+            V[r0 - start: r1 - start] = g.random((SAMPLING_BLOCK, 11))[r0 - b * SAMPLING_BLOCK: r1 - b * SAMPLING_BLOCK]
+    V *= hi - lo  # low + (high - low) * U, in place (the same numbers as the expression)
+    V += lo
     return np.ascontiguousarray(V[:, :8]), np.ascontiguousarray(V[:, 8:])
 
 
 def _digest(x0: np.ndarray, u: np.ndarray) -> np.ndarray:
-    h = hashlib.sha256(np.ascontiguousarray(x0).tobytes())
-    h.update(np.ascontiguousarray(u).tobytes())
+    h = hashlib.sha256(np.ascontiguousarray(x0))  # the arrays' bytes, without a copy
+    h.update(np.ascontiguousarray(u))
     return np.frombuffer(h.digest(), dtype=np.uint8).copy()

@@ -139,6 +139,23 @@ def test_fast_method_identical_file_whatever_threads_and_chunks(tmp_path):
     assert np.array_equal(xf, simulate(rx0, ru).xf)
 
 
+def test_forked_and_spawned_writer_write_the_same_file(tmp_path):
+    """The streaming writer is forked (chunks handed over in shared memory) unless JAX or torch is
+    loaded (then spawned, chunks pickled through the pipe): the same bytes either way.  Each run in
+    a fresh interpreter, so that which modules this test process has loaded does not matter."""
+    code = ("import sys\n{pre}\nfrom moth_ocp.data import DatasetSpec, generate_dataset\n"
+            "assert ('jax' in sys.modules) == {jax}\n"
+            "generate_dataset(sys.argv[1], DatasetSpec(n=20000, seed=12), chunk_size=3000, workers=2)\n")
+    outs = []
+    for name, pre, jax in (("forked", "", False), ("spawned", "import jax", True)):
+        out = tmp_path / f"{name}.h5"
+        r = subprocess.run([sys.executable, "-c", code.format(pre=pre, jax=jax), str(out)],
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr[-2000:]
+        outs.append(sha(out))
+    assert outs[0] == outs[1]
+
+
 def test_fast_method_resume_after_sigkill_with_threads(tmp_path):
     n, chunk = 300_000, 8192
     out = tmp_path / "out.h5"

@@ -1,0 +1,71 @@
+"""Hand-over of finished chunks to the forked writer process through shared memory.
+
+The streaming writer of ``generate`` (``_generate._stream``) used to receive each chunk's arrays
+pickled through a pipe: four copies and some forty wake-ups per chunk of 16 384 rows (2.5 MB), about
+0.3-0.5 CPU seconds per million rows on a two-core machine, where every such second is taken from
+the integrator (issue 12).  Here the arrays go into one of a few fixed slots of an anonymous shared
+mapping, made before the fork and so inherited by the writer; the pipe carries only the slot's
+number, and the writer sends the slot back free once it has copied the rows out.
+
+Memory: ``slots x rows x 153`` bytes (7.5 MB for three slots of the default chunk size).  Anonymous
+shared memory needs a forked child; a spawned writer (when JAX or torch threads run in the parent)
+gets the arrays through the pipe as before.
+"""
+
+from __future__ import annotations
+
+import mmap
+
+import numpy as np
+
+__all__ = ["ChunkRing", "RING_SLOTS"]
+
+RING_SLOTS = 3  # one being filled, one being copied out by the writer, one spare
+
+# per row: x0 (8 float64), u (3 float64), xf (8 float64), status (1 int8)
+_FIELDS = (("x0", (8,), np.float64), ("u", (3,), np.float64), ("xf", (8,), np.float64),
+           ("status", (), np.int8))
+
+
+class ChunkRing:
+    """``slots`` slots of up to ``rows`` rows of (x0 (rows, 8), u (rows, 3), xf (rows, 8) float64,
+    status (rows,) int8) in one ``MAP_SHARED | MAP_ANONYMOUS`` mapping.  Create it before forking;
+    :meth:`put` in one process, :meth:`take` in the other (the slot's ownership is passed by
+    message: this class does no locking)."""
+
+    def __init__(self, rows: int, slots: int = RING_SLOTS) -> None:
+        if int(rows) < 1 or int(slots) < 1:
+            raise ValueError(f"ChunkRing: rows and slots must be >= 1, got {rows} and {slots}")
+        self.rows, self.slots = int(rows), int(slots)
+        # each field starts on a 64-byte boundary
+        self._offsets, off = [], 0
+        for _, shape, dt in _FIELDS:
+            self._offsets.append(off)
+            off += -(-self.rows * int(np.prod(shape, dtype=np.int64)) * np.dtype(dt).itemsize // 64) * 64
+        self.slot_bytes = off
+        self._mm = mmap.mmap(-1, self.slots * self.slot_bytes)  # Unix: MAP_SHARED | MAP_ANONYMOUS
+
+    def _views(self, slot: int, n: int) -> list[np.ndarray]:
+        if not 0 <= slot < self.slots or not 0 <= n <= self.rows:
+            raise ValueError(f"ChunkRing: slot {slot} of {self.slots}, {n} rows of at most {self.rows}")
+        base = slot * self.slot_bytes
+        return [np.frombuffer(self._mm, dtype=dt, count=n * int(np.prod(shape, dtype=np.int64)),
+                              offset=base + off).reshape((n, *shape))
+                for (_, shape, dt), off in zip(_FIELDS, self._offsets, strict=True)]
+
+    def put(self, slot: int, x0: np.ndarray, u: np.ndarray, xf: np.ndarray, status: np.ndarray) -> int:
+        """Copy one chunk's arrays into ``slot``; returns its number of rows."""
+        n = len(x0)
+        for view, a, (name, shape, _) in zip(self._views(slot, n), (x0, u, xf, status), _FIELDS, strict=True):
+            if np.shape(a) != (n, *shape):
+                raise ValueError(f"ChunkRing.put: {name} has shape {np.shape(a)}, expected {(n, *shape)}")
+            view[...] = a
+        return n
+
+    def take(self, slot: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Copies of the ``n`` rows in ``slot`` (x0, u, xf, status): the slot may be reused at once."""
+        x0, u, xf, st = (v.copy() for v in self._views(slot, n))
+        return x0, u, xf, st
+
+    def close(self) -> None:
+        self._mm.close()
