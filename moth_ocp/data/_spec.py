@@ -140,7 +140,8 @@ def sample_inputs(seed: int, ranges: SamplingRanges | None = None, start: int = 
         if r1 - r0 == SAMPLING_BLOCK:  # the whole block: drawn in place
             g.random(out=V[r0 - start: r1 - start])
         else:  # the block's numbers are drawn in full (row i never depends on start/stop)
-            V[r0 - start: r1 - start] = g.random((SAMPLING_BLOCK, 11))[r0 - b * SAMPLING_BLOCK: r1 - b * SAMPLING_BLOCK]
+            o = b * SAMPLING_BLOCK
+            V[r0 - start: r1 - start] = g.random((SAMPLING_BLOCK, 11))[r0 - o: r1 - o]
     V *= hi - lo  # low + (high - low) * U, in place (the same numbers as the expression)
     V += lo
     return np.ascontiguousarray(V[:, :8]), np.ascontiguousarray(V[:, 8:])
