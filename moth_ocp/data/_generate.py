@@ -313,8 +313,8 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
     with the inputs the worker sampled (no second sampling): through a few slots of shared memory
     (:class:`ChunkRing`) to a forked writer, pickled through the pipe to a spawned one; chunks
     finished by an earlier run are read from the journal by the writer.  Out-of-order results wait
-    in a window of a few chunks, so memory stays bounded whatever N is.  On any failure or interruption the temp file is
-    removed and the journal kept: the same command resumes.
+    in a window of a few chunks, so memory stays bounded whatever N is.  On any failure or
+    interruption the temp file is removed and the journal kept: the same command resumes.
     """
     import multiprocessing as mp
 
