@@ -148,6 +148,6 @@ def sample_inputs(seed: int, ranges: SamplingRanges | None = None, start: int = 
 
 
 def _digest(x0: np.ndarray, u: np.ndarray) -> np.ndarray:
-    h = hashlib.sha256(memoryview(np.ascontiguousarray(x0)))  # the arrays' bytes, without a copy
-    h.update(memoryview(np.ascontiguousarray(u)))
+    h = hashlib.sha256(np.ascontiguousarray(x0).data)  # the arrays' bytes, without a copy
+    h.update(np.ascontiguousarray(u).data)
     return np.frombuffer(h.digest(), dtype=np.uint8).copy()
