@@ -39,14 +39,19 @@ typedef REAL real;
 #define VL ((int)(VBYTES / sizeof(real)))
 #define B (NV * VL)
 #ifndef TANH_K /* vectors of one double tanh evaluation in lock step (vtanh_n, builds without
-                  AVX-512), at most */
-#define TANH_K 4
+                  AVX-512), at most.  Measured, batched float64 kernel, effective GFLOP/s on two
+                  cores, best of six interleaved runs: Zen 3, 2 / 4 / 6 / 8 / 12 / 16 side by side
+                  21.5 / 23.2 / 25.4 / 26.2 / 21.9 / 21.2 (8: the Horner chains' latency hidden; more
+                  spill); Zen 1 (four then): 4 against 1 chain 1.5x in a microbenchmark, 8 not
+                  measured there */
+#define TANH_K 8
 #endif
 #ifndef DEFER /* 1: the activation in a pass over the whole layer after its FMAs; 0: per row, beside
                  the next row's FMAs.  Measured: with AVX-512 (Ice Lake) the pass is faster in float
                  and double; with AVX2 (Zen 1) per row is faster in float (14.1 against 12.7
                  effective GFLOP/s per core), the pass in double with its lock-step tanh (4.2-4.5
-                 against 3.2-4.4 over six interleaved pairs) */
+                 against 3.2-4.4 over six interleaved pairs); the same on a Zen 3 (two cores, best
+                 of five / six runs: float 70.6 against 61.8, double 26.2 against 24.7) */
 #if defined(__AVX512F__)
 #define DEFER 1
 #else
@@ -161,7 +166,7 @@ static inline V vtanh(V x) {
    vectors in lock step (n is a constant at every call: the loops unroll and the n chains of the
    degree-12 Horner polynomial, latency-bound one at a time, interleave; on a Zen 1, four side by
    side: 1.5x faster in a microbenchmark, the batched float64 kernel 3.4-4.0 -> 4.4 effective
-   GFLOP/s per core) */
+   GFLOP/s per core; on a Zen 3, eight: 23.2 -> 26.2 GFLOP/s on two cores against four) */
 static inline __attribute__((always_inline)) void vtanh_n(V *o, const V *a, const int n) {
   static const real c[13] = {1.0 / 479001600.0, 1.0 / 39916800.0, 1.0 / 3628800.0, 1.0 / 362880.0,
                              1.0 / 40320.0, 1.0 / 5040.0, 1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0,
