@@ -15,7 +15,10 @@ In one run, interleaved, best of ``--rounds``:
   first ``--n-slow`` of the same trajectories;
 * ``moth-ocp generate --n N --seed 1 --workers W`` as a subprocess (wall time of the command,
   the library's own elapsed time from its summary line, the peak RSS of the command's process
-  tree) against ``simulate`` on the same N rows.
+  tree) against ``simulate`` on the same N rows.  The package's modules are byte-compiled first
+  (``compileall``, as ``pip install`` does for an installed package): an editable checkout run with
+  ``PYTHONDONTWRITEBYTECODE=1`` would otherwise compile about 60 modules from source at every start
+  (0.1 s of the command's 0.35-0.5 s start-up, measured on a Zen 3).
 
 Accuracy (fast method, each tolerance): max error against CVODES at rtol = atol = 1e-12, scaled
 per state by the largest |xf| of the set, on held-out states: 3000 fresh samples, 500 random box
@@ -257,6 +260,9 @@ def main(argv=None) -> int:
         from moth_ocp.data import sample_inputs
 
         gx, gu = sample_inputs(1, None, 0, a.n_generate)
+        import compileall
+
+        compileall.compile_dir(str(ROOT / "moth_ocp"), quiet=1)  # what an installed package has
         sims, gens = [], []
         with tempfile.TemporaryDirectory(dir=ROOT / "benchmarks" / "results") as d:
             for _ in range(a.rounds):
@@ -266,7 +272,7 @@ def main(argv=None) -> int:
                 gens.append(run_generate(a.n_generate, W, d))
         best = min(gens, key=lambda g: g["wall_s"])
         sim_rate = a.n_generate / min(sims)
-        res["generate"] = {**best, "all_wall_s": [g["wall_s"] for g in gens],
+        res["generate"] = {**best, "all_wall_s": [g["wall_s"] for g in gens], "bytecode": "precompiled",
                            "simulate_same_rows_s_best": min(sims), "simulate_traj_per_s": sim_rate,
                            "wall_fraction_of_simulate": best["rows_per_s_wall"] / sim_rate,
                            "library_fraction_of_simulate":
