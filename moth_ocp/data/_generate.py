@@ -353,8 +353,7 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
         if state["final"] is not None and state["final"][0] != "ok":
             writer.join(5)
             if state["final"][0] == "gone":
-                raise RuntimeError(f"writing {tmp} failed: the writer process ended with status "
-                                   f"{writer.exitcode}")
+                raise _writer_died(tmp, writer.exitcode)
             raise _child_error(state["final"], tmp)
 
     def send(msg) -> None:
@@ -363,7 +362,7 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
             data_w.send(msg)
         except (BrokenPipeError, EOFError, OSError):
             drain(True)  # raises the writer's error
-            raise RuntimeError(f"writing {tmp} failed: the writer stopped reading") from None
+            raise _writer_died(tmp, writer.exitcode) from None
 
     def advance() -> None:
         while state["next"] < nchunks:
@@ -377,7 +376,7 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
                 else:  # a free slot (the writer frees one as soon as it has copied a chunk out)
                     drain(True, until=lambda: bool(state["free"]))
                     if not state["free"]:
-                        raise RuntimeError(f"writing {tmp} failed: the writer ended before chunk {i}")
+                        raise _writer_died(tmp, writer.exitcode)
                     k = state["free"].pop()
                     send(("slot", i, k, ring.put(k, x0, u, xf, st)))
             else:
@@ -514,6 +513,13 @@ def _stream_child(data_conn, stat_conn, tmp, journal, spec, identity, chunk_size
                                                  lambda m: stat_conn.send(("progress", m)), source))
 
 
+def _writer_died(tmp, exitcode) -> ChildProcessError:
+    """The error for a writer process that ended without a report (killed, out of memory)."""
+    return ChildProcessError(f"writing {tmp} failed: the writer process ended with status {exitcode} "
+                             "(killed, or out of memory?); the finished chunks are kept in the journal: "
+                             "run the same command again to resume")
+
+
 def _child_error(msg, tmp) -> BaseException:
     """The exception for a writer process's error message (kind, errno, text)."""
     kind, errno_, text = msg
@@ -645,7 +651,7 @@ def _write_isolated(tmp, journal, spec, identity, chunk_size, nchunks, mhash, pr
     if msg is not None and msg[0] == "ok":
         return msg[1]
     if msg is None:
-        raise RuntimeError(f"writing {tmp} failed: the writer process ended with status {p.exitcode}")
+        raise _writer_died(tmp, p.exitcode)
     kind, errno_, text = msg
     if kind == "disk":
         raise OSError(28, text)
