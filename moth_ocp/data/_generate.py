@@ -67,7 +67,7 @@ from ..model import CONTROL_NAMES, CONTROL_UNITS, STATE_NAMES, STATE_UNITS
 from ._convention import add_dimensions, attach
 from ._hdf5 import open_dataset
 from ._journal import _diff, _Lock, _manifest_hash, _part_path, _read_part, _write_part
-from ._ring import ChunkRing
+from ._ring import ChunkRing, ring_fits
 from ._spec import (
     _DATASETS,
     _STATUS_NAMES,
@@ -321,7 +321,9 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
     tmp = make_temp(path)
     threaded = any(m in sys.modules for m in ("jax", "torch"))  # forking them can deadlock
     ctx = mp.get_context("spawn") if threaded else mp.get_context("fork")
-    ring = None if threaded else ChunkRing(min(chunk_size, spec.n))  # shared with the forked writer
+    slot_rows = min(chunk_size, spec.n)
+    # the chunks' arrays reach a forked writer through shared memory (a spawned one: pickled)
+    ring = None if threaded or not ring_fits(slot_rows) else ChunkRing(slot_rows)
     data_r, data_w = ctx.Pipe(duplex=False)
     stat_r, stat_w = ctx.Pipe(duplex=False)
     writer = ctx.Process(target=_stream_child, name="moth-ocp-write",

@@ -7,7 +7,8 @@ the integrator (issue 12).  Here the arrays go into one of a few fixed slots of 
 mapping, made before the fork and so inherited by the writer; the pipe carries only the slot's
 number, and the writer sends the slot back free once it has copied the rows out.
 
-Memory: ``slots x rows x 153`` bytes (7.5 MB for three slots of the default chunk size).  Anonymous
+Memory: ``slots x rows x 153`` bytes (7.5 MB for three slots of the default chunk size); a job whose
+slots would pass ``RING_MAX_BYTES`` (chunks of more than ~580 000 rows) uses the pipe.  Anonymous
 shared memory needs a forked child; a spawned writer (when JAX or torch threads run in the parent)
 gets the arrays through the pipe as before.
 """
@@ -18,13 +19,20 @@ import mmap
 
 import numpy as np
 
-__all__ = ["ChunkRing", "RING_SLOTS"]
+__all__ = ["ChunkRing", "RING_SLOTS", "RING_MAX_BYTES", "ring_fits"]
 
 RING_SLOTS = 3  # one being filled, one being copied out by the writer, one spare
+RING_MAX_BYTES = 256 * 2**20  # larger work chunks go through the pipe (memory stays bounded)
+ROW_BYTES = 8 * (8 + 3 + 8) + 1
 
 # per row: x0 (8 float64), u (3 float64), xf (8 float64), status (1 int8)
 _FIELDS = (("x0", (8,), np.float64), ("u", (3,), np.float64), ("xf", (8,), np.float64),
            ("status", (), np.int8))
+
+
+def ring_fits(rows: int, slots: int = RING_SLOTS) -> bool:
+    """Whether a ring of ``slots`` slots of ``rows`` rows stays within ``RING_MAX_BYTES``."""
+    return int(rows) * ROW_BYTES * int(slots) <= RING_MAX_BYTES
 
 
 class ChunkRing:
