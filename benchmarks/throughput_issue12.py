@@ -114,15 +114,25 @@ def run_generate(n: int, workers: int, directory: str) -> dict:
     out = os.path.join(directory, "gen.h5")
     cmd = [sys.executable, "-m", "moth_ocp.cli", "generate", "--n", str(n), "--seed", "1",
            "--workers", str(workers), "--out", out, "--overwrite"]
+    import threading
+
     t = time.perf_counter()
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env=dict(os.environ, MOTH_OCP_QUIET="1"))
+    res: dict = {}
+
+    def wait() -> None:  # the wall time from the command's exit, not from the next RSS sample
+        res["so"], res["se"] = p.communicate()
+        res["end"] = time.perf_counter()
+
+    waiter = threading.Thread(target=wait)
+    waiter.start()
     peak = 0
-    while p.poll() is None:  # sum of the RSS of the command and its children, sampled
+    while waiter.is_alive():  # sum of the RSS of the command and its children, sampled
         peak = max(peak, _tree_rss(p.pid))
-        time.sleep(0.05)
-    wall = time.perf_counter() - t
-    so, se = p.communicate()
+        waiter.join(0.05)
+    wall = res["end"] - t
+    so, se = res["so"], res["se"]
     if p.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed ({p.returncode}): {se[-2000:]}")
     size = os.path.getsize(out)
