@@ -40,10 +40,10 @@ typedef REAL real;
 #define B (NV * VL)
 #ifndef TANH_K /* vectors of one double tanh evaluation in lock step (vtanh_n, builds without
                   AVX-512), at most.  Measured, batched float64 kernel, effective GFLOP/s on two
-                  cores, best of six interleaved runs: Zen 3, 2 / 4 / 6 / 8 / 12 / 16 side by side
-                  21.5 / 23.2 / 25.4 / 26.2 / 21.9 / 21.2 (8: the Horner chains' latency hidden; more
-                  spill); Zen 1 (four then): 4 against 1 chain 1.5x in a microbenchmark, 8 not
-                  measured there */
+                  cores, best of interleaved runs (six for 4 / 6 / 8, two or three for the others):
+                  Zen 3, 2 / 4 / 6 / 8 / 12 / 16 side by side 21.5 / 23.2 / 25.4 / 26.2 / 21.9 / 21.2
+                  (8: the Horner chains' latency hidden; more spill); Zen 1 (four then): 4 against 1
+                  chain 1.5x in a microbenchmark, 8 not measured there */
 #define TANH_K 8
 #endif
 #ifndef DEFER /* 1: the activation in a pass over the whole layer after its FMAs; 0: per row, beside
