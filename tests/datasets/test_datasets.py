@@ -156,44 +156,14 @@ def test_forked_and_spawned_writer_write_the_same_file(tmp_path):
     assert outs[0] == outs[1]
 
 
-def test_fast_method_resume_after_sigkill_with_threads(tmp_path):
+@pytest.mark.parametrize("victim", ["command", "writer"])
+def test_fast_method_resume_after_sigkill_with_threads(tmp_path, victim):
+    """SIGKILL to the command, or to its forked writer while chunks are integrated (the command may
+    be waiting for a free shared-memory slot: it then stops with a message naming the writer, no
+    traceback, no temp file): the journal kept, and the same command finishes the same file."""
     n, chunk = 300_000, 8192
     out = tmp_path / "out.h5"
     args = ["generate", "--n", str(n), "--seed", "5", "--out", str(out), "--chunk-size", str(chunk),
-            "--workers", "2", "--quiet"]
-    journal = Path(str(out) + ".parts")
-    p = subprocess.Popen([sys.executable, "-m", "moth_ocp.cli", *args], cwd=tmp_path, env=_env(),
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and p.poll() is None:
-            if journal.is_dir() and len(list(journal.glob("part-*.npz"))) >= 3:
-                break
-            time.sleep(0.01)
-        assert p.poll() is None, f"finished before it could be interrupted: {p.communicate()}"
-        p.kill()
-        p.communicate(timeout=60)  # the writer process exits with its parent (its pipes close)
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
-    assert not out.exists() and journal.is_dir()
-    r = subprocess.run([sys.executable, "-m", "moth_ocp.cli", *args[:-2], "1", "--quiet"], cwd=tmp_path,
-                       env=_env(), capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
-    direct = tmp_path / "direct.h5"
-    generate_dataset(direct, DatasetSpec(n=n, seed=5), chunk_size=50000, workers=2)
-    assert sha(out) == sha(direct)
-    assert not journal.exists() and not list(tmp_path.glob(".out.h5.*.tmp"))
-
-
-def test_killed_writer_is_a_clear_error_and_resumable(tmp_path):
-    """SIGKILL to the forked writer while chunks are integrated (the parent may be waiting for a
-    free shared-memory slot): the command stops with a message naming the writer, no traceback,
-    no temp file; the journal is kept and the same command finishes the same file."""
-    n, chunk = 300_000, 8192
-    out = tmp_path / "out.h5"
-    args = ["generate", "--n", str(n), "--seed", "6", "--out", str(out), "--chunk-size", str(chunk),
             "--workers", "2", "--quiet"]
     journal = Path(str(out) + ".parts")
     p = subprocess.Popen([sys.executable, "-m", "moth_ocp.cli", *args], cwd=tmp_path, env=_env(),
@@ -204,23 +174,30 @@ def test_killed_writer_is_a_clear_error_and_resumable(tmp_path):
             if journal.is_dir() and len(list(journal.glob("part-*.npz"))) >= 3 and _children(p.pid):
                 break
             time.sleep(0.01)
-        kids = _children(p.pid)
-        assert p.poll() is None and kids, f"finished before the writer could be killed: {p.communicate()}"
-        for k in kids:  # the fast method's workers are threads: the one child is the writer
-            os.kill(k, signal.SIGKILL)
-        _, err = p.communicate(timeout=120)
+        kids = _children(p.pid)  # the fast method's workers are threads: the one child is the writer
+        assert p.poll() is None and kids, f"finished before it could be interrupted: {p.communicate()}"
+        if victim == "command":
+            p.kill()
+        else:
+            for k in kids:
+                os.kill(k, signal.SIGKILL)
+        _, err = p.communicate(timeout=120)  # a killed command's writer exits with it (its pipes close)
     finally:
         if p.poll() is None:
             p.kill()
             p.wait()
-    assert p.returncode != 0 and "writ" in err and "Traceback" not in err, (p.returncode, err[-2000:])
-    assert not out.exists() and journal.is_dir() and not list(tmp_path.glob(".out.h5.*.tmp"))
-    r = subprocess.run([sys.executable, "-m", "moth_ocp.cli", *args], cwd=tmp_path, env=_env(),
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr[-2000:]
+    assert not out.exists() and journal.is_dir()
+    if victim == "writer":  # the command cleaned up (a killed command's temp file: the rerun removes it)
+        assert p.returncode == 2 and "writer process ended" in err and "Traceback" not in err, \
+            (p.returncode, err[-2000:])
+        assert not list(tmp_path.glob(".out.h5.*.tmp"))
+    r = subprocess.run([sys.executable, "-m", "moth_ocp.cli", *args[:-2], "1", "--quiet"], cwd=tmp_path,
+                       env=_env(), capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
     direct = tmp_path / "direct.h5"
-    generate_dataset(direct, DatasetSpec(n=n, seed=6), chunk_size=50000, workers=2)
+    generate_dataset(direct, DatasetSpec(n=n, seed=5), chunk_size=50000, workers=2)
     assert sha(out) == sha(direct)
+    assert not journal.exists() and not list(tmp_path.glob(".out.h5.*.tmp"))
 
 
 # ----------------------------------------------------------------------------- resume
