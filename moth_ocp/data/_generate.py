@@ -310,20 +310,28 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
 
     Each finished chunk goes to the journal first (atomically, as in :func:`_run_chunks`), then to
     a writer process (:func:`_stream_child`, forked like :func:`_write_isolated`) in row order,
-    with the inputs the worker sampled (no second sampling): through a few slots of shared memory
-    (:class:`ChunkRing`) to a forked writer, pickled through the pipe to a spawned one; chunks
-    finished by an earlier run are read from the journal by the writer.  Out-of-order results wait
-    in a window of a few chunks, so memory stays bounded whatever N is.  On any failure or
-    interruption the temp file is removed and the journal kept: the same command resumes.
+    with the inputs the worker sampled (no second sampling), through a few slots of shared memory
+    (:class:`ChunkRing`); chunks finished by an earlier run are read from the journal by the
+    writer.  Out-of-order results wait in a window of a few chunks, so memory stays bounded
+    whatever N is.  On any failure or interruption the temp file is removed and the journal kept:
+    the same command resumes.
     """
     import multiprocessing as mp
 
-    tmp = make_temp(path)
     threaded = any(m in sys.modules for m in ("jax", "torch"))  # forking them can deadlock
     ctx = mp.get_context("spawn") if threaded else mp.get_context("fork")
     slot_rows = min(chunk_size, spec.n)
-    # the chunks' arrays reach a forked writer through shared memory (a spawned one: pickled)
-    ring = None if threaded or not ring_fits(slot_rows) else ChunkRing(slot_rows)
+    # the chunks' arrays reach the writer through shared memory: anonymous for a forked writer, a
+    # file in the journal for a spawned one (larger chunks than the ring allows: pickled)
+    ring = None
+    if ring_fits(slot_rows):
+        try:
+            ring = ChunkRing(slot_rows, path=os.path.join(journal, "ring.tmp") if threaded else None)
+        except OSError as e:
+            if e.errno == 28:
+                raise OSError(28, disk_full_message(journal, "writing the journal")) from None
+            raise
+    tmp = make_temp(path)
     data_r, data_w = ctx.Pipe(duplex=False)
     stat_r, stat_w = ctx.Pipe(duplex=False)
     writer = ctx.Process(target=_stream_child, name="moth-ocp-write",
@@ -425,7 +433,7 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
         data_w.close()
         stat_r.close()
         if ring is not None:
-            ring.close()
+            ring.close(remove=True)
         if wbar is not None:
             wbar.close()
         if not committed:
@@ -488,8 +496,8 @@ def _run_chunks_ordered(todo, identity, chunk_size, workers, threads, store, nex
 def _stream_child(data_conn, stat_conn, tmp, journal, spec, identity, chunk_size, nchunks, mhash,
                   parent_ends=(), ring: ChunkRing | None = None) -> None:
     """The writer process of :func:`_stream`: chunks arrive in row order on ``data_conn``, their
-    arrays in the message or (forked) in a slot of ``ring``, sent back free on ``stat_conn`` once
-    copied out.
+    arrays in a slot of ``ring`` (sent back free on ``stat_conn`` once copied out) or, for chunks
+    larger than a ring allows, in the message.
 
     parent_ends: the parent's ends of the two pipes, closed here first (a forked child inherits
     them): then a parent that dies (SIGKILL) gives EOF here and this process exits, the temp

@@ -3,19 +3,21 @@
 The streaming writer of ``generate`` (``_generate._stream``) used to receive each chunk's arrays
 pickled through a pipe: four copies and some forty wake-ups per chunk of 16 384 rows (2.5 MB), about
 0.3-0.5 CPU seconds per million rows on a two-core machine, where every such second is taken from
-the integrator (issue 12).  Here the arrays go into one of a few fixed slots of an anonymous shared
-mapping, made before the fork and so inherited by the writer; the pipe carries only the slot's
-number, and the writer sends the slot back free once it has copied the rows out.
+the integrator (issue 12).  Here the arrays go into one of a few fixed slots of a shared mapping;
+the pipe carries only the slot's number, and the writer sends the slot back free once it has copied
+the rows out.  A forked writer inherits an anonymous mapping; a spawned one (when JAX or torch
+threads run in the parent, as in a notebook) maps the same file, ``ring.tmp`` in the job's
+journal directory (preallocated, so a full disk is an error here and never a SIGBUS later; removed
+at the end, and by the next run after a kill, with the journal's other temp files).
 
 Memory: ``slots x rows x 153`` bytes (7.5 MB for three slots of the default chunk size); a job whose
-slots would pass ``RING_MAX_BYTES`` (chunks of more than ~580 000 rows) uses the pipe.  Anonymous
-shared memory needs a forked child; a spawned writer (when JAX or torch threads run in the parent)
-gets the arrays through the pipe as before.
+slots would pass ``RING_MAX_BYTES`` (chunks of more than ~580 000 rows) uses the pipe.
 """
 
 from __future__ import annotations
 
 import mmap
+import os
 
 import numpy as np
 
@@ -37,21 +39,41 @@ def ring_fits(rows: int, slots: int = RING_SLOTS) -> bool:
 
 class ChunkRing:
     """``slots`` slots of up to ``rows`` rows of (x0 (rows, 8), u (rows, 3), xf (rows, 8) float64,
-    status (rows,) int8) in one ``MAP_SHARED | MAP_ANONYMOUS`` mapping.  Create it before forking;
-    :meth:`put` in one process, :meth:`take` in the other (the slot's ownership is passed by
-    message: this class does no locking)."""
+    status (rows,) int8) in one shared mapping: anonymous (``path`` None: create it before forking)
+    or of the file ``path`` (created here; a pickled ring, as a spawned process receives it, maps
+    the same file).  :meth:`put` in one process, :meth:`take` in the other (the slot's ownership
+    is passed by message: this class does no locking).  OSError (ENOSPC) when the file's space
+    cannot be allocated."""
 
-    def __init__(self, rows: int, slots: int = RING_SLOTS) -> None:
+    def __init__(self, rows: int, slots: int = RING_SLOTS, path: str | None = None,
+                 _create: bool = True) -> None:
         if int(rows) < 1 or int(slots) < 1:
             raise ValueError(f"ChunkRing: rows and slots must be >= 1, got {rows} and {slots}")
-        self.rows, self.slots = int(rows), int(slots)
+        self.rows, self.slots, self.path = int(rows), int(slots), path
         # each field starts on a 64-byte boundary
         self._offsets, off = [], 0
         for _, shape, dt in _FIELDS:
             self._offsets.append(off)
             off += -(-self.rows * int(np.prod(shape, dtype=np.int64)) * np.dtype(dt).itemsize // 64) * 64
         self.slot_bytes = off
-        self._mm = mmap.mmap(-1, self.slots * self.slot_bytes)  # Unix: MAP_SHARED | MAP_ANONYMOUS
+        size = self.slots * self.slot_bytes
+        if path is None:
+            self._mm = mmap.mmap(-1, size)  # Unix: MAP_SHARED | MAP_ANONYMOUS
+            return
+        flags = os.O_RDWR | getattr(os, "O_NOFOLLOW", 0) | ((os.O_CREAT | os.O_TRUNC) if _create else 0)
+        fd = os.open(path, flags, 0o600)
+        try:
+            if _create:
+                os.posix_fallocate(fd, 0, size)
+            self._mm = mmap.mmap(fd, size)  # MAP_SHARED
+        finally:
+            os.close(fd)
+
+    def __reduce__(self):
+        if self.path is None:
+            raise TypeError("an anonymous ChunkRing is shared by fork only; give it a path to send it "
+                            "to a spawned process")
+        return (ChunkRing, (self.rows, self.slots, self.path, False))
 
     def _views(self, slot: int, n: int) -> list[np.ndarray]:
         if not 0 <= slot < self.slots or not 0 <= n <= self.rows:
@@ -75,5 +97,11 @@ class ChunkRing:
         x0, u, xf, st = (v.copy() for v in self._views(slot, n))
         return x0, u, xf, st
 
-    def close(self) -> None:
+    def close(self, remove: bool = False) -> None:
+        """Unmap; ``remove``: also delete the ring's file (the creating process, at the end)."""
         self._mm.close()
+        if remove and self.path is not None:
+            try:
+                os.remove(self.path)
+            except FileNotFoundError:
+                pass

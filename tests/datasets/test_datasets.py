@@ -156,6 +156,16 @@ def test_forked_and_spawned_writer_write_the_same_file(tmp_path):
     assert outs[0] == outs[1]
 
 
+def test_chunks_larger_than_the_ring_go_through_the_pipe(tmp_path, monkeypatch):
+    """Work chunks too large for the shared-memory slots are pickled to the writer: same bytes."""
+    ring = tmp_path / "ring.h5"
+    generate_dataset(ring, DatasetSpec(n=20000, seed=12), chunk_size=3000, workers=2)
+    monkeypatch.setattr(D, "ring_fits", lambda rows, slots=3: False)
+    piped = tmp_path / "piped.h5"
+    generate_dataset(piped, DatasetSpec(n=20000, seed=12), chunk_size=3000, workers=2)
+    assert sha(ring) == sha(piped)
+
+
 @pytest.mark.parametrize("victim", ["command", "writer"])
 def test_fast_method_resume_after_sigkill_with_threads(tmp_path, victim):
     """SIGKILL to the command, or to its forked writer while chunks are integrated (the command may
