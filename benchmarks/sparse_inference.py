@@ -40,7 +40,9 @@ Figures (best of repeated timings; the machine may be shared, see machine.load_a
   against the optimizer timed in this run on --optimizer-single fresh problems solved one at a
   time and a batch of --optimizer-batch on all cores: optimizer_in_run), and
   gather_floor (the AVX-512 gather rate here x nonzeros: a lower bound of a gather-based single
-  query, which the windowed-permute kernel avoids).
+  query, which the windowed-permute kernel avoids), and on AVX2-only CPUs avx2_step_floor (one
+  8-lane SELL step in a hot loop, its inputs from scalar loads or by vgatherdps, x the network's
+  SELL steps: a lower bound of the straight-line single query there).
 Writes JSON (default benchmarks/results/sparse_inference.json).
 """
 
@@ -145,6 +147,79 @@ def gather_floor(nnz: int) -> dict:
     for name, d in (("double", 1), ("float", 0)):
         t = float(lib.gather_s(d, 300))
         out[name] = {"per_element_s": t, "single_query_floor_s": t * nnz}
+    return out
+
+
+def _avx2_step_source(steps: int = 32, seed: int = 1) -> str:
+    """C source timing the AVX2 SELL step in a hot loop (its body fits the micro-op cache):
+    ``steps`` steps, each an 8-lane float input vector built from 8 scalar loads at fixed offsets
+    (as the straight-line "code" kernel and the exported C build it) or by one ``vgatherdps`` of
+    8 indices loaded from memory, times a weight vector, into two accumulators."""
+    rng = np.random.default_rng(seed)
+    idx = [sorted(rng.choice(400, 8, replace=False).tolist()) for _ in range(steps)]
+    L = ["#include <immintrin.h>", "#include <time.h>",
+         "typedef float mv __attribute__((vector_size(32)));",
+         "static double now(void) { struct timespec t; clock_gettime(CLOCK_MONOTONIC, &t); "
+         "return t.tv_sec + 1e-9 * t.tv_nsec; }",
+         "static float H[512] __attribute__((aligned(32)));",
+         "static mv W[64] __attribute__((aligned(32)));",
+         "static int IX[64 * 8] __attribute__((aligned(32)));",
+         "__attribute__((noinline)) static mv scalar_build(const float *h, const mv *w, int reps) {",
+         "  mv a0 = {0}, a1 = {0};",
+         '  for (int r = 0; r < reps; ++r) { __asm__ volatile("" : "+r"(h));']
+    for j, ix in enumerate(idx):
+        L.append(f"    a{j % 2} += w[{j}] * (mv){{{', '.join(f'h[{i}]' for i in ix)}}};")
+    L += ["  }", "  return a0 + a1;", "}",
+          "#define GX(o) (mv)_mm256_i32gather_ps(h, _mm256_load_si256((const __m256i *)(ix + (o))), 4)",
+          "__attribute__((noinline)) static mv gather(const float *h, const mv *w, const int *ix,",
+          "                                           int reps) {",
+          "  mv a0 = {0}, a1 = {0};",
+          '  for (int r = 0; r < reps; ++r) { __asm__ volatile("" : "+r"(ix));',
+          f"    for (int j = 0; j < {steps}; j += 2) {{",
+          "      a0 += w[j] * GX(8 * j);",
+          "      a1 += w[j + 1] * GX(8 * j + 8);",
+          "    }", "  }", "  return a0 + a1;", "}",
+          "/* best seconds per step over `rounds` rounds: mode 0 scalar build, 1 vgatherdps */",
+          "double step_s(int mode, int rounds) {",
+          "  for (int i = 0; i < 512; ++i) H[i] = 1e-3f * (i % 97);",
+          "  for (int i = 0; i < 64; ++i) W[i] = (mv){0} + 1e-4f * i;",
+          f"  static const int idx[{steps * 8}] = {{{', '.join(str(i) for ix in idx for i in ix)}}};",
+          f"  for (int i = 0; i < {steps * 8}; ++i) IX[i] = idx[i];",
+          "  double best = 1e30; float sink = 0;",
+          "  for (int k = 0; k < rounds; ++k) {",
+          "    double t = now();",
+          "    mv s = mode ? gather(H, W, IX, 2000) : scalar_build(H, W, 2000);",
+          f"    t = (now() - t) / (2000.0 * {steps});",
+          "    sink += s[0];",
+          "    if (t < best) best = t;",
+          "  }",
+          "  H[0] += sink * 1e-30f;",
+          "  return best;", "}"]
+    return "\n".join(L)
+
+
+def avx2_step_floor(steps: int) -> dict:
+    """Where there is AVX2 and no AVX-512: seconds per 8-lane float SELL step in a hot loop, its
+    input vector built from scalar loads (the "code" kernel's way) or by ``vgatherdps``, and the
+    single-query time that implies for ``steps`` steps (the network's SELL layout) before any
+    tanh or front-end cost: a lower bound of the straight-line single query on this machine."""
+    from moth_ocp._util import build_shared_library
+
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+        if "avx512f" in info or " avx2" not in info:
+            return {"unavailable": "not an AVX2-only CPU"}
+        path = build_shared_library(_avx2_step_source(), "moth_avx2_step_bench", ["-O2", "-march=native"],
+                                    link_flags=("-fPIC", "-shared"))
+        lib = ctypes.CDLL(str(path))
+    except (RuntimeError, OSError) as e:
+        return {"unavailable": str(e)[-300:]}
+    lib.step_s.restype = ctypes.c_double
+    lib.step_s.argtypes = [ctypes.c_int, ctypes.c_int]
+    out: dict = {"steps": int(steps)}
+    for name, mode in (("scalar_build", 0), ("vgatherdps", 1)):
+        t = float(lib.step_s(mode, 200))
+        out[name] = {"per_step_s": t, "single_query_floor_s": t * steps}
     return out
 
 
@@ -606,6 +681,15 @@ def measure(
                 "in_c_per_query_s": t_c, "compile_s": comp, "flags": fl}
             log(f"  exported C ({real} arithmetic, {' '.join(fl)}), timed in C: {t_c * 1e6:.2f} us")
     single["gather_floor"] = gather_floor(sp.nnz)
+    from moth_ocp.inference import compact_layers
+    from moth_ocp.inference._blocked import sell_layout
+
+    sell_steps = sum(len(S["val"]) for S in sell_layout(*compact_layers(ws, bs, mlp.activation)[:2], 8))
+    single["avx2_step_floor"] = af = avx2_step_floor(sell_steps)
+    if "scalar_build" in af:
+        log(f"  AVX2 SELL step in a hot loop: {af['scalar_build']['per_step_s'] * 1e9:.2f} ns built from "
+            f"scalar loads, {af['vgatherdps']['per_step_s'] * 1e9:.2f} ns by vgatherdps; x {sell_steps} "
+            f"steps: {af['scalar_build']['single_query_floor_s'] * 1e6:.2f} us before tanh and front end")
     hidden = int(sum(sp.info["hidden_widths"]))
     res["machine_floors"] = fl = machine_floors(sp.nnz, hidden, threads or len(os.sched_getaffinity(0)))
     if "queries_per_s_bound" in fl:
