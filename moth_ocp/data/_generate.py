@@ -524,10 +524,22 @@ def _stream_child(data_conn, stat_conn, tmp, journal, spec, identity, chunk_size
 
 
 def _writer_died(tmp, exitcode) -> ChildProcessError:
-    """The error for a writer process that ended without a report (killed, out of memory)."""
-    return ChildProcessError(f"writing {tmp} failed: the writer process ended with status {exitcode} "
-                             "(killed, or out of memory?); the finished chunks are kept in the journal: "
-                             "run the same command again to resume")
+    """The error for a writer process that ended without a report (killed, out of memory, or it
+    could not start)."""
+    if exitcode is not None and exitcode < 0:
+        import signal
+
+        try:
+            name = signal.Signals(-exitcode).name
+        except ValueError:
+            name = f"signal {-exitcode}"
+        how = f"was killed by {name}" + (" (out of memory?)" if -exitcode == signal.SIGKILL else "")
+    elif exitcode:
+        how = f"exited with status {exitcode} (its error, if any, is above)"
+    else:
+        how = "stopped"
+    return ChildProcessError(f"writing {tmp} failed: the writer process {how}; the finished chunks are "
+                             "kept in the journal: run the same command again to resume")
 
 
 def _child_error(msg, tmp) -> BaseException:

@@ -198,8 +198,8 @@ def test_fast_method_resume_after_sigkill_with_threads(tmp_path, victim):
             p.wait()
     assert not out.exists() and journal.is_dir()
     if victim == "writer":  # the command cleaned up (a killed command's temp file: the rerun removes it)
-        assert p.returncode == 2 and "writer process ended" in err and "Traceback" not in err, \
-            (p.returncode, err[-2000:])
+        assert p.returncode == 2, (p.returncode, err[-2000:])
+        assert "writer process was killed by SIGKILL" in err and "Traceback" not in err, err[-2000:]
         assert not list(tmp_path.glob(".out.h5.*.tmp"))
     r = subprocess.run([sys.executable, "-m", "moth_ocp.cli", *args[:-2], "1", "--quiet"], cwd=tmp_path,
                        env=_env(), capture_output=True, text=True, timeout=300)
