@@ -63,8 +63,12 @@ class ChunkRing:
         flags = os.O_RDWR | getattr(os, "O_NOFOLLOW", 0) | ((os.O_CREAT | os.O_TRUNC) if _create else 0)
         fd = os.open(path, flags, 0o600)
         try:
-            if _create:
+            if _create and hasattr(os, "posix_fallocate"):
                 os.posix_fallocate(fd, 0, size)
+            elif _create:  # no posix_fallocate (macOS): the blocks written out, zeros
+                zeros = bytes(min(size, 2**20))
+                for off in range(0, size, len(zeros)):
+                    os.write(fd, zeros[: min(len(zeros), size - off)])
             self._mm = mmap.mmap(fd, size)  # MAP_SHARED
         finally:
             os.close(fd)
