@@ -128,15 +128,23 @@ double gather_s(int is_double, int reps) {
 """
 
 
+def _cpu_has(flag: str) -> bool:
+    """Whether /proc/cpuinfo lists ``flag`` (False where there is no /proc/cpuinfo)."""
+    try:
+        return flag in Path("/proc/cpuinfo").read_text().split()
+    except OSError:
+        return False
+
+
 def gather_floor(nnz: int) -> dict:
     """The AVX-512 gather's rate on this machine (seconds per gathered element, from L1) and the
     single-query time it implies for ``nnz`` nonzeros (each needs one gathered input); empty where
     the CPU or compiler has no AVX-512."""
     from moth_ocp._util import build_shared_library
 
+    if not _cpu_has("avx512f"):
+        return {"unavailable": "no AVX-512F"}
     try:
-        if "avx512f" not in Path("/proc/cpuinfo").read_text():
-            return {"unavailable": "no AVX-512F"}
         lib = ctypes.CDLL(str(build_shared_library(_GATHER, "moth_gather_bench", ["-O2", "-march=native"],
                                                    link_flags=("-fPIC", "-shared"))))
     except (RuntimeError, OSError) as e:
@@ -205,10 +213,9 @@ def avx2_step_floor(steps: int) -> dict:
     tanh or front-end cost: a lower bound of the straight-line single query on this machine."""
     from moth_ocp._util import build_shared_library
 
+    if _cpu_has("avx512f") or not _cpu_has("avx2"):
+        return {"unavailable": "not an AVX2-only CPU"}
     try:
-        info = Path("/proc/cpuinfo").read_text()
-        if "avx512f" in info or " avx2" not in info:
-            return {"unavailable": "not an AVX2-only CPU"}
         path = build_shared_library(_avx2_step_source(), "moth_avx2_step_bench", ["-O2", "-march=native"],
                                     link_flags=("-fPIC", "-shared"))
         lib = ctypes.CDLL(str(path))
@@ -291,9 +298,9 @@ def machine_floors(nnz: int, hidden: int, cores: int) -> dict:
     cores; ``fma_only_queries_per_s_bound`` without the tanh.  Empty where there is no AVX-512."""
     from moth_ocp._util import build_shared_library
 
+    if not _cpu_has("avx512f"):
+        return {"unavailable": "no AVX-512F"}
     try:
-        if "avx512f" not in Path("/proc/cpuinfo").read_text():
-            return {"unavailable": "no AVX-512F"}
         kern = (ROOT / "moth_ocp" / "inference" / "_kernels.c").read_text()
         src = "#define REAL float\n#define REAL_IS_DOUBLE 0\n#define NV 4\n" + kern + _FLOORS
         flags = ["-O3", "-march=native", "-fno-math-errno", "-ffp-contract=fast", "-pthread"]  # as the kernel

@@ -29,6 +29,7 @@ plus the committed reference set on its 11-point time grid; uncertified counts.
 from __future__ import annotations
 
 import argparse
+import compileall
 import json
 import multiprocessing as mp
 import os
@@ -37,6 +38,7 @@ import re
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -114,8 +116,6 @@ def run_generate(n: int, workers: int, directory: str) -> dict:
     out = os.path.join(directory, "gen.h5")
     cmd = [sys.executable, "-m", "moth_ocp.cli", "generate", "--n", str(n), "--seed", "1",
            "--workers", str(workers), "--out", out, "--overwrite"]
-    import threading
-
     t = time.perf_counter()
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env=dict(os.environ, MOTH_OCP_QUIET="1"))
@@ -270,8 +270,6 @@ def main(argv=None) -> int:
         from moth_ocp.data import sample_inputs
 
         gx, gu = sample_inputs(1, None, 0, a.n_generate)
-        import compileall
-
         compileall.compile_dir(str(ROOT / "moth_ocp"), quiet=1)  # what an installed package has
         sims, gens = [], []
         with tempfile.TemporaryDirectory(dir=ROOT / "benchmarks" / "results") as d:

@@ -1,4 +1,4 @@
-"""Hand-over of finished chunks to the forked writer process through shared memory.
+"""Hand-over of finished chunks to the writer process of ``generate`` through shared memory.
 
 The streaming writer of ``generate`` (``_generate._stream``) used to receive each chunk's arrays
 pickled through a pipe: four copies and some forty wake-ups per chunk of 16 384 rows (2.5 MB), about
@@ -25,11 +25,11 @@ __all__ = ["ChunkRing", "RING_SLOTS", "RING_MAX_BYTES", "ring_fits"]
 
 RING_SLOTS = 3  # one being filled, one being copied out by the writer, one spare
 RING_MAX_BYTES = 256 * 2**20  # larger work chunks go through the pipe (memory stays bounded)
-ROW_BYTES = 8 * (8 + 3 + 8) + 1
-
 # per row: x0 (8 float64), u (3 float64), xf (8 float64), status (1 int8)
 _FIELDS = (("x0", (8,), np.float64), ("u", (3,), np.float64), ("xf", (8,), np.float64),
            ("status", (), np.int8))
+_PER_ROW = [int(np.prod(shape, dtype=np.int64)) for _, shape, _ in _FIELDS]  # elements per row
+ROW_BYTES = sum(k * np.dtype(dt).itemsize for k, (_, _, dt) in zip(_PER_ROW, _FIELDS, strict=True))
 
 
 def ring_fits(rows: int, slots: int = RING_SLOTS) -> bool:
@@ -52,9 +52,9 @@ class ChunkRing:
         self.rows, self.slots, self.path = int(rows), int(slots), path
         # each field starts on a 64-byte boundary
         self._offsets, off = [], 0
-        for _, shape, dt in _FIELDS:
+        for k, (_, _, dt) in zip(_PER_ROW, _FIELDS, strict=True):
             self._offsets.append(off)
-            off += -(-self.rows * int(np.prod(shape, dtype=np.int64)) * np.dtype(dt).itemsize // 64) * 64
+            off += -(-self.rows * k * np.dtype(dt).itemsize // 64) * 64
         self.slot_bytes = off
         size = self.slots * self.slot_bytes
         if path is None:
@@ -83,9 +83,8 @@ class ChunkRing:
         if not 0 <= slot < self.slots or not 0 <= n <= self.rows:
             raise ValueError(f"ChunkRing: slot {slot} of {self.slots}, {n} rows of at most {self.rows}")
         base = slot * self.slot_bytes
-        return [np.frombuffer(self._mm, dtype=dt, count=n * int(np.prod(shape, dtype=np.int64)),
-                              offset=base + off).reshape((n, *shape))
-                for (_, shape, dt), off in zip(_FIELDS, self._offsets, strict=True)]
+        return [np.frombuffer(self._mm, dtype=dt, count=n * k, offset=base + off).reshape((n, *shape))
+                for (_, shape, dt), k, off in zip(_FIELDS, _PER_ROW, self._offsets, strict=True)]
 
     def put(self, slot: int, x0: np.ndarray, u: np.ndarray, xf: np.ndarray, status: np.ndarray) -> int:
         """Copy one chunk's arrays into ``slot``; returns its number of rows."""
