@@ -175,28 +175,37 @@ def kernel_model(steps_per_traj: float, rejected_per_traj: float, traj_per_s: fl
     src = _source(mo.MothParams())
     f, fj = _lane_functions(mo.MothParams())
 
+    bodies = dict(re.findall(r"static inline void (moth_f|moth_fj)\(.*?\n(.*?)\n}", src, re.S))
+
     def count(fun) -> dict:
         import casadi as ca
         ops = [fun.instruction_id(k) for k in range(fun.n_instructions())]
         skip = {ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST}
         trig = sum(o in (ca.OP_SIN, ca.OP_COS) for o in ops)
-        return {"arith": sum(o not in skip for o in ops) - trig, "trig": trig,
+        # sine/cosine evaluations of the generated C: one v_sincos per angle (both taken), one
+        # v_sin / v_cos where only one is
+        body = bodies[fun.name()]
+        evals = len(re.findall(r"v_sincos\(w", body)) + len(re.findall(r"v_(?:sin|cos)\(w", body))
+        return {"arith": sum(o not in skip for o in ops) - trig, "trig": evals,
                 "sqrt": sum(o == ca.OP_SQRT for o in ops)}
 
     cf, cj = count(f), count(fj)
-    divs = {name: len(re.findall(r"= [^;]*/ ", body)) for name, body in
-            re.findall(r"static inline void (moth_f|moth_fj)\(.*?\n(.*?)\n}", src, re.S)}
+    divs = {name: len(re.findall(r"= [^;]*/ ", body)) for name, body in bodies.items()}
     # linear algebra and stage arithmetic per step, counted from _rodas4.c (vector operations):
     # W and its LU (about 100), 6 solves of 72, the stage combinations (520), the error norm (88)
     la = 100 + 6 * 72 + 520 + 88 + 3
     per_step = {"jacobian_eval_ops": cj["arith"], "rhs_evals": 5, "rhs_ops_each": cf["arith"],
-                "linear_algebra_and_stages_ops": la, "trig_calls": cj["trig"] + 5 * cf["trig"],
+                "linear_algebra_and_stages_ops": la, "sincos_evals": cj["trig"] + 5 * cf["trig"],
                 "divisions_after_reciprocals": divs.get("moth_fj", 0) + 5 * divs.get("moth_f", 0) + 14,
                 "sqrt": cj["sqrt"] + 5 * cf["sqrt"]}
     arith = cj["arith"] + 5 * cf["arith"] + la
-    trig_ops = 30 * per_step["trig_calls"]  # libmvec's vector sin/cos: about 30 vector ops each
+    # the inline v_sincos: 40 vector operations (reduction 6, two degree-5 polynomials 24 without
+    # contraction, quadrant and range logic 10)
+    trig_ops = 40 * per_step["sincos_evals"]
     # assumption: vpc vector add/mul/FMA per cycle per core, `lanes` lanes per op, divider and
-    # square root overlapping with them
+    # square root overlapping with them.  Operations are counted before FMA contraction (the
+    # kernel's build fuses some multiplication-addition pairs into one FMA), so the true limit is
+    # somewhat higher and the fraction of it reached somewhat lower than reported
     cycles_per_block_step = (arith + trig_ops) / vpc
     lane_steps = steps_per_traj + rejected_per_traj
     limit = cores * ghz * 1e9 / (cycles_per_block_step * lane_steps / lanes)

@@ -105,8 +105,8 @@ def sx_to_lane_c(f: ca.Function, name: str, lanes_macro: str = "LANES") -> str:
 # Helpers that ``sx_to_vector_c``'s output calls: ``vd`` is a GCC vector of LANES doubles (the
 # Rodas4 kernel: one SIMD register, LANES = 8 on AVX-512 and 4 on AVX2), ``vl`` the matching
 # integer mask type.
-# Element-wise functions without a vector instruction go through a lane loop, which the
-# compiler turns into libmvec calls for sin/cos when ``MOTH_USE_MVEC`` declares them SIMD.
+# Element-wise functions without a vector instruction go through a lane loop (libmvec calls for
+# those that ``MOTH_USE_MVEC`` declares SIMD); sin and cos are inline (``v_sincos``).
 VECTOR_C_PRELUDE = r"""
 typedef double vd __attribute__((vector_size(LANES * 8)));
 typedef long vl __attribute__((vector_size(LANES * 8)));
@@ -126,8 +126,6 @@ typedef long vl __attribute__((vector_size(LANES * 8)));
     for (j = 0; j < LANES; ++j) r[j] = EXPR;                                  \
     return r;                                                                 \
   }
-VLANEFN(v_sin, sin(x[j]))
-VLANEFN(v_cos, cos(x[j]))
 VLANEFN(v_sqrt, sqrt(x[j]))
 VLANEFN(v_tan, tan(x[j]))
 VLANEFN(v_exp, exp(x[j]))
@@ -142,6 +140,49 @@ static inline vd vb(double c) { vd r; int j; for (j = 0; j < LANES; ++j) r[j] = 
 static inline vd v_fabs(vd a) { return (vd)((vl)a & ((vl){} + 0x7fffffffffffffffL)); }
 static inline vd v_bool(vl m) { return (vd)(m & (vl)vb(1.0)); } /* mask -> 1.0 / 0.0 */
 static inline vd v_sel0(vd c, vd a) { return (vd)((vl)a & (c != 0.0)); } /* c != 0 ? a : 0 */
+/* sin and cos of every lane at once, inline (a libmvec call costs as much and spills every vector
+   register around it): x = n pi/2 + r, n = round(2x/pi), r by a three-part Cody-Waite constant
+   (each product n * part exact for |n| < 2^20); Cephes' minimax polynomials for sin and cos on
+   |r| <= pi/4; the quadrant n mod 4 swaps and signs them.  Within 2 units in the last place of
+   libm, or 1e-24 absolute next to a multiple of pi/2 (tests/integrate/test_codegen.py).  A vector
+   with a lane of |x| > 1e5, or not finite, is done by libm lane by lane.  Compiled with FMA
+   contraction (the fast integrator's flags), each polynomial step is one FMA. */
+static inline void v_sincos(vd x, vd *so, vd *co) {
+  const vd magic = vb(6755399441055744.0); /* 2^52 + 2^51: adding it rounds to an integer */
+  vd t = x * 0.63661977236758134308 + magic;
+  vl q = (vl)t;                             /* its low bits: n (two's complement) */
+  vd n = t - magic;
+  vd r = ((x - n * 1.57079632673412561417e+00) - n * 6.07710050630396597660e-11)
+         - n * 2.02226624871116645580e-21;
+  vd z = r * r;
+  vd s = r + r * z * (((((1.58962301576546568060e-10 * z - 2.50507477628578072866e-8) * z
+                         + 2.75573136213857245213e-6) * z - 1.98412698295895385996e-4) * z
+                       + 8.33333333332211858878e-3) * z - 1.66666666666666307295e-1);
+  vd c = (1.0 - 0.5 * z) + z * z * (((((-1.13585365213876817300e-11 * z + 2.08757008419747316778e-9) * z
+                                      - 2.75573141792967388112e-7) * z + 2.48015872888517045348e-5) * z
+                                    - 1.38888888888730564116e-3) * z + 4.16666666666665929218e-2);
+  vl odd = -(q & 1);                 /* all ones where n is odd: sin and cos swap */
+  vl sgn_s = (q & 2) << 62;          /* the sign bit where n mod 4 is 2 or 3 */
+  vl sgn_c = ((q + 1) & 2) << 62;    /* where n mod 4 is 1 or 2 */
+  vd sv = (vd)((((vl)s & ~odd) | ((vl)c & odd)) ^ sgn_s);
+  vd cv = (vd)((((vl)c & ~odd) | ((vl)s & odd)) ^ sgn_c);
+  vl zero = x == 0.0;                /* sin(-0) = -0 */
+  sv = (vd)(((vl)sv & ~zero) | ((vl)x & zero));
+  vl far = ~(v_fabs(x) <= 1e5);      /* also NaN */
+  long any = 0;
+  int j;
+  for (j = 0; j < LANES; ++j) any |= far[j];
+  if (__builtin_expect(any != 0, 0)) {
+    for (j = 0; j < LANES; ++j) {
+      sv[j] = sin(x[j]);
+      cv[j] = cos(x[j]);
+    }
+  }
+  *so = sv;
+  *co = cv;
+}
+static inline vd v_sin(vd x) { vd s, c; v_sincos(x, &s, &c); return s; }
+static inline vd v_cos(vd x) { vd s, c; v_sincos(x, &s, &c); return c; }
 """
 
 _VOPS: dict[int, tuple[int, Callable[..., str]]] = {
@@ -212,6 +253,20 @@ def _divisor_plan(f: ca.Function) -> tuple[dict[int, float], dict[int, int]]:
     return const_div, shared
 
 
+def _sincos_plan(f: ca.Function) -> dict[int, int]:
+    """The values of ``f`` whose sine and cosine are both taken: ``{defining instruction: pair
+    slot}``, so that one ``v_sincos`` gives both (values identified as in :func:`_divisor_plan`)."""
+    last: dict[int, int] = {}
+    kinds: dict[int, set[int]] = {}
+    for k in range(f.n_instructions()):
+        op, o, i = f.instruction_id(k), f.instruction_output(k), f.instruction_input(k)
+        if op in (ca.OP_SIN, ca.OP_COS):
+            kinds.setdefault(last[i[0]], set()).add(op)
+        if op != ca.OP_OUTPUT:
+            last[o[0]] = k
+    return {d: m for m, d in enumerate(sorted(d for d, ops in kinds.items() if len(ops) == 2))}
+
+
 def sx_to_vector_c(f: ca.Function, name: str, *, reciprocals: bool = True) -> str:
     """C source of ``static inline void name(const vd *in..., vd *out...)`` for SX Function ``f``.
 
@@ -225,6 +280,8 @@ def sx_to_vector_c(f: ca.Function, name: str, *, reciprocals: bool = True) -> st
     much as 16 multiplications), so a division by a constant becomes a multiplication by its
     reciprocal, and a value that divides two or more times is inverted once.  Each such division
     then differs from the exact quotient by up to one more unit in the last place.
+
+    The sine and cosine of one value come from one ``v_sincos`` (the prelude's inline sin/cos).
     """
     if not f.is_a("SXFunction"):
         raise TypeError(f"sx_to_vector_c: {f.name()} is not an SX function")
@@ -235,6 +292,8 @@ def sx_to_vector_c(f: ca.Function, name: str, *, reciprocals: bool = True) -> st
         if not f.sparsity_out(k).is_dense():
             raise ValueError(f"sx_to_vector_c: output {f.name_out(k)} of {f.name()} is not dense")
     const_div, shared = _divisor_plan(f) if reciprocals else ({}, {})
+    pairs = _sincos_plan(f)
+    done_pairs: set[int] = set()
     args = [f"const vd *restrict in{i}" for i in range(f.n_in())]
     args += [f"vd *restrict out{i}" for i in range(f.n_out())]
     nw = f.sz_w()
@@ -246,6 +305,8 @@ def sx_to_vector_c(f: ca.Function, name: str, *, reciprocals: bool = True) -> st
         lines.append("  vd " + ", ".join(f"w{k}" for k in range(nw)) + ";")
     if shared:
         lines.append("  vd " + ", ".join(f"r{m}" for m in range(len(shared))) + ";")
+    if pairs:
+        lines.append("  vd " + ", ".join(f"s{m}, c{m}" for m in range(len(pairs))) + ";")
     last: dict[int, int] = {}
     for k in range(f.n_instructions()):
         op = f.instruction_id(k)
@@ -266,6 +327,12 @@ def sx_to_vector_c(f: ca.Function, name: str, *, reciprocals: bool = True) -> st
             lines.append(f"  w{o[0]} = w{i[0]} * r{shared[last[i[1]]]};")
         elif op == ca.OP_INV and last.get(i[0]) in shared:
             lines.append(f"  w{o[0]} = r{shared[last[i[0]]]};")
+        elif op in (ca.OP_SIN, ca.OP_COS) and last.get(i[0]) in pairs:
+            m = pairs[last[i[0]]]
+            if m not in done_pairs:
+                lines.append(f"  v_sincos(w{i[0]}, &s{m}, &c{m});")
+                done_pairs.add(m)
+            lines.append(f"  w{o[0]} = {'s' if op == ca.OP_SIN else 'c'}{m};")
         elif op in _VOPS:
             nin, build = _VOPS[op]
             lines.append(f"  w{o[0]} = {build(*[f'w{a}' for a in i[:nin]])};")

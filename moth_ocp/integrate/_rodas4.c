@@ -8,7 +8,7 @@
  * otherwise), so each operation below is one SIMD instruction; each lane has its own time, step
  * size and error control, and a lane that finishes is refilled with the next trajectory.  No
  * arithmetic mixes lanes, so each trajectory's result is bit-identical whatever the batch, lane or
- * thread it ran in (on one build: AVX2 and AVX-512 builds call different libmvec sin/cos variants).
+ * thread it ran in (on one build: another CPU may contract other products into FMAs).
  *
  * W = I/(h gamma) - J is solved through its structure: with positions p and velocities v,
  * J = [[0, I], [Ap, Av]], so W k = r reduces to the 4x4 system

@@ -80,17 +80,20 @@ def _source(params: MothParams) -> str:
     ])
 
 
-# glibc's libmvec has SIMD sin/cos; declaring them lets the compiler vectorise the lane loops
-# that contain trigonometry.  Used when it links; otherwise the scalar libm is used.
+# glibc's libmvec has SIMD sin/cos; declaring them lets the compiler vectorise the rare lane loop
+# of v_sincos (a lane beyond 1e5 rad or not finite).  Used when it links; otherwise the scalar libm.
 _VECTOR_MATH = """#if defined(MOTH_USE_MVEC)
 __attribute__((simd("notinbranch"))) double sin(double);
 __attribute__((simd("notinbranch"))) double cos(double);
 #endif"""
 
-# -mprefer-vector-width=256: the sin/cos lane loops are vectorised at 4 doubles (libmvec's AVX2
-# variants) where the host's tuning prefers 128 bits (GCC for Zen 1: the SSE variants, 2 doubles per
-# call; 1.27x slower kernel, measured with benchmarks.kernel_ab); the default on AVX-512 Intel tunings
-_CFLAGS = ["-O3", "-march=native", "-mprefer-vector-width=256", "-ffp-contract=off", "-fno-math-errno",
+# -mprefer-vector-width=256: lane loops (libm functions other than sin/cos) are vectorised at 4
+# doubles (libmvec's AVX2 variants) where the host's tuning prefers 128 bits (GCC for Zen 1: the SSE
+# variants, 2 doubles per call; 1.27x slower kernel, measured with benchmarks.kernel_ab); the default
+# on AVX-512 Intel tunings.  -ffp-contract=fast: a * b + c as one FMA where the CPU has it (the inline
+# sin/cos polynomials above all); with the inline sin/cos 1.15-1.17x the kernel of libmvec calls
+# without contraction (Zen 3, benchmarks.kernel_ab); each lane still computes exactly as every other.
+_CFLAGS = ["-O3", "-march=native", "-mprefer-vector-width=256", "-ffp-contract=fast", "-fno-math-errno",
            "-fPIC", "-shared"]
 
 

@@ -73,6 +73,11 @@ def equations(p: MothParams, x: ca.SX, u: ca.SX, *, solve=None) -> ca.SX:
     F, alpha, tau = u[0], u[1], u[2]
     m1, m2, I1, I2, L1, L2, L3 = p.m1, p.m2, p.I1, p.I2, p.L1, p.L2, p.L3
     sth, cth, sph, cph = ca.sin(th), ca.cos(th), ca.sin(ph), ca.cos(ph)
+    # the thrust direction alpha + th by the angle-sum identity: the equations need sin(alpha)
+    # anyway, and the compiled kernels take the sine and cosine of one angle together
+    sal, cal = ca.sin(alpha), ca.cos(alpha)
+    c_at = cal * cth - sal * sth  # cos(alpha + th)
+    s_at = sal * cth + cal * sth  # sin(alpha + th)
 
     M = ca.SX(4, 4)
     M[0, 0] = M[1, 1] = m1 + m2
@@ -86,10 +91,10 @@ def equations(p: MothParams, x: ca.SX, u: ca.SX, *, solve=None) -> ca.SX:
     drag_x, drag_y = _drag_force(p, xd, yd)
     Sp = p.K * (ph - th - ca.pi - p.beta_R) + p.c * (phd - thd)  # spring + damper torque
     h = ca.vertcat(
-        -F * ca.cos(alpha + th) + drag_x - L1 * m1 * cth * thd**2 - L2 * m2 * cph * phd**2,
-        p.g * (m1 + m2) + drag_y - L1 * m1 * sth * thd**2 - F * ca.sin(alpha + th)
+        -F * c_at + drag_x - L1 * m1 * cth * thd**2 - L2 * m2 * cph * phd**2,
+        p.g * (m1 + m2) + drag_y - L1 * m1 * sth * thd**2 - F * s_at
         - L2 * m2 * sph * phd**2,
-        -tau + p.g * L1 * m1 * cth - Sp - F * L3 * ca.sin(alpha),
+        -tau + p.g * L1 * m1 * cth - Sp - F * L3 * sal,
         tau + p.g * L2 * m2 * cph + Sp,
     )
     qdd = (solve or _solve_mass_matrix)(M, -h)

@@ -77,3 +77,50 @@ def test_unsupported_operation_is_named():
     f = ca.Function("f", [x], [ca.erf(x)])
     with pytest.raises(ValueError, match="unsupported CasADi operation code .* in f"):
         sx_to_vector_c(f, "f")
+
+
+@pytest.mark.parametrize("flags", [("-O2", "-ffp-contract=off"), ("-O3", "-march=native", "-ffp-contract=fast")])
+def test_inline_sincos_against_libm(flags, tmp_path):
+    """The prelude's inline v_sincos: within 2 units in the last place of libm where the value is
+    not tiny, 1e-24 absolute next to multiples of pi/2, libm's own answer beyond 1e5 rad and for
+    infinities and NaN, sin(-0) = -0; with and without FMA contraction."""
+    cc = shutil.which("gcc") or shutil.which("cc")
+    if cc is None:
+        pytest.skip("no C compiler")
+    src = "\n".join(["#include <math.h>", "#define LANES 4", VECTOR_C_PRELUDE,
+                     "void run(long n, const double *x, double *s, double *c) {",
+                     "  for (long b = 0; b < n; b += LANES) {",
+                     "    vd v, sv, cv;",
+                     "    for (int j = 0; j < LANES; ++j) v[j] = x[b + j];",
+                     "    v_sincos(v, &sv, &cv);",
+                     "    for (int j = 0; j < LANES; ++j) { s[b + j] = sv[j]; c[b + j] = cv[j]; }",
+                     "  }", "}"])
+    (tmp_path / "sc.c").write_text(src)
+    so = tmp_path / "sc.so"
+    r = subprocess.run([cc, *flags, "-Wno-psabi", "-fno-math-errno", "-fPIC", "-shared", str(tmp_path / "sc.c"),
+                        "-o", str(so), "-lm"], capture_output=True, text=True)
+    if r.returncode != 0 and "-march=native" in flags:
+        pytest.skip(f"{cc} cannot build for this CPU: {r.stderr[-200:]}")
+    assert r.returncode == 0, r.stderr
+    lib = ctypes.CDLL(str(so))
+    dp = np.ctypeslib.ndpointer(np.float64, flags="C_CONTIGUOUS")
+    lib.run.argtypes = [ctypes.c_long, dp, dp, dp]
+    lib.run.restype = None
+    rng = np.random.default_rng(11)
+    k = rng.integers(-60_000, 60_000, 4000)
+    x = np.concatenate([rng.uniform(-4, 4, 20_000), rng.uniform(-1e5, 1e5, 20_000), k * (np.pi / 2),
+                        k * (np.pi / 2) + rng.normal(0, 1e-9, k.size),
+                        [0.0, -0.0, 1e-300, -5e-324, 1e5, -1e5, 1e5 + 1, -3e7, 1e300, np.inf, -np.inf, np.nan]])
+    x = np.resize(x, -(-x.size // 4) * 4)
+    s, c = np.empty_like(x), np.empty_like(x)
+    lib.run(x.size, x, s, c)
+    with np.errstate(invalid="ignore"):
+        rs, rc = np.sin(x), np.cos(x)
+    for got, ref in ((s, rs), (c, rc)):
+        finite = np.isfinite(ref)
+        err = np.abs(got - ref)[finite]
+        assert np.all(err <= np.maximum(2 * np.spacing(np.abs(ref[finite])), 1e-24))
+        assert np.array_equal(np.isnan(got), np.isnan(ref))
+    far = ~(np.abs(x) <= 1e5)
+    assert np.array_equal(s[far & np.isfinite(x)], rs[far & np.isfinite(x)])
+    assert np.array_equal(np.signbit(s[x == 0]), np.signbit(x[x == 0]))
