@@ -79,7 +79,8 @@ def test_unsupported_operation_is_named():
         sx_to_vector_c(f, "f")
 
 
-@pytest.mark.parametrize("flags", [("-O2", "-ffp-contract=off"), ("-O3", "-march=native", "-ffp-contract=fast")])
+@pytest.mark.parametrize("flags", [("-O2", "-ffp-contract=off"),
+                                   ("-O3", "-march=native", "-ffp-contract=fast")])
 def test_inline_sincos_against_libm(flags, tmp_path):
     """The prelude's inline v_sincos: within 2 units in the last place of libm where the value is
     not tiny, 1e-24 absolute next to multiples of pi/2, libm's own answer beyond 1e5 rad and for
@@ -97,8 +98,8 @@ def test_inline_sincos_against_libm(flags, tmp_path):
                      "  }", "}"])
     (tmp_path / "sc.c").write_text(src)
     so = tmp_path / "sc.so"
-    r = subprocess.run([cc, *flags, "-Wno-psabi", "-fno-math-errno", "-fPIC", "-shared", str(tmp_path / "sc.c"),
-                        "-o", str(so), "-lm"], capture_output=True, text=True)
+    r = subprocess.run([cc, *flags, "-Wno-psabi", "-fno-math-errno", "-fPIC", "-shared",
+                        str(tmp_path / "sc.c"), "-o", str(so), "-lm"], capture_output=True, text=True)
     if r.returncode != 0 and "-march=native" in flags:
         pytest.skip(f"{cc} cannot build for this CPU: {r.stderr[-200:]}")
     assert r.returncode == 0, r.stderr
@@ -110,7 +111,8 @@ def test_inline_sincos_against_libm(flags, tmp_path):
     k = rng.integers(-60_000, 60_000, 4000)
     x = np.concatenate([rng.uniform(-4, 4, 20_000), rng.uniform(-1e5, 1e5, 20_000), k * (np.pi / 2),
                         k * (np.pi / 2) + rng.normal(0, 1e-9, k.size),
-                        [0.0, -0.0, 1e-300, -5e-324, 1e5, -1e5, 1e5 + 1, -3e7, 1e300, np.inf, -np.inf, np.nan]])
+                        [0.0, -0.0, 1e-300, -5e-324, 1e5, -1e5, 1e5 + 1, -3e7, 1e300,
+                         np.inf, -np.inf, np.nan]])
     x = np.resize(x, -(-x.size // 4) * 4)
     s, c = np.empty_like(x), np.empty_like(x)
     lib.run(x.size, x, s, c)
