@@ -20,7 +20,7 @@ from ._files import (
     remove_quietly,
     write_text_atomic,
 )
-from ._process import watch_parent
+from ._process import spawn_context, watch_parent
 from ._progress import Progress, progress_bar
 from ._threads import per_thread
 from ._validate import (
@@ -40,4 +40,5 @@ __all__ = ["FileLock", "as_batch", "as_rectangular", "atomic_write", "build_exte
            "check_finite", "check_positive",
            "check_range", "check_vector", "check_free_space", "check_output_path", "check_owned",
            "commit_file", "disk_full_message", "first_bad", "fsync_dir", "int_field", "make_temp",
-           "per_thread", "Progress", "progress_bar", "remove_quietly", "watch_parent", "write_text_atomic"]
+           "per_thread", "Progress", "progress_bar", "remove_quietly", "spawn_context", "watch_parent",
+           "write_text_atomic"]

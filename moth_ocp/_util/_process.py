@@ -1,16 +1,34 @@
 """Worker processes that exit when their parent dies (SIGKILL of a parent leaves pool workers and
-job processes blocked forever otherwise)."""
+job processes blocked forever otherwise), and the spawn start method made safe for a ``__main__``
+read from standard input."""
 
 from __future__ import annotations
 
 import ctypes
+import multiprocessing as mp
+import multiprocessing.context
 import os
 import signal
 import sys
 import threading
 import time
 
-__all__ = ["watch_parent"]
+__all__ = ["watch_parent", "spawn_context"]
+
+
+def spawn_context() -> multiprocessing.context.SpawnContext:
+    """``multiprocessing.get_context("spawn")``, usable from a script read from standard input.
+
+    A spawned child re-runs the parent's ``__main__`` from its ``__file__``; for a script given on
+    standard input (``python - < script.py``, a heredoc, a pipe) that is the pseudo-path
+    ``'<stdin>'``, which the child cannot open: it exits with status 1 before running anything.
+    Such a ``__file__`` is removed here (the children of moth_ocp need nothing from ``__main__``);
+    a real script file, a module run with ``-m``, ``-c`` and notebooks are left as they are."""
+    main = sys.modules.get("__main__")
+    if (main is not None and getattr(main, "__spec__", None) is None
+            and getattr(main, "__file__", None) == "<stdin>"):
+        del main.__file__
+    return mp.get_context("spawn")
 
 
 def watch_parent(parent_pid: int | None = None, *, exit_code: int, interval: float = 0.25,

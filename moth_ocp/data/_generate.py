@@ -61,6 +61,7 @@ from .._util import (
     make_temp,
     progress_bar,
     remove_quietly,
+    spawn_context,
 )
 from ..integrate import Status
 from ..model import CONTROL_NAMES, CONTROL_UNITS, STATE_NAMES, STATE_UNITS
@@ -276,11 +277,10 @@ def _run_chunks(todo, identity, chunk_size, workers, threads, journal, mhash, n,
         for i in todo:
             store(_work(i))
         return
-    import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
-    ex = ProcessPoolExecutor(min(workers, len(todo)), mp_context=mp.get_context("spawn"),
+    ex = ProcessPoolExecutor(min(workers, len(todo)), mp_context=spawn_context(),
                              initializer=_worker_init, initargs=(identity, chunk_size, threads, os.getpid()))
     clean = False
     try:
@@ -319,7 +319,7 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
     import multiprocessing as mp
 
     threaded = any(m in sys.modules for m in ("jax", "torch"))  # forking them can deadlock
-    ctx = mp.get_context("spawn") if threaded else mp.get_context("fork")
+    ctx = spawn_context() if threaded else mp.get_context("fork")
     slot_rows = min(chunk_size, spec.n)
     # the chunks' arrays reach the writer through shared memory: anonymous for a forked writer, a
     # file in the journal for a spawned one (larger chunks than the ring allows: pickled)
@@ -454,7 +454,6 @@ def _run_chunks_ordered(todo, identity, chunk_size, workers, threads, store, nex
         for i in todo:
             store(_work_with_inputs(i, threads * workers if identity["method"] == "fast" else None))
         return
-    import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
@@ -464,7 +463,7 @@ def _run_chunks_ordered(todo, identity, chunk_size, workers, threads, store, nex
         _job_setup(identity, chunk_size, threads)
         ex = ThreadPoolExecutor(min(workers, len(todo)), thread_name_prefix="moth-ocp-generate")
     else:
-        ex = ProcessPoolExecutor(min(workers, len(todo)), mp_context=mp.get_context("spawn"),
+        ex = ProcessPoolExecutor(min(workers, len(todo)), mp_context=spawn_context(),
                                  initializer=_worker_init,
                                  initargs=(identity, chunk_size, threads, os.getpid()))
     clean = False
@@ -638,7 +637,7 @@ def _write_isolated(tmp, journal, spec, identity, chunk_size, nchunks, mhash, pr
         bar = progress_bar(spec.n, "writing", "row")
     threaded = any(m in sys.modules for m in ("jax", "torch"))  # forking them can deadlock
     try:
-        ctx = mp.get_context("spawn") if threaded else mp.get_context("fork")
+        ctx = spawn_context() if threaded else mp.get_context("fork")
     except ValueError:  # pragma: no cover - no fork (not POSIX): write here
         try:
             return _write_file(*args, None if bar is None else bar.update)

@@ -46,7 +46,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._util import as_batch, as_rectangular, per_thread
+from .._util import as_batch, as_rectangular, per_thread, spawn_context
 from ..integrate import FAST_RTOL, fast_integrate, simulate
 from ..model import NU, NX, POSITION_INDEX, STATE_NAMES, VELOCITY_INDEX, MothParams
 from ._collocation import NLP_STATE_SCALE, RADAU_C, force_vector_rhs, radau_equations, radau_mesh
@@ -520,11 +520,10 @@ def solve_inverse(x0: ArrayLike, target: ArrayLike, *, params: MothParams | None
         nw = max(1, min(workers, rest.size)) if rest.size >= 4 * workers else 1
         if nw > 1:
             # Processes, not threads: Ipopt's MUMPS linear solver is not thread-safe.
-            import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor
 
             chunks = np.array_split(rest, nw)
-            with ProcessPoolExecutor(nw, mp_context=mp.get_context("spawn")) as ex:
+            with ProcessPoolExecutor(nw, mp_context=spawn_context()) as ex:
                 parts = list(ex.map(_solve_rows, [jobs] * nw, [c.tolist() for c in chunks]))
             solved_rows = [row for part in parts for row in part]
         else:

@@ -32,7 +32,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from .._util import FileLock, atomic_write
+from .._util import FileLock, atomic_write, spawn_context
 from .._version import __version__
 from ..control import (
     MPCController,
@@ -305,9 +305,7 @@ def generate_policy_data(spec: PolicyDataSpec, path: str | os.PathLike[str], *,
             for i in todo:
                 save(i, policy_rollout(spec, i, policy_path))
         else:
-            import multiprocessing as mp
-
-            with ProcessPoolExecutor(min(workers, len(todo)), mp_context=mp.get_context("spawn")) as ex:
+            with ProcessPoolExecutor(min(workers, len(todo)), mp_context=spawn_context()) as ex:
                 futs = [ex.submit(_rollout_job, spec.to_dict(), i, policy_path) for i in todo]
                 for fu in as_completed(futs):
                     i, r = fu.result()

@@ -612,10 +612,11 @@ def _select_score(path: str, cfg: BuildConfig, log) -> dict:
     jobs = [(path, s, m, n, cfg.select_duration) for s in cfg.select_seeds
             for (m, n) in ((1.0, 0.0), (1.2, 1.0))]
     if cfg.workers > 1:
-        import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn")) as ex:
+        from .._util import spawn_context
+
+        with ProcessPoolExecutor(cfg.workers, mp_context=spawn_context()) as ex:
             runs = list(ex.map(_select_one, jobs))
     else:
         runs = [_select_one(j) for j in jobs]

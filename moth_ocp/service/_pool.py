@@ -88,7 +88,9 @@ class WorkerPool:
         self.inflight = 0
         self.stopped_by_deadline = 0
         self.stopped_by_disconnect = 0
-        self._ctx = mp.get_context("spawn")
+        from .._util import spawn_context
+
+        self._ctx = spawn_context()
         self._all: set[int] = set()
         self._procs: dict[int, _Worker] = {}
         self._idle: asyncio.Queue | None = None

@@ -141,19 +141,22 @@ def test_fast_method_identical_file_whatever_threads_and_chunks(tmp_path):
 
 def test_forked_and_spawned_writer_write_the_same_file(tmp_path):
     """The streaming writer is forked (chunks handed over in shared memory) unless JAX or torch is
-    loaded (then spawned, chunks pickled through the pipe): the same bytes either way.  Each run in
-    a fresh interpreter, so that which modules this test process has loaded does not matter."""
+    loaded (then spawned, chunks through a shared file): the same bytes either way, also when the
+    script is read from standard input (a spawned child cannot re-run '<stdin>').  Each run in a
+    fresh interpreter, so that which modules this test process has loaded does not matter."""
     code = ("import sys\n{pre}\nfrom moth_ocp.data import DatasetSpec, generate_dataset\n"
             "assert ('jax' in sys.modules) == {jax}\n"
             "generate_dataset(sys.argv[1], DatasetSpec(n=20000, seed=12), chunk_size=3000, workers=2)\n")
     outs = []
-    for name, pre, jax in (("forked", "", False), ("spawned", "import jax", True)):
+    for name, pre, jax, stdin in (("forked", "", False, False), ("spawned", "import jax", True, False),
+                                  ("spawned_from_stdin", "import jax", True, True)):
         out = tmp_path / f"{name}.h5"
-        r = subprocess.run([sys.executable, "-c", code.format(pre=pre, jax=jax), str(out)],
-                           capture_output=True, text=True, timeout=300)
+        src = code.format(pre=pre, jax=jax)
+        cmd = [sys.executable, "-", str(out)] if stdin else [sys.executable, "-c", src, str(out)]
+        r = subprocess.run(cmd, input=src if stdin else None, capture_output=True, text=True, timeout=300)
         assert r.returncode == 0, r.stderr[-2000:]
         outs.append(sha(out))
-    assert outs[0] == outs[1]
+    assert len(set(outs)) == 1
 
 
 def test_chunks_larger_than_the_ring_go_through_the_pipe(tmp_path, monkeypatch):
