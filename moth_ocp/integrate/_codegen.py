@@ -267,7 +267,51 @@ def _sincos_plan(f: ca.Function) -> dict[int, int]:
     return {d: m for m, d in enumerate(sorted(d for d, ops in kinds.items() if len(ops) == 2))}
 
 
-def sx_to_vector_c(f: ca.Function, name: str, *, reciprocals: bool = True) -> str:
+def _invariant_plan(f: ca.Function, invariant: tuple[int, ...], const_div: dict[int, float],
+                    shared: dict[int, int]) -> tuple[set[int], dict[int, int], dict[int, int]]:
+    """The instructions of ``f`` whose values depend on the inputs ``invariant`` (and constants)
+    alone, and of those the ones the other instructions read: ``(inv, frontier, rfront)`` with
+    frontier[k] / rfront[k] = the slot of ``pre`` that carries instruction k's value / reciprocal
+    (a shared divisor that divides on the other side)."""
+    if not invariant:
+        return set(), {}, {}
+    last: dict[int, int] = {}
+    inv: set[int] = set()
+    consts: set[int] = set()
+    frontier: dict[int, int] = {}
+    rfront: dict[int, int] = {}
+    for k in range(f.n_instructions()):
+        op, o, i = f.instruction_id(k), f.instruction_output(k), f.instruction_input(k)
+        if op == ca.OP_INPUT:
+            if i[0] in invariant:
+                inv.add(k)
+        elif op == ca.OP_CONST:
+            consts.add(k)
+        else:
+            nin = 1 if op == ca.OP_OUTPUT else _VOPS[op][0] if op in _VOPS else len(i)
+            deps = [last[a] for a in i[:nin]]
+            if op != ca.OP_OUTPUT and deps and all(d in inv or d in consts for d in deps) \
+                    and any(d in inv for d in deps):
+                inv.add(k)
+            else:  # read here: what it reads of the invariant part crosses over
+                for n, d in enumerate(deps):
+                    if d not in inv:
+                        continue
+                    divisor = (op == ca.OP_DIV and n == 1 and k not in const_div) or op == ca.OP_INV
+                    if divisor and d in shared:
+                        rfront.setdefault(d, -1)
+                    else:
+                        frontier.setdefault(d, -1)
+        if op != ca.OP_OUTPUT:
+            last[o[0]] = k
+    slots = iter(range(len(frontier) + len(rfront)))
+    frontier = {d: next(slots) for d in sorted(frontier)}
+    rfront = {d: next(slots) for d in sorted(rfront)}
+    return inv, frontier, rfront
+
+
+def sx_to_vector_c(f: ca.Function, name: str, *, reciprocals: bool = True,
+                   invariant_inputs: tuple[int, ...] = ()) -> str:
     """C source of ``static inline void name(const vd *in..., vd *out...)`` for SX Function ``f``.
 
     The same translation as :func:`sx_to_lane_c` (each instruction applied to LANES lanes, no
@@ -282,6 +326,12 @@ def sx_to_vector_c(f: ca.Function, name: str, *, reciprocals: bool = True) -> st
     then differs from the exact quotient by up to one more unit in the last place.
 
     The sine and cosine of one value come from one ``v_sincos`` (the prelude's inline sin/cos).
+
+    invariant_inputs: inputs that stay the same over many calls (the controls of a stroke): what
+    depends on them alone is computed once by ``name_pre(const vd *in_j..., vd *pre)`` (those
+    inputs, in order) into ``NAME_NPRE`` vectors (a ``#define``, upper-case name), and
+    ``name(<the other inputs>, const vd *pre, outputs)`` reads it: the same operations, split in
+    two (FMA contraction, where the build allows it, may then fuse a different set of pairs).
     """
     if not f.is_a("SXFunction"):
         raise TypeError(f"sx_to_vector_c: {f.name()} is not an SX function")
@@ -291,58 +341,105 @@ def sx_to_vector_c(f: ca.Function, name: str, *, reciprocals: bool = True) -> st
     for k in range(f.n_out()):
         if not f.sparsity_out(k).is_dense():
             raise ValueError(f"sx_to_vector_c: output {f.name_out(k)} of {f.name()} is not dense")
+    invariant = tuple(sorted(set(int(j) for j in invariant_inputs)))
+    for j in invariant:
+        if not 0 <= j < f.n_in():
+            raise ValueError(f"sx_to_vector_c: invariant input {j} of {f.name()} does not exist "
+                             f"({f.n_in()} inputs)")
     const_div, shared = _divisor_plan(f) if reciprocals else ({}, {})
     pairs = _sincos_plan(f)
+    inv, frontier, rfront = _invariant_plan(f, invariant, const_div, shared)
     done_pairs: set[int] = set()
-    args = [f"const vd *restrict in{i}" for i in range(f.n_in())]
-    args += [f"vd *restrict out{i}" for i in range(f.n_out())]
     nw = f.sz_w()
-    lines = [f"/* {f.name()}: {f.n_instructions()} SX instructions, generated from the CasADi graph"
-             + (f"; {len(const_div)} divisions by constants and {len(shared)} shared divisors as "
-                "multiplications by reciprocals" if reciprocals else "") + " */",
-             f"static inline void {name}({', '.join(args)}) {{"]
-    if nw:
-        lines.append("  vd " + ", ".join(f"w{k}" for k in range(nw)) + ";")
-    if shared:
-        lines.append("  vd " + ", ".join(f"r{m}" for m in range(len(shared))) + ";")
-    if pairs:
-        lines.append("  vd " + ", ".join(f"s{m}, c{m}" for m in range(len(pairs))) + ";")
-    last: dict[int, int] = {}
-    for k in range(f.n_instructions()):
+    summary = (f"/* {f.name()}: {f.n_instructions()} SX instructions, generated from the CasADi graph"
+               + (f"; {len(const_div)} divisions by constants and {len(shared)} shared divisors as "
+                  "multiplications by reciprocals" if reciprocals else "")
+               + (f"; {len(inv)} depend on inputs {list(invariant)} alone ({name}_pre)" if invariant else "")
+               + " */")
+
+    def declarations() -> list[str]:
+        out = []
+        if nw:
+            out.append("  vd " + ", ".join(f"w{k}" for k in range(nw)) + ";")
+        if shared:
+            out.append("  vd " + ", ".join(f"r{m}" for m in range(len(shared))) + ";")
+        if pairs:
+            out.append("  vd " + ", ".join(f"s{m}, c{m}" for m in range(len(pairs))) + ";")
+        return out
+
+    def emit(k: int, last: dict[int, int]) -> list[str]:
+        """The statements of instruction k (``last``: the defining instruction of each slot)."""
         op = f.instruction_id(k)
         o = f.instruction_output(k)
         i = f.instruction_input(k)
         if op == ca.OP_INPUT:
-            lines.append(f"  w{o[0]} = in{i[0]}[{i[1]}];")
+            out = [f"  w{o[0]} = in{i[0]}[{i[1]}];"]
         elif op == ca.OP_OUTPUT:
-            lines.append(f"  out{o[0]}[{o[1]}] = w{i[0]};")
+            out = [f"  out{o[0]}[{o[1]}] = w{i[0]};"]
         elif op == ca.OP_CONST:
             c = float(f.instruction_constant(k))
             lit = (repr(c) if np.isfinite(c)
                    else "NAN" if np.isnan(c) else "INFINITY" if c > 0 else "-INFINITY")
-            lines.append(f"  w{o[0]} = vb({lit});")
+            out = [f"  w{o[0]} = vb({lit});"]
         elif op == ca.OP_DIV and k in const_div:
-            lines.append(f"  w{o[0]} = w{i[0]} * vb({const_div[k]!r});")
+            out = [f"  w{o[0]} = w{i[0]} * vb({const_div[k]!r});"]
         elif op == ca.OP_DIV and last.get(i[1]) in shared:
-            lines.append(f"  w{o[0]} = w{i[0]} * r{shared[last[i[1]]]};")
+            out = [f"  w{o[0]} = w{i[0]} * r{shared[last[i[1]]]};"]
         elif op == ca.OP_INV and last.get(i[0]) in shared:
-            lines.append(f"  w{o[0]} = r{shared[last[i[0]]]};")
+            out = [f"  w{o[0]} = r{shared[last[i[0]]]};"]
         elif op in (ca.OP_SIN, ca.OP_COS) and last.get(i[0]) in pairs:
             m = pairs[last[i[0]]]
+            out = []
             if m not in done_pairs:
-                lines.append(f"  v_sincos(w{i[0]}, &s{m}, &c{m});")
+                out.append(f"  v_sincos(w{i[0]}, &s{m}, &c{m});")
                 done_pairs.add(m)
-            lines.append(f"  w{o[0]} = {'s' if op == ca.OP_SIN else 'c'}{m};")
+            out.append(f"  w{o[0]} = {'s' if op == ca.OP_SIN else 'c'}{m};")
         elif op in _VOPS:
             nin, build = _VOPS[op]
-            lines.append(f"  w{o[0]} = {build(*[f'w{a}' for a in i[:nin]])};")
+            out = [f"  w{o[0]} = {build(*[f'w{a}' for a in i[:nin]])};"]
         else:
             raise ValueError(f"sx_to_vector_c: unsupported CasADi operation code {op} in {f.name()}")
-        if op != ca.OP_OUTPUT:
-            last[o[0]] = k
-            if k in shared:
-                lines.append(f"  r{shared[k]} = 1.0 / w{o[0]};")
-    lines.append("}")
+        if k in shared:
+            out.append(f"  r{shared[k]} = 1.0 / w{o[0]};")
+        return out
+
+    def body(pre_side: bool | None) -> list[str]:
+        """All instructions (None), those on inputs ``invariant`` alone and the constants (True),
+        or the rest (False)."""
+        out: list[str] = []
+        last: dict[int, int] = {}
+        for k in range(f.n_instructions()):
+            o = f.instruction_output(k)
+            op = f.instruction_id(k)
+            if pre_side is None or (k in inv) == pre_side or (pre_side and op == ca.OP_CONST):
+                out += emit(k, last)
+                if pre_side and k in frontier:
+                    out.append(f"  pre[{frontier[k]}] = w{o[0]};")
+                if pre_side and k in rfront:
+                    out.append(f"  pre[{rfront[k]}] = r{shared[k]};")
+            elif k in inv:  # the rest reads what it needs of the invariant part
+                if k in frontier:
+                    out.append(f"  w{o[0]} = pre[{frontier[k]}];")
+                if k in rfront:
+                    out.append(f"  r{shared[k]} = pre[{rfront[k]}];")
+            if op != ca.OP_OUTPUT:
+                last[o[0]] = k
+        return out
+
+    outs = [f"vd *restrict out{i}" for i in range(f.n_out())]
+    if not invariant:
+        args = [f"const vd *restrict in{i}" for i in range(f.n_in())] + outs
+        return "\n".join([summary, f"static inline void {name}({', '.join(args)}) {{", *declarations(),
+                          *body(None), "}"])
+    npre = len(frontier) + len(rfront)
+    pre_args = [f"const vd *restrict in{i}" for i in invariant] + ["vd *restrict pre"]
+    args = ([f"const vd *restrict in{i}" for i in range(f.n_in()) if i not in invariant]
+            + ["const vd *restrict pre"] + outs)
+    lines = [summary, f"#define {name.upper()}_NPRE {max(npre, 1)}",
+             f"static inline void {name}_pre({', '.join(pre_args)}) {{", *declarations(), *body(True)]
+    if not npre:
+        lines.append("  pre[0] = vb(0.0);")
+    lines += ["}", f"static inline void {name}({', '.join(args)}) {{", *declarations(), *body(False), "}"]
     return "\n".join(lines)
 
 

@@ -1,7 +1,8 @@
 /* Per-trajectory adaptive Rodas4 (Hairer & Wanner, Solving ODEs II, Sec. IV.7: stiffly accurate,
  * L-stable Rosenbrock method of order 4 with an embedded order-3 error estimate), for the moth
  * model.  The right-hand side and its Jacobian are generated from the CasADi graph (see
- * _codegen.py) and prepended to this file as moth_f and moth_fj.
+ * _codegen.py) and prepended to this file as moth_f and moth_fj, each with a moth_*_pre that
+ * computes once per step what depends on the controls alone (MOTH_*_NPRE vectors).
  *
  * LANES trajectories advance side by side: every state component, Jacobian entry and LU factor
  * is one GCC vector ``vd`` of LANES doubles (8: a zmm register on AVX-512; 4: a ymm register
@@ -49,6 +50,7 @@ static inline vd v_fmax2(vd a, vd b) {
 
 typedef struct {
   vd x[NX], u[NU];
+  vd pf[MOTH_F_NPRE], pj[MOTH_FJ_NPRE]; /* the control-only parts of moth_f and moth_fj */
   vd f[NX], J[4 * NX];
   vd S[16];          /* LU factors of the 4x4 system, row-major, inverse pivots on the diagonal */
   vd k[6][NX];
@@ -109,12 +111,14 @@ static void rodas_step(Work *w, const double *atol, double rtol) {
   w->hg = w->he * GAM;
   w->fac = 1.0 / w->hg;
   cg = w->fac * GAM; /* c_ij / h = c_ij * fac * gamma */
-  moth_fj(w->x, w->u, w->f, w->J);
+  moth_f_pre(w->u, w->pf);
+  moth_fj_pre(w->u, w->pj);
+  moth_fj(w->x, w->pj, w->f, w->J);
   factorise(w);
   solve(w, w->f, k[0]);
 #define STAGE(expr_y, expr_r, kk)                                  \
   for (i = 0; i < NX; ++i) w->y[i] = w->x[i] + (expr_y);           \
-  moth_f(w->y, w->u, w->r);                                        \
+  moth_f(w->y, w->pf, w->r);                                       \
   for (i = 0; i < NX; ++i) w->r[i] += (expr_r) * cg;               \
   solve(w, w->r, k[kk]);
   STAGE(A21 * k[0][i], C21 * k[0][i], 1)

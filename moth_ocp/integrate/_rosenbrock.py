@@ -74,8 +74,9 @@ def _source(params: MothParams) -> str:
         _VECTOR_MATH,
         _LANES_C,
         VECTOR_C_PRELUDE,
-        sx_to_vector_c(f, "moth_f"),
-        sx_to_vector_c(fj, "moth_fj"),
+        # the controls are constant over a step: what depends on them alone runs once per step
+        sx_to_vector_c(f, "moth_f", invariant_inputs=(1,)),
+        sx_to_vector_c(fj, "moth_fj", invariant_inputs=(1,)),
         _C_DRIVER.read_text(),
     ])
 

@@ -72,6 +72,54 @@ def test_vector_code_matches_casadi(reciprocals, tmp_path):
     assert np.array_equal(np.signbit(out[:, -1]), np.signbit(ref[:, -1]))  # -0.0 kept
 
 
+def test_invariant_inputs_split_gives_the_same_values(tmp_path):
+    """invariant_inputs: what depends on u alone (a sine/cosine pair, a divisor shared by both
+    sides, an output of u alone, a constant used on both sides) runs in name_pre; the two halves
+    together give CasADi's values."""
+    x, u = ca.SX.sym("x", 3), ca.SX.sym("u", 2)
+    su, cu = ca.sin(u[0]), ca.cos(u[0])
+    den = 2.0 + u[1] * u[1]
+    outs = [x[0] * su + x[1] * cu, x[2] / den, (x[0] + su) / den, 3.0 * u[1] / den, ca.sin(x[1]) * cu,
+            1.0 / den + x[2], 0.5 * u[0] + 0.5 * x[0]]
+    f = ca.Function("split", [x, u], [ca.vertcat(*outs)])
+    src = "\n".join(["#include <math.h>", f"#define LANES {LANES}", VECTOR_C_PRELUDE,
+                     sx_to_vector_c(f, "split", invariant_inputs=(1,)),
+                     "void run(long n, const double *xin, const double *uin, double *out) {",
+                     "  vd vx[3], vu[2], pre[SPLIT_NPRE], vo[7];",
+                     "  for (long b = 0; b < n; b += LANES) {",
+                     "    for (int j = 0; j < LANES; ++j) {",
+                     "      for (int k = 0; k < 3; ++k) vx[k][j] = xin[(b + j) * 3 + k];",
+                     "      for (int k = 0; k < 2; ++k) vu[k][j] = uin[(b + j) * 2 + k];",
+                     "    }",
+                     "    split_pre(vu, pre);",
+                     "    split(vx, pre, vo);",
+                     "    for (int k = 0; k < 7; ++k)",
+                     "      for (int j = 0; j < LANES; ++j) out[(b + j) * 7 + k] = vo[k][j];",
+                     "  }", "}"])
+    assert "split_pre" in src and "v_sincos" in src
+    cc = shutil.which("gcc") or shutil.which("cc")
+    if cc is None:
+        pytest.skip("no C compiler")
+    (tmp_path / "split.c").write_text(src)
+    so = tmp_path / "split.so"
+    r = subprocess.run([cc, "-O2", "-ffp-contract=off", "-fPIC", "-shared", str(tmp_path / "split.c"),
+                        "-o", str(so), "-lm"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    lib = ctypes.CDLL(str(so))
+    dp = np.ctypeslib.ndpointer(np.float64, flags="C_CONTIGUOUS")
+    lib.run.argtypes = [ctypes.c_long, dp, dp, dp]
+    lib.run.restype = None
+    rng = np.random.default_rng(4)
+    X, U = rng.uniform(-2, 2, (64, 3)), rng.uniform(-2, 2, (64, 2))
+    out = np.empty((64, 7))
+    lib.run(64, np.ascontiguousarray(X), np.ascontiguousarray(U), out)
+    ref = np.array(f(X.T, U.T)).T
+    # the inline sine and cosine and the shared reciprocal: within a few units in the last place
+    assert np.allclose(out, ref, rtol=1e-15, atol=1e-15)
+    with pytest.raises(ValueError, match="invariant input 2 of split does not exist"):
+        sx_to_vector_c(f, "split", invariant_inputs=(2,))
+
+
 def test_unsupported_operation_is_named():
     x = ca.SX.sym("x")
     f = ca.Function("f", [x], [ca.erf(x)])
