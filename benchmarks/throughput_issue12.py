@@ -175,27 +175,34 @@ def kernel_model(steps_per_traj: float, rejected_per_traj: float, traj_per_s: fl
     src = _source(mo.MothParams())
     f, fj = _lane_functions(mo.MothParams())
 
-    bodies = dict(re.findall(r"static inline void (moth_f|moth_fj)\(.*?\n(.*?)\n}", src, re.S))
+    # the generated functions: moth_f / moth_fj per evaluation, moth_f_pre / moth_fj_pre (what
+    # depends on the controls alone) once per step
+    bodies = dict(re.findall(r"static inline void (moth_fj?(?:_pre)?)\(.*?\n(.*?)\n}", src, re.S))
+
+    def evals(body: str) -> int:
+        """sine/cosine evaluations: one v_sincos per angle (both taken), one v_sin / v_cos else"""
+        return len(re.findall(r"v_sincos\(w", body)) + len(re.findall(r"v_(?:sin|cos)\(w", body))
 
     def count(fun) -> dict:
         import casadi as ca
         ops = [fun.instruction_id(k) for k in range(fun.n_instructions())]
         skip = {ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST}
         trig = sum(o in (ca.OP_SIN, ca.OP_COS) for o in ops)
-        # sine/cosine evaluations of the generated C: one v_sincos per angle (both taken), one
-        # v_sin / v_cos where only one is
-        body = bodies[fun.name()]
-        evals = len(re.findall(r"v_sincos\(w", body)) + len(re.findall(r"v_(?:sin|cos)\(w", body))
-        return {"arith": sum(o not in skip for o in ops) - trig, "trig": evals,
+        # (arith counts the few control-only instructions of each evaluation, though they run
+        # once per step)
+        return {"arith": sum(o not in skip for o in ops) - trig, "trig": evals(bodies[fun.name()]),
+                "trig_once": evals(bodies.get(fun.name() + "_pre", "")),
                 "sqrt": sum(o == ca.OP_SQRT for o in ops)}
 
     cf, cj = count(f), count(fj)
-    divs = {name: len(re.findall(r"= [^;]*/ ", body)) for name, body in bodies.items()}
+    divs = {name: len(re.findall(r"= [^;]*/ ", body)) for name, body in bodies.items()
+            if not name.endswith("_pre")}
     # linear algebra and stage arithmetic per step, counted from _rodas4.c (vector operations):
     # W and its LU (about 100), 6 solves of 72, the stage combinations (520), the error norm (88)
     la = 100 + 6 * 72 + 520 + 88 + 3
     per_step = {"jacobian_eval_ops": cj["arith"], "rhs_evals": 5, "rhs_ops_each": cf["arith"],
-                "linear_algebra_and_stages_ops": la, "sincos_evals": cj["trig"] + 5 * cf["trig"],
+                "linear_algebra_and_stages_ops": la,
+                "sincos_evals": cj["trig"] + 5 * cf["trig"] + cj["trig_once"] + cf["trig_once"],
                 "divisions_after_reciprocals": divs.get("moth_fj", 0) + 5 * divs.get("moth_f", 0) + 14,
                 "sqrt": cj["sqrt"] + 5 * cf["sqrt"]}
     arith = cj["arith"] + 5 * cf["arith"] + la
