@@ -40,17 +40,24 @@ def _compile(f: ca.Function, reciprocals: bool, tmp_path):
                      "      for (int j = 0; j < LANES; ++j) out[(b + j) * "
                      f"{f.size1_out(0)} + k] = vout[k][j];",
                      "  }", "}"])
+    return _build(src, "allops", 2, tmp_path)
+
+
+def _build(src: str, name: str, arrays: int, tmp_path, flags=("-O2", "-ffp-contract=off")):
+    """Compile ``src`` (with ``void run(long n, double *...)`` of ``arrays`` arrays) and load it."""
     cc = shutil.which("gcc") or shutil.which("cc")
     if cc is None:
         pytest.skip("no C compiler")
-    (tmp_path / "allops.c").write_text(src)
-    so = tmp_path / "allops.so"
-    r = subprocess.run([cc, "-O2", "-ffp-contract=off", "-fPIC", "-shared", str(tmp_path / "allops.c"),
-                        "-o", str(so), "-lm"], capture_output=True, text=True)
+    (tmp_path / f"{name}.c").write_text(src)
+    so = tmp_path / f"{name}.so"
+    r = subprocess.run([cc, *flags, "-Wno-psabi", "-fno-math-errno", "-fPIC", "-shared",
+                        str(tmp_path / f"{name}.c"), "-o", str(so), "-lm"], capture_output=True, text=True)
+    if r.returncode != 0 and "-march=native" in flags:
+        pytest.skip(f"{cc} cannot build for this CPU: {r.stderr[-200:]}")
     assert r.returncode == 0, r.stderr
     lib = ctypes.CDLL(str(so))
     dp = np.ctypeslib.ndpointer(np.float64, flags="C_CONTIGUOUS")
-    lib.run.argtypes = [ctypes.c_long, dp, dp]
+    lib.run.argtypes = [ctypes.c_long] + [dp] * arrays
     lib.run.restype = None
     return lib
 
@@ -97,18 +104,7 @@ def test_invariant_inputs_split_gives_the_same_values(tmp_path):
                      "      for (int j = 0; j < LANES; ++j) out[(b + j) * 7 + k] = vo[k][j];",
                      "  }", "}"])
     assert "split_pre" in src and "v_sincos" in src
-    cc = shutil.which("gcc") or shutil.which("cc")
-    if cc is None:
-        pytest.skip("no C compiler")
-    (tmp_path / "split.c").write_text(src)
-    so = tmp_path / "split.so"
-    r = subprocess.run([cc, "-O2", "-ffp-contract=off", "-fPIC", "-shared", str(tmp_path / "split.c"),
-                        "-o", str(so), "-lm"], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    lib = ctypes.CDLL(str(so))
-    dp = np.ctypeslib.ndpointer(np.float64, flags="C_CONTIGUOUS")
-    lib.run.argtypes = [ctypes.c_long, dp, dp, dp]
-    lib.run.restype = None
+    lib = _build(src, "split", 3, tmp_path)
     rng = np.random.default_rng(4)
     X, U = rng.uniform(-2, 2, (64, 3)), rng.uniform(-2, 2, (64, 2))
     out = np.empty((64, 7))
@@ -133,9 +129,6 @@ def test_inline_sincos_against_libm(flags, tmp_path):
     """The prelude's inline v_sincos: within 2 units in the last place of libm where the value is
     not tiny, 1e-24 absolute next to multiples of pi/2, libm's own answer beyond 1e5 rad and for
     infinities and NaN, sin(-0) = -0; with and without FMA contraction."""
-    cc = shutil.which("gcc") or shutil.which("cc")
-    if cc is None:
-        pytest.skip("no C compiler")
     src = "\n".join(["#include <math.h>", "#define LANES 4", VECTOR_C_PRELUDE,
                      "void run(long n, const double *x, double *s, double *c) {",
                      "  for (long b = 0; b < n; b += LANES) {",
@@ -144,17 +137,7 @@ def test_inline_sincos_against_libm(flags, tmp_path):
                      "    v_sincos(v, &sv, &cv);",
                      "    for (int j = 0; j < LANES; ++j) { s[b + j] = sv[j]; c[b + j] = cv[j]; }",
                      "  }", "}"])
-    (tmp_path / "sc.c").write_text(src)
-    so = tmp_path / "sc.so"
-    r = subprocess.run([cc, *flags, "-Wno-psabi", "-fno-math-errno", "-fPIC", "-shared",
-                        str(tmp_path / "sc.c"), "-o", str(so), "-lm"], capture_output=True, text=True)
-    if r.returncode != 0 and "-march=native" in flags:
-        pytest.skip(f"{cc} cannot build for this CPU: {r.stderr[-200:]}")
-    assert r.returncode == 0, r.stderr
-    lib = ctypes.CDLL(str(so))
-    dp = np.ctypeslib.ndpointer(np.float64, flags="C_CONTIGUOUS")
-    lib.run.argtypes = [ctypes.c_long, dp, dp, dp]
-    lib.run.restype = None
+    lib = _build(src, "sc", 3, tmp_path, flags)
     rng = np.random.default_rng(11)
     k = rng.integers(-60_000, 60_000, 4000)
     x = np.concatenate([rng.uniform(-4, 4, 20_000), rng.uniform(-1e5, 1e5, 20_000), k * (np.pi / 2),
