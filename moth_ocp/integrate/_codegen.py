@@ -105,8 +105,9 @@ def sx_to_lane_c(f: ca.Function, name: str, lanes_macro: str = "LANES") -> str:
 # Helpers that ``sx_to_vector_c``'s output calls: ``vd`` is a GCC vector of LANES doubles (the
 # Rodas4 kernel: one SIMD register, LANES = 8 on AVX-512 and 4 on AVX2), ``vl`` the matching
 # integer mask type.
-# Element-wise functions without a vector instruction go through a lane loop (libmvec calls for
-# those that ``MOTH_USE_MVEC`` declares SIMD); sin and cos are inline (``v_sincos``).
+# Element-wise functions without a vector instruction go through a lane loop of libm calls (which
+# the compiler vectorises into libmvec calls for functions a source declares SIMD); sin and cos are
+# inline (``v_sincos``), libm only for the rare lanes beyond its range.
 VECTOR_C_PRELUDE = r"""
 typedef double vd __attribute__((vector_size(LANES * 8)));
 typedef long vl __attribute__((vector_size(LANES * 8)));
