@@ -7,11 +7,23 @@ import argparse
 import importlib
 import sys
 from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 from ._formats import EPILOGS, HelpFormatter, normalise_flags
-from ._stages import StageLedger, StaleStageError
+
+if TYPE_CHECKING:
+    from ._stages import StageLedger, StaleStageError
 
 __all__ = ["main", "build_parser", "SUBCOMMANDS", "StageLedger", "StaleStageError"]
+
+
+def __getattr__(name: str) -> Any:
+    """StageLedger and StaleStageError load on first use (``moth-ocp --help`` needs no numpy)."""
+    if name in ("StageLedger", "StaleStageError"):
+        from . import _stages
+
+        return getattr(_stages, name)
+    raise AttributeError(f"module 'moth_ocp.cli' has no attribute {name!r}")
 
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {

@@ -23,8 +23,6 @@ import sys
 import time
 from pathlib import Path
 
-from .._util import write_text_atomic
-
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="demo_output", help="output folder (default demo_output)")
@@ -47,6 +45,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _record(out: Path, key: str, argv: list[str]) -> None:
+    from .._util import write_text_atomic  # (imports numpy: not at the parser's load)
+
     path = out / "commands.json"
     doc = json.loads(path.read_text()) if path.exists() else {}
     doc[key] = " ".join(argv)
@@ -54,6 +54,8 @@ def _record(out: Path, key: str, argv: list[str]) -> None:
 
 
 def _write_json(path: Path, doc: dict) -> None:
+    from .._util import write_text_atomic
+
     write_text_atomic(path, json.dumps(doc, indent=1, default=float))
 
 

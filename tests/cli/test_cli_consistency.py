@@ -1,8 +1,11 @@
-"""Every subcommand's help shows its defaults; one spelling for output paths; lower-case flags."""
+"""Every subcommand's help shows its defaults; one spelling for output paths; lower-case flags; the
+parser and ``import moth_ocp`` start without the numerical libraries."""
 
 from __future__ import annotations
 
 import argparse
+import subprocess
+import sys
 
 import pytest
 
@@ -53,3 +56,25 @@ def test_report_on_an_unusable_folder(tmp_path, capsys):
     assert main(["report", str(tmp_path)]) != 0
     err = capsys.readouterr().err
     assert "expected" in err and "compare.json" in err
+
+
+def test_help_and_import_load_no_numerics():
+    """`import moth_ocp` and the command's parser (`moth-ocp --help`, `--version`) load no numpy,
+    h5py or CasADi: the subpackages load when a name of theirs is first used, which still works."""
+    code = ("import sys, moth_ocp, moth_ocp.cli\n"
+            "moth_ocp.cli.build_parser()\n"
+            "heavy = sorted(m for m in ('numpy', 'h5py', 'casadi', 'jax') if m in sys.modules)\n"
+            "assert not heavy, heavy\n"
+            "assert moth_ocp.NX == 8 and 'simulate' in dir(moth_ocp)\n"
+            "from moth_ocp import DatasetSpec, mpc\n"
+            "assert DatasetSpec(n=3).n == 3 and mpc.MPCSettings is not None\n"
+            "assert moth_ocp.cli.StageLedger.__name__ == 'StageLedger'\n"
+            "assert 0 < moth_ocp.integrate.FAST_RTOL < 1e-5\n"
+            "try:\n"
+            "    moth_ocp.no_such_name\n"
+            "except AttributeError as e:\n"
+            "    assert 'no_such_name' in str(e)\n"
+            "else:\n"
+            "    raise AssertionError('no AttributeError')\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
