@@ -70,6 +70,8 @@ def test_help_and_import_load_no_numerics():
             "assert DatasetSpec(n=3).n == 3 and mpc.MPCSettings is not None\n"
             "assert moth_ocp.cli.StageLedger.__name__ == 'StageLedger'\n"
             "assert 0 < moth_ocp.integrate.FAST_RTOL < 1e-5\n"
+            "missing = [n for n in moth_ocp.__all__ if getattr(moth_ocp, n, None) is None]\n"
+            "assert not missing, missing  # every exported name resolves lazily\n"
             "try:\n"
             "    moth_ocp.no_such_name\n"
             "except AttributeError as e:\n"
