@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import ctypes
 import multiprocessing as mp
-import multiprocessing.context
 import os
 import signal
 import sys
@@ -16,7 +15,7 @@ import time
 __all__ = ["watch_parent", "spawn_context"]
 
 
-def spawn_context() -> multiprocessing.context.SpawnContext:
+def spawn_context() -> mp.context.SpawnContext:
     """``multiprocessing.get_context("spawn")``, usable from a script read from standard input.
 
     A spawned child re-runs the parent's ``__main__`` from its ``__file__``; for a script given on

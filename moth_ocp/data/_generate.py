@@ -316,10 +316,7 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
     whatever N is.  On any failure or interruption the temp file is removed and the journal kept:
     the same command resumes.
     """
-    import multiprocessing as mp
-
-    threaded = any(m in sys.modules for m in ("jax", "torch"))  # forking them can deadlock
-    ctx = spawn_context() if threaded else mp.get_context("fork")
+    ctx, threaded = _writer_context()
     slot_rows = min(chunk_size, spec.n)
     # the chunks' arrays reach the writer through shared memory: anonymous for a forked writer, a
     # file in the journal for a spawned one (larger chunks than the ring allows: pickled)
@@ -624,20 +621,27 @@ def _write_child(conn, tmp, journal, spec, identity, chunk_size, nchunks, mhash)
                                             lambda m: conn.send(("progress", m))))
 
 
+def _writer_context():
+    """(multiprocessing context, spawned) for a writer process: forked, or spawned when JAX or
+    torch threads run here (forking them can deadlock).  ValueError where there is no fork."""
+    import multiprocessing as mp
+
+    if any(m in sys.modules for m in ("jax", "torch")):
+        return spawn_context(), True
+    return mp.get_context("fork"), False
+
+
 def _write_isolated(tmp, journal, spec, identity, chunk_size, nchunks, mhash, progress) -> dict:
     """:func:`_write_file` in a child process (forked; spawned when JAX or torch threads run here):
     an HDF5 write that fails (a full disk) can
     leave h5py in a state that crashes the interpreter (SIGSEGV) when its objects are freed; in a
     child, that cannot take this process down, and the error comes back as an exception."""
-    import multiprocessing as mp
-
     args = (tmp, journal, spec, identity, chunk_size, nchunks, mhash)
     bar = None
     if progress:
         bar = progress_bar(spec.n, "writing", "row")
-    threaded = any(m in sys.modules for m in ("jax", "torch"))  # forking them can deadlock
     try:
-        ctx = spawn_context() if threaded else mp.get_context("fork")
+        ctx, _ = _writer_context()
     except ValueError:  # pragma: no cover - no fork (not POSIX): write here
         try:
             return _write_file(*args, None if bar is None else bar.update)

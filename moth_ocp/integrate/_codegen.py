@@ -222,89 +222,96 @@ _VOPS: dict[int, tuple[int, Callable[..., str]]] = {
 }
 
 
-def _divisor_plan(f: ca.Function) -> tuple[dict[int, float], dict[int, int]]:
-    """Which divisions of ``f`` can become multiplications.
+def _sources(f: ca.Function) -> list[tuple[int, ...]]:
+    """Per instruction of ``f``, the instructions that defined its operands: values are identified
+    by their defining instruction, since CasADi reuses work slots."""
+    last: dict[int, int] = {}
+    out: list[tuple[int, ...]] = []
+    for k in range(f.n_instructions()):
+        op, o, i = f.instruction_id(k), f.instruction_output(k), f.instruction_input(k)
+        if op == ca.OP_OUTPUT:
+            out.append((last[i[0]],))
+        elif op in _VOPS:
+            out.append(tuple(last[a] for a in i[: _VOPS[op][0]]))
+        else:  # an input, a constant (no operands) or an operation the translators reject
+            out.append(())
+        if op != ca.OP_OUTPUT:
+            last[o[0]] = k
+    return out
+
+
+def _divisor_plan(f: ca.Function, src: list[tuple[int, ...]]) -> tuple[dict[int, float], dict[int, int]]:
+    """Which divisions of ``f`` (operands ``src``, :func:`_sources`) can become multiplications.
 
     Returns (const_div, shared): ``const_div[k]`` = 1/c for a division instruction ``k`` by a
     finite non-zero constant c; ``shared[d]`` = reciprocal slot for the instruction ``d`` whose
     value is the divisor of two or more divisions (or an inversion), so that 1/value is computed
-    once.  Values are identified by their defining instruction (CasADi reuses work slots).
+    once.
     """
-    last: dict[int, int] = {}
     consts: dict[int, float] = {}
     uses: dict[int, int] = {}
     const_div: dict[int, float] = {}
     for k in range(f.n_instructions()):
-        op, o, i = f.instruction_id(k), f.instruction_output(k), f.instruction_input(k)
+        op = f.instruction_id(k)
         if op == ca.OP_DIV:
-            d = last[i[1]]
+            d = src[k][1]
             c = consts.get(d)
             if c is not None and np.isfinite(c) and c != 0.0 and np.isfinite(1.0 / c):
                 const_div[k] = 1.0 / c
             else:
                 uses[d] = uses.get(d, 0) + 1
         elif op == ca.OP_INV:
-            d = last[i[0]]
+            d = src[k][0]
             uses[d] = uses.get(d, 0) + 1
-        if op != ca.OP_OUTPUT:
-            last[o[0]] = k
-            if op == ca.OP_CONST:
-                consts[k] = float(f.instruction_constant(k))
+        elif op == ca.OP_CONST:
+            consts[k] = float(f.instruction_constant(k))
     shared = {d: m for m, d in enumerate(sorted(d for d, n in uses.items() if n >= 2))}
     return const_div, shared
 
 
-def _sincos_plan(f: ca.Function) -> dict[int, int]:
+def _sincos_plan(f: ca.Function, src: list[tuple[int, ...]]) -> dict[int, int]:
     """The values of ``f`` whose sine and cosine are both taken: ``{defining instruction: pair
-    slot}``, so that one ``v_sincos`` gives both (values identified as in :func:`_divisor_plan`)."""
-    last: dict[int, int] = {}
+    slot}``, so that one ``v_sincos`` gives both."""
     kinds: dict[int, set[int]] = {}
     for k in range(f.n_instructions()):
-        op, o, i = f.instruction_id(k), f.instruction_output(k), f.instruction_input(k)
+        op = f.instruction_id(k)
         if op in (ca.OP_SIN, ca.OP_COS):
-            kinds.setdefault(last[i[0]], set()).add(op)
-        if op != ca.OP_OUTPUT:
-            last[o[0]] = k
+            kinds.setdefault(src[k][0], set()).add(op)
     return {d: m for m, d in enumerate(sorted(d for d, ops in kinds.items() if len(ops) == 2))}
 
 
-def _invariant_plan(f: ca.Function, invariant: tuple[int, ...], const_div: dict[int, float],
-                    shared: dict[int, int]) -> tuple[set[int], dict[int, int], dict[int, int]]:
+def _invariant_plan(f: ca.Function, src: list[tuple[int, ...]], invariant: tuple[int, ...],
+                    const_div: dict[int, float], shared: dict[int, int]
+                    ) -> tuple[set[int], dict[int, int], dict[int, int]]:
     """The instructions of ``f`` whose values depend on the inputs ``invariant`` (and constants)
     alone, and of those the ones the other instructions read: ``(inv, frontier, rfront)`` with
     frontier[k] / rfront[k] = the slot of ``pre`` that carries instruction k's value / reciprocal
     (a shared divisor that divides on the other side)."""
     if not invariant:
         return set(), {}, {}
-    last: dict[int, int] = {}
     inv: set[int] = set()
     consts: set[int] = set()
     frontier: dict[int, int] = {}
     rfront: dict[int, int] = {}
     for k in range(f.n_instructions()):
-        op, o, i = f.instruction_id(k), f.instruction_output(k), f.instruction_input(k)
+        op, i, deps = f.instruction_id(k), f.instruction_input(k), src[k]
         if op == ca.OP_INPUT:
             if i[0] in invariant:
                 inv.add(k)
         elif op == ca.OP_CONST:
             consts.add(k)
-        else:
-            nin = 1 if op == ca.OP_OUTPUT else _VOPS[op][0] if op in _VOPS else len(i)
-            deps = [last[a] for a in i[:nin]]
-            if op != ca.OP_OUTPUT and deps and all(d in inv or d in consts for d in deps) \
-                    and any(d in inv for d in deps):
-                inv.add(k)
-            else:  # read here: what it reads of the invariant part crosses over
-                for n, d in enumerate(deps):
-                    if d not in inv:
-                        continue
-                    divisor = (op == ca.OP_DIV and n == 1 and k not in const_div) or op == ca.OP_INV
-                    if divisor and d in shared:
-                        rfront.setdefault(d, -1)
-                    else:
-                        frontier.setdefault(d, -1)
-        if op != ca.OP_OUTPUT:
-            last[o[0]] = k
+        elif op != ca.OP_OUTPUT and deps and all(d in inv or d in consts for d in deps) \
+                and any(d in inv for d in deps):
+            inv.add(k)
+        else:  # read here: what it reads of the invariant part crosses over
+            for n, d in enumerate(deps):
+                if d not in inv:
+                    continue
+                divisor = (op == ca.OP_DIV and n == 1 and k not in const_div) or op == ca.OP_INV
+                if divisor and d in shared:
+                    rfront.setdefault(d, -1)
+                else:
+                    frontier.setdefault(d, -1)
     slots = iter(range(len(frontier) + len(rfront)))
     frontier = {d: next(slots) for d in sorted(frontier)}
     rfront = {d: next(slots) for d in sorted(rfront)}
@@ -347,9 +354,10 @@ def sx_to_vector_c(f: ca.Function, name: str, *, reciprocals: bool = True,
         if not 0 <= j < f.n_in():
             raise ValueError(f"sx_to_vector_c: invariant input {j} of {f.name()} does not exist "
                              f"({f.n_in()} inputs)")
-    const_div, shared = _divisor_plan(f) if reciprocals else ({}, {})
-    pairs = _sincos_plan(f)
-    inv, frontier, rfront = _invariant_plan(f, invariant, const_div, shared)
+    src = _sources(f)
+    const_div, shared = _divisor_plan(f, src) if reciprocals else ({}, {})
+    pairs = _sincos_plan(f, src)
+    inv, frontier, rfront = _invariant_plan(f, src, invariant, const_div, shared)
     done_pairs: set[int] = set()
     nw = f.sz_w()
     summary = (f"/* {f.name()}: {f.n_instructions()} SX instructions, generated from the CasADi graph"
@@ -368,8 +376,8 @@ def sx_to_vector_c(f: ca.Function, name: str, *, reciprocals: bool = True,
             out.append("  vd " + ", ".join(f"s{m}, c{m}" for m in range(len(pairs))) + ";")
         return out
 
-    def emit(k: int, last: dict[int, int]) -> list[str]:
-        """The statements of instruction k (``last``: the defining instruction of each slot)."""
+    def emit(k: int) -> list[str]:
+        """The statements of instruction k."""
         op = f.instruction_id(k)
         o = f.instruction_output(k)
         i = f.instruction_input(k)
@@ -384,12 +392,12 @@ def sx_to_vector_c(f: ca.Function, name: str, *, reciprocals: bool = True,
             out = [f"  w{o[0]} = vb({lit});"]
         elif op == ca.OP_DIV and k in const_div:
             out = [f"  w{o[0]} = w{i[0]} * vb({const_div[k]!r});"]
-        elif op == ca.OP_DIV and last.get(i[1]) in shared:
-            out = [f"  w{o[0]} = w{i[0]} * r{shared[last[i[1]]]};"]
-        elif op == ca.OP_INV and last.get(i[0]) in shared:
-            out = [f"  w{o[0]} = r{shared[last[i[0]]]};"]
-        elif op in (ca.OP_SIN, ca.OP_COS) and last.get(i[0]) in pairs:
-            m = pairs[last[i[0]]]
+        elif op == ca.OP_DIV and src[k][1] in shared:
+            out = [f"  w{o[0]} = w{i[0]} * r{shared[src[k][1]]};"]
+        elif op == ca.OP_INV and src[k][0] in shared:
+            out = [f"  w{o[0]} = r{shared[src[k][0]]};"]
+        elif op in (ca.OP_SIN, ca.OP_COS) and src[k][0] in pairs:
+            m = pairs[src[k][0]]
             out = []
             if m not in done_pairs:
                 out.append(f"  v_sincos(w{i[0]}, &s{m}, &c{m});")
@@ -408,12 +416,11 @@ def sx_to_vector_c(f: ca.Function, name: str, *, reciprocals: bool = True,
         """All instructions (None), those on inputs ``invariant`` alone and the constants (True),
         or the rest (False)."""
         out: list[str] = []
-        last: dict[int, int] = {}
         for k in range(f.n_instructions()):
             o = f.instruction_output(k)
             op = f.instruction_id(k)
             if pre_side is None or (k in inv) == pre_side or (pre_side and op == ca.OP_CONST):
-                out += emit(k, last)
+                out += emit(k)
                 if pre_side and k in frontier:
                     out.append(f"  pre[{frontier[k]}] = w{o[0]};")
                 if pre_side and k in rfront:
@@ -423,8 +430,6 @@ def sx_to_vector_c(f: ca.Function, name: str, *, reciprocals: bool = True,
                     out.append(f"  w{o[0]} = pre[{frontier[k]}];")
                 if k in rfront:
                     out.append(f"  r{shared[k]} = pre[{rfront[k]}];")
-            if op != ca.OP_OUTPUT:
-                last[o[0]] = k
         return out
 
     outs = [f"vd *restrict out{i}" for i in range(f.n_out())]
