@@ -86,7 +86,7 @@ from ._spec import (
     _int_field,
     sample_inputs,
 )
-from ._worker import _chunk_rows, _job_setup, _work, _work_with_inputs, _worker_init
+from ._worker import _chunk_rows, _ChunkInFlight, _job_setup, _work, _work_with_inputs, _worker_init
 
 __all__ = ["GenerateResult", "generate_dataset"]
 
@@ -308,13 +308,13 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
     """Integrate the chunks ``todo`` (local processes, or here with ``workers`` = 1) and write the
     final file at the same time; returns the status counts.
 
-    Each finished chunk goes to the journal first (atomically, as in :func:`_run_chunks`), then to
-    a writer process (:func:`_stream_child`, forked like :func:`_write_isolated`) in row order,
-    with the inputs the worker sampled (no second sampling), through a few slots of shared memory
-    (:class:`ChunkRing`); chunks finished by an earlier run are read from the journal by the
-    writer.  Out-of-order results wait in a window of a few chunks, so memory stays bounded
-    whatever N is.  On any failure or interruption the temp file is removed and the journal kept:
-    the same command resumes.
+    Each finished chunk goes to a writer process (:func:`_stream_child`, forked like
+    :func:`_write_isolated`) in row order, with the inputs the worker sampled (no second
+    sampling), through a few slots of shared memory (:class:`ChunkRing`), and to the journal
+    (atomically, as in :func:`_run_chunks`) while the writer writes it; chunks finished by an
+    earlier run are read from the journal by the writer.  Out-of-order results wait in a window
+    of a few chunks, so memory stays bounded whatever N is.  On any failure or interruption the
+    temp file is removed and the journal kept: the same command resumes.
     """
     ctx, threaded = _writer_context()
     slot_rows = min(chunk_size, spec.n)
@@ -393,6 +393,10 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
     def store(res) -> None:
         index, xf, status, digest, x0, u = res
         rows = _chunk_rows(index, chunk_size, spec.n)
+        # to the writer first, then to the journal: the two overlap (the temp file is never trusted
+        # by a resumed run, so a chunk it holds before its journal part does no harm)
+        ready[index] = (x0, u, xf, status)
+        advance()
         try:
             _write_part(journal, index, rows, xf, status, digest, mhash)
         except OSError as e:
@@ -401,8 +405,6 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
             raise
         if bar is not None:
             bar.update(rows[1] - rows[0])
-        ready[index] = (x0, u, xf, status)
-        advance()
 
     committed = False
     try:
@@ -442,38 +444,32 @@ def _run_chunks_ordered(todo, identity, chunk_size, workers, threads, store, nex
     (index, xf, status, digest, x0, u); a chunk more than ``window`` chunks ahead of
     ``next_needed()`` (the writer's next chunk) waits, so results held out of order stay few.
 
-    The fast method runs its chunks in ``workers`` threads of this process (the compiled kernel,
-    the sampling and the digest release the GIL): no process to spawn, no second import of the
-    package, no copies between processes.  The reference method (CVODES through CasADi) uses
-    spawned worker processes."""
+    The fast method runs in ``workers x threads`` threads of this process (the compiled kernel
+    releases the GIL): no process to spawn, no second import of the package, no copies between
+    processes.  Its chunks are integrated in pieces of ``SUB_CHUNK_ROWS`` rows, each thread taking
+    the next piece of any chunk, so that no core idles while another finishes a chunk (the end of
+    the job included).  The reference method (CVODES through CasADi) uses spawned worker
+    processes, one chunk each."""
     if workers == 1 or len(todo) == 1:  # one chunk at a time (a single chunk gets all the threads)
         _job_setup(identity, chunk_size, threads)
         for i in todo:
             store(_work_with_inputs(i, threads * workers if identity["method"] == "fast" else None))
         return
-    from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
+    if identity["method"] == "fast":
+        _run_fast_pieces(todo, identity, chunk_size, workers * threads, store, next_needed, window)
+        return
+    from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
-    ex: ProcessPoolExecutor | ThreadPoolExecutor
-    fast = identity["method"] == "fast"
-    if fast:
-        _job_setup(identity, chunk_size, threads)
-        ex = ThreadPoolExecutor(min(workers, len(todo)), thread_name_prefix="moth-ocp-generate")
-    else:
-        ex = ProcessPoolExecutor(min(workers, len(todo)), mp_context=spawn_context(),
-                                 initializer=_worker_init,
-                                 initargs=(identity, chunk_size, threads, os.getpid()))
+    ex = ProcessPoolExecutor(min(workers, len(todo)), mp_context=spawn_context(), initializer=_worker_init,
+                             initargs=(identity, chunk_size, threads, os.getpid()))
     clean = False
     try:
         pending: set[Future] = set()
         queue = list(reversed(todo))
         while queue or pending:
             while queue and len(pending) < 2 * workers and queue[-1] - next_needed() < window:
-                i = queue.pop()
-                # the last `workers` chunks each get `workers` integrator threads: the cores stay
-                # busy to the end instead of one chunk finishing alone on one core
-                tail = fast and len(queue) < workers
-                pending.add(ex.submit(_work_with_inputs, i, threads * workers if tail else None))
+                pending.add(ex.submit(_work_with_inputs, queue.pop()))
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in sorted(finished, key=lambda f: f.result()[0]):
                 store(fut.result())
@@ -482,10 +478,37 @@ def _run_chunks_ordered(todo, identity, chunk_size, workers, threads, store, nex
         raise ChildProcessError("a worker process died (killed, or out of memory?); the finished chunks "
                                 "are kept: run the same command again to resume") from None
     finally:
-        if not clean and isinstance(ex, ProcessPoolExecutor):
-            # interrupted or failed: stop the workers now, not after their current chunk
+        if not clean:  # interrupted or failed: stop the workers now, not after their current chunk
             for p in list((getattr(ex, "_processes", None) or {}).values()):
                 p.terminate()
+        ex.shutdown(wait=clean, cancel_futures=True)
+
+
+def _run_fast_pieces(todo, identity, chunk_size, nthreads, store, next_needed, window) -> None:
+    """The fast method's chunks ``todo`` in ``nthreads`` threads, as pieces (see
+    :func:`_run_chunks_ordered`); at most ``2 x nthreads`` chunks (and ``window``) in flight.
+    The main thread samples each chunk's inputs when it is queued and stores finished chunks in
+    index order as they complete."""
+    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+
+    _job_setup(identity, chunk_size, 1)
+    ex = ThreadPoolExecutor(nthreads, thread_name_prefix="moth-ocp-generate")
+    clean = False
+    try:
+        flying: list[_ChunkInFlight] = []  # ascending index
+        queue = list(reversed(todo))
+        while queue or flying:
+            while queue and len(flying) < 2 * nthreads and queue[-1] - next_needed() < window:
+                c = _ChunkInFlight(queue.pop())
+                c.submit(ex)
+                flying.append(c)
+            if not any(c.done() for c in flying):  # wait for a piece (of those still running)
+                wait([f for c in flying for f in c.futures if not f.done()], return_when=FIRST_COMPLETED)
+            for c in [c for c in flying if c.done()]:
+                flying.remove(c)
+                store(c.result())
+        clean = True
+    finally:
         ex.shutdown(wait=clean, cancel_futures=True)
 
 
@@ -747,8 +770,9 @@ def _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash, report
                     buffered -= m
                     if report is not None:
                         report(m)
-                    if source is not None and written % (8 * H) < m:
-                        # streaming: push the data to disk as it comes (the final fsync is short)
+                    if source is not None:
+                        # streaming: push each slab to disk as it comes, so that the final fsync
+                        # waits for one slab only (it waited for up to eight, 40-50 ms on 2 cores)
                         os.fdatasync(f.id.get_vfd_handle())
 
             for i in range(nchunks):

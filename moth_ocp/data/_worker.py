@@ -14,7 +14,12 @@ from ._spec import (
     sample_inputs,
 )
 
-__all__ = ["_job_setup", "_worker_init", "_chunk_rows", "_integrate", "_work", "_work_with_inputs"]
+__all__ = ["_job_setup", "_worker_init", "_chunk_rows", "_integrate", "_work", "_work_with_inputs",
+           "SUB_CHUNK_ROWS", "_ChunkInFlight"]
+
+# rows per task of the threaded fast path (the kernel's own batch in fast_integrate): every thread
+# takes the next such piece of any chunk, so the cores stay busy to the last piece of the job
+SUB_CHUNK_ROWS = 4096
 
 
 # ---------------------------------------------------------------------------------------------
@@ -75,3 +80,45 @@ def _work_with_inputs(index: int, threads: int | None = None
     xf, status = _integrate(x0, u, _JOB["params"], ident["method"], ident["rtol"], ident["atol"],
                             _JOB["threads"] if threads is None else threads)
     return index, xf, status, _digest(x0, u), x0, u
+
+
+class _ChunkInFlight:
+    """One work chunk of the threaded fast path, integrated as pieces of ``SUB_CHUNK_ROWS`` rows.
+
+    The inputs are sampled (and their digest taken) when the chunk is created; :meth:`submit` hands
+    its pieces to ``executor`` (threads of this process: the kernel releases the GIL), each writing
+    its rows of ``xf`` / ``status`` in place; :meth:`result` gives what :func:`_work_with_inputs`
+    gives, once :meth:`done`.  A piece's rows are the same as in one call for the whole chunk (each
+    trajectory is integrated on its own)."""
+
+    def __init__(self, index: int) -> None:
+        ident, cs = _JOB["identity"], _JOB["chunk_size"]
+        start, stop = _chunk_rows(index, cs, ident["n_rows"])
+        self.index = index
+        self.x0, self.u = sample_inputs(ident["seed"], _JOB["ranges"], start, stop)
+        self.digest = _digest(self.x0, self.u)
+        n = stop - start
+        self.xf = np.empty((n, 8))
+        self.status = np.empty(n, dtype=np.int8)
+        self.futures: list = []
+
+    def submit(self, executor) -> list:
+        n = len(self.x0)
+        self.futures = [executor.submit(self._piece, a, min(n, a + SUB_CHUNK_ROWS))
+                        for a in range(0, n, SUB_CHUNK_ROWS)]
+        return self.futures
+
+    def _piece(self, a: int, b: int) -> None:
+        ident = _JOB["identity"]
+        xf, status = _integrate(self.x0[a:b], self.u[a:b], _JOB["params"], ident["method"], ident["rtol"],
+                                ident["atol"], 1)
+        self.xf[a:b] = xf
+        self.status[a:b] = status
+
+    def done(self) -> bool:
+        return all(f.done() for f in self.futures)
+
+    def result(self) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        for f in self.futures:
+            f.result()  # a piece's exception, raised here
+        return self.index, self.xf, self.status, self.digest, self.x0, self.u

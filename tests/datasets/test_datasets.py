@@ -124,12 +124,14 @@ def test_same_seed_identical_file_whatever_workers_and_chunks(base, tmp_path):
 def test_fast_method_identical_file_whatever_threads_and_chunks(tmp_path):
     """The fast method's workers are threads and the file is written while the chunks are
     integrated: still the same bytes for any worker count and chunk size (chunks that do and do
-    not line up with the HDF5 chunks, a window of out-of-order results)."""
+    not line up with the HDF5 chunks or with the 4096-row pieces the threads take, a window of
+    out-of-order results, two integrator threads per worker)."""
     n = 40000
     files = []
-    for i, (workers, chunk) in enumerate(((1, 40000), (2, 4096), (2, 7000), (3, 16384))):
+    for i, (workers, threads, chunk) in enumerate(((1, 1, 40000), (2, 1, 4096), (2, 1, 7000), (3, 1, 16384),
+                                                   (2, 2, 5000))):
         out = tmp_path / f"fast{i}.h5"
-        generate_dataset(out, DatasetSpec(n=n, seed=11), chunk_size=chunk, workers=workers)
+        generate_dataset(out, DatasetSpec(n=n, seed=11), chunk_size=chunk, workers=workers, threads=threads)
         files.append(sha(out))
     assert len(set(files)) == 1
     with h5py.File(tmp_path / "fast0.h5", "r") as f:
