@@ -142,9 +142,14 @@ def sample_inputs(seed: int, ranges: SamplingRanges | None = None, start: int = 
         else:  # the block's numbers are drawn in full (row i never depends on start/stop)
             o = b * SAMPLING_BLOCK
             V[r0 - start: r1 - start] = g.random((SAMPLING_BLOCK, 11))[r0 - o: r1 - o]
-    V *= hi - lo  # low + (high - low) * U, in place (the same numbers as the expression)
-    V += lo
-    return np.ascontiguousarray(V[:, :8]), np.ascontiguousarray(V[:, 8:])
+    # low + (high - low) * U (the product rounded, then the sum: the same numbers as the
+    # expression), straight into the two contiguous outputs
+    d = hi - lo
+    x0 = np.multiply(V[:, :8], d[:8])
+    x0 += lo[:8]
+    u = np.multiply(V[:, 8:], d[8:])
+    u += lo[8:]
+    return x0, u
 
 
 def _digest(x0: np.ndarray, u: np.ndarray) -> np.ndarray:
