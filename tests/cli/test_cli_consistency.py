@@ -80,3 +80,20 @@ def test_help_and_import_load_no_numerics():
             "    raise AssertionError('no AttributeError')\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
+
+
+def test_the_executable_passes_on_the_exit_status(tmp_path):
+    """`python -m moth_ocp.cli` (the `moth-ocp` entry point, which freezes the garbage collector
+    before the interpreter's shutdown): 0 for a finished command, 2 for bad input with its message,
+    and what the command wrote is complete."""
+    out = tmp_path / "d.h5"
+    ok = subprocess.run([sys.executable, "-m", "moth_ocp.cli", "generate", "--n", "300", "--seed", "4",
+                         "--out", str(out), "--quiet"], capture_output=True, text=True, timeout=300)
+    assert ok.returncode == 0, ok.stderr[-2000:]
+    from moth_ocp.data import open_dataset
+
+    with open_dataset(out) as ds:
+        assert ds.n_rows == 300 and ds.status_counts()["OK"] == 300
+    bad = subprocess.run([sys.executable, "-m", "moth_ocp.cli", "generate", "--n", "0", "--out",
+                          str(tmp_path / "e.h5")], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "--n" in bad.stderr
