@@ -15,7 +15,9 @@ In one run, interleaved, best of ``--rounds``:
   first ``--n-slow`` of the same trajectories;
 * ``moth-ocp generate --n N --seed 1 --workers W`` as a subprocess (wall time of the command,
   the library's own elapsed time from its summary line, the peak RSS of the command's process
-  tree) against ``simulate`` on the same N rows.  The package's modules are byte-compiled first
+  tree, the CPU seconds of the command and its writer process beside ``simulate``'s: what the
+  sampling, digest, journal and HDF5 writing add, on cores the integrator also wants) against
+  ``simulate`` on the same N rows.  The package's modules are byte-compiled first
   (``compileall``, as ``pip install`` does for an installed package): an editable checkout run with
   ``PYTHONDONTWRITEBYTECODE=1`` would otherwise compile about 60 modules from source at every start
   (0.1 s of the command's 0.35-0.5 s start-up, measured on a Zen 3).
@@ -35,6 +37,7 @@ import multiprocessing as mp
 import os
 import platform
 import re
+import resource
 import subprocess
 import sys
 import tempfile
@@ -116,6 +119,7 @@ def run_generate(n: int, workers: int, directory: str) -> dict:
     out = os.path.join(directory, "gen.h5")
     cmd = [sys.executable, "-m", "moth_ocp.cli", "generate", "--n", str(n), "--seed", "1",
            "--workers", str(workers), "--out", out, "--overwrite"]
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env=dict(os.environ, MOTH_OCP_QUIET="1"))
@@ -132,6 +136,8 @@ def run_generate(n: int, workers: int, directory: str) -> dict:
         peak = max(peak, _tree_rss(p.pid))
         waiter.join(0.05)
     wall = res["end"] - t
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)  # the command and its writer process, reaped
+    cpu = r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime
     so, se = res["so"], res["se"]
     if p.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed ({p.returncode}): {se[-2000:]}")
@@ -139,7 +145,7 @@ def run_generate(n: int, workers: int, directory: str) -> dict:
     os.remove(out)
     m = re.search(r"; ([0-9.]+) s \(", so)
     return {"command": " ".join(["moth-ocp", *cmd[3:]]), "wall_s": wall, "rows_per_s_wall": n / wall,
-            "library_elapsed_s": float(m.group(1)) if m else None,
+            "library_elapsed_s": float(m.group(1)) if m else None, "cpu_s": cpu,
             "peak_rss_tree_mb": peak / 2**20, "file_mb": size / 1e6, "stdout": so.strip()[-300:]}
 
 
@@ -289,15 +295,25 @@ def main(argv=None) -> int:
         compileall.compile_dir(str(ROOT / "moth_ocp"), quiet=1)  # what an installed package has
         sims, gens = [], []
         with tempfile.TemporaryDirectory(dir=ROOT / "benchmarks" / "results") as d:
+            sim_cpu = []
             for _ in range(a.rounds):
+                c = resource.getrusage(resource.RUSAGE_SELF)
                 t = time.perf_counter()
                 mo.simulate(gx, gu, workers=W)
                 sims.append(time.perf_counter() - t)
+                c1 = resource.getrusage(resource.RUSAGE_SELF)
+                sim_cpu.append(c1.ru_utime + c1.ru_stime - c.ru_utime - c.ru_stime)
                 gens.append(run_generate(a.n_generate, W, d))
         best = min(gens, key=lambda g: g["wall_s"])
         sim_rate = a.n_generate / min(sims)
         res["generate"] = {**best, "all_wall_s": [g["wall_s"] for g in gens], "bytecode": "precompiled",
                            "simulate_same_rows_s_best": min(sims), "simulate_traj_per_s": sim_rate,
+                           "simulate_all_s": sims,
+                           # CPU seconds (all threads; generate: the command and its writer) per round:
+                           # what generate does beyond integrating, on cores the integrator also wants
+                           "cpu_s_all": {"simulate": sim_cpu, "generate": [g["cpu_s"] for g in gens]},
+                           "extra_cpu_s_median": float(np.median([g["cpu_s"] - c for g, c in
+                                                                  zip(gens, sim_cpu, strict=True)])),
                            "wall_fraction_of_simulate": best["rows_per_s_wall"] / sim_rate,
                            "library_fraction_of_simulate":
                                (a.n_generate / best["library_elapsed_s"] / sim_rate
@@ -327,7 +343,8 @@ def main(argv=None) -> int:
         g = res["generate"]
         print(f"generate {a.n_generate}: {g['wall_s']:.2f} s wall ({g['rows_per_s_wall']:.0f} rows/s, "
               f"{g['wall_fraction_of_simulate']:.0%} of simulate's {g['simulate_traj_per_s']:.0f}/s; library "
-              f"{g['library_elapsed_s']} s), peak RSS {g['peak_rss_tree_mb']:.0f} MB, "
+              f"{g['library_elapsed_s']} s; {g['extra_cpu_s_median']:.2f} CPU-s more than simulate), "
+              f"peak RSS {g['peak_rss_tree_mb']:.0f} MB, "
               f"file {g['file_mb']:.0f} MB")
     for k in ("physical_limit_default", "physical_limit_rtol_1e-6"):
         m = res[k]
