@@ -24,8 +24,9 @@ spawn_key=(b,))))`` (the ``b``-th child of ``SeedSequence(seed).spawn``) as ``U 
 draw numbers too, so changing one range never shifts another column).  Row ``i`` of a seed is the
 same for every N, chunk size and worker count: a dataset of N rows is the prefix of any larger one.
 
-Generation is split into work chunks of ``chunk_size`` rows, integrated by ``workers`` threads
-(fast method) or spawned processes (reference method).  Each finished chunk is written
+Generation is split into work chunks of ``chunk_size`` rows, integrated by ``workers x threads``
+threads (fast method; each takes the next 4096-row piece of any chunk) or by ``workers`` spawned
+processes (reference method).  Each finished chunk is written
 atomically (temp file, fsync, ``os.replace``) into a journal directory ``FILE.h5.parts/`` next to
 the output, beside a manifest of the job's settings, and handed to a writer process that fills a
 fresh temp file ``.FILE.h5.XXXXXXXX.tmp`` (mkstemp: never a planted symlink) in row order while
@@ -116,9 +117,10 @@ def generate_dataset(path: str | os.PathLike[str], spec: DatasetSpec, *,
     """Sample, integrate and write (or resume writing) the dataset ``spec`` to ``path`` (HDF5).
 
     chunk_size: rows per work chunk (journal granularity; does not change the file).
-    workers: chunks integrated at once: threads of this process for the fast method, spawned
-    processes for the reference method (1: one at a time, in this process); threads: integrator
-    threads per worker.
+    workers: chunks integrated at once: for the fast method ``workers x threads`` threads of this
+    process, which take the chunks' 4096-row pieces in turn; for the reference method spawned
+    processes (1: one chunk at a time, in this process, with all the threads); threads:
+    integrator threads per worker.
     scheduler: a Dask scheduler address (``tcp://HOST:8786``) or Client: chunks run on that cluster
     instead (``workers`` is then unused; see ``_dask``); the file is the same.
     overwrite: replace an existing output and discard a journal of a different job.
