@@ -18,13 +18,22 @@ import json
 import os
 import sys
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
-import h5py
 import numpy as np
+
+if TYPE_CHECKING:  # h5py loads on first use: a generate's parent process never needs it
+    import h5py
 
 __all__ = ["add_dimensions", "attach", "file_identity", "refuse_overwrite", "write_array", "write_header"]
 
-STR = h5py.string_dtype("utf-8")
+
+def _str_dtype():
+    """h5py's variable-length UTF-8 string type."""
+    import h5py
+
+    return h5py.string_dtype("utf-8")
+
 _DIM_ONLY = "This is a netCDF dimension but not a netCDF variable. %10d"
 
 
@@ -37,7 +46,7 @@ def add_dimensions(f: h5py.Group, dims: dict[str, int | Sequence[str]]) -> None:
             ds.make_scale(name)
             ds.attrs["NAME"] = np.bytes_(_DIM_ONLY % int(v))
         else:
-            ds = f.create_dataset(name, data=np.array([str(s) for s in v], dtype=object), dtype=STR,
+            ds = f.create_dataset(name, data=np.array([str(s) for s in v], dtype=object), dtype=_str_dtype(),
                                   track_times=False)
             ds.make_scale(name)
 
@@ -54,7 +63,7 @@ def write_array(f: h5py.Group, name: str, data, dims: Sequence[str], units: str 
     """``f[name] = data`` with its units, column names and dimension scales (created beforehand)."""
     data = np.asarray(data)
     if data.dtype.kind in "US":
-        ds = f.create_dataset(name, data=data.astype(object), dtype=STR, track_times=False, **kw)
+        ds = f.create_dataset(name, data=data.astype(object), dtype=_str_dtype(), track_times=False, **kw)
     else:
         ds = f.create_dataset(name, data=data, track_times=False, **kw)
     ds.attrs["units"] = units if isinstance(units, str) else [str(u) for u in units]

@@ -50,7 +50,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import h5py
 import numpy as np
 
 from .._util import (
@@ -734,6 +733,8 @@ def _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash, report
 
     source(i, rows): the chunk's (x0, u, xf, status) when it is given (the streaming writer), or
     None to read it from the journal and check it against the seed's sample (the default)."""
+    import h5py  # here, not at the top: the parent of a forked writer never loads it
+
     n = spec.n
     H = min(n, H5_CHUNK_ROWS)
     counts = np.zeros(3, dtype=np.int64)

@@ -6,8 +6,8 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-import h5py
 import numpy as np
 
 from ..integrate import Status, simulate
@@ -24,6 +24,9 @@ from ._spec import (
     _int_field,
     sample_inputs,
 )
+
+if TYPE_CHECKING:  # h5py loads on first use (see _convention)
+    import h5py
 
 __all__ = ["Dataset", "ValidationReport", "open_dataset", "validate_dataset", "_take_rows"]
 
@@ -93,6 +96,8 @@ def open_dataset(path: str | os.PathLike[str]) -> Dataset:
     Raises FileNotFoundError, or ValueError naming what is wrong for an unreadable or foreign file.
     Contents (finiteness, status values) are checked by :func:`validate_dataset`.
     """
+    import h5py
+
     path = os.fspath(path)
     if not os.path.exists(path):
         raise FileNotFoundError(f"dataset {path} does not exist")
