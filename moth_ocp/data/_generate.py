@@ -395,15 +395,18 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
         index, xf, status, digest, x0, u = res
         rows = _chunk_rows(index, chunk_size, spec.n)
         # to the writer first, then to the journal: the two overlap (the temp file is never trusted
-        # by a resumed run, so a chunk it holds before its journal part does no harm)
+        # by a resumed run, so a chunk it holds before its journal part does no harm); the part is
+        # written even when the hand-over fails (a dead writer, Ctrl-C), so no computed chunk is lost
         ready[index] = (x0, u, xf, status)
-        advance()
         try:
-            _write_part(journal, index, rows, xf, status, digest, mhash)
-        except OSError as e:
-            if e.errno == 28:
-                raise OSError(28, disk_full_message(journal, "writing the journal")) from None
-            raise
+            advance()
+        finally:
+            try:
+                _write_part(journal, index, rows, xf, status, digest, mhash)
+            except OSError as e:
+                if e.errno == 28:
+                    raise OSError(28, disk_full_message(journal, "writing the journal")) from None
+                raise
         if bar is not None:
             bar.update(rows[1] - rows[0])
 
