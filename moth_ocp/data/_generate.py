@@ -86,7 +86,15 @@ from ._spec import (
     _int_field,
     sample_inputs,
 )
-from ._worker import _chunk_rows, _ChunkInFlight, _job_setup, _work, _work_with_inputs, _worker_init
+from ._worker import (
+    SUB_CHUNK_ROWS,
+    _chunk_rows,
+    _ChunkInFlight,
+    _job_setup,
+    _work,
+    _work_with_inputs,
+    _worker_init,
+)
 
 __all__ = ["GenerateResult", "generate_dataset"]
 
@@ -460,7 +468,12 @@ def _run_chunks_ordered(todo, identity, chunk_size, workers, threads, store, nex
             store(_work_with_inputs(i, threads * workers if identity["method"] == "fast" else None))
         return
     if identity["method"] == "fast":
-        _run_fast_pieces(todo, identity, chunk_size, workers * threads, store, next_needed, window)
+        # chunks in flight: 2 per worker, as for the processes below, or more where that leaves
+        # fewer than two pieces per thread (threads > 1): memory stays a few chunks per worker
+        pieces = -(-min(chunk_size, identity["n_rows"]) // SUB_CHUNK_ROWS)
+        flying = max(2 * workers, -(-2 * workers * threads // pieces))
+        _run_fast_pieces(todo, identity, chunk_size, workers * threads, store, next_needed,
+                         min(window, flying))
         return
     from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
@@ -488,11 +501,11 @@ def _run_chunks_ordered(todo, identity, chunk_size, workers, threads, store, nex
         ex.shutdown(wait=clean, cancel_futures=True)
 
 
-def _run_fast_pieces(todo, identity, chunk_size, nthreads, store, next_needed, window) -> None:
+def _run_fast_pieces(todo, identity, chunk_size, nthreads, store, next_needed, max_flying) -> None:
     """The fast method's chunks ``todo`` in ``nthreads`` threads, as pieces (see
-    :func:`_run_chunks_ordered`); at most ``2 x nthreads`` chunks (and ``window``) in flight.
-    The main thread samples each chunk's inputs when it is queued and stores finished chunks in
-    index order as they complete."""
+    :func:`_run_chunks_ordered`); at most ``max_flying`` chunks in flight, none more than that
+    ahead of ``next_needed()``.  The main thread samples each chunk's inputs when it is queued and
+    stores finished chunks in index order as they complete."""
     from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
     _job_setup(identity, chunk_size, 1)
@@ -502,7 +515,7 @@ def _run_fast_pieces(todo, identity, chunk_size, nthreads, store, next_needed, w
         flying: list[_ChunkInFlight] = []  # ascending index
         queue = list(reversed(todo))
         while queue or flying:
-            while queue and len(flying) < 2 * nthreads and queue[-1] - next_needed() < window:
+            while queue and len(flying) < max_flying and queue[-1] - next_needed() < max_flying:
                 c = _ChunkInFlight(queue.pop())
                 c.submit(ex)
                 flying.append(c)
