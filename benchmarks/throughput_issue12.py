@@ -309,6 +309,9 @@ def main(argv=None) -> int:
         res["generate"] = {**best, "all_wall_s": [g["wall_s"] for g in gens], "bytecode": "precompiled",
                            "simulate_same_rows_s_best": min(sims), "simulate_traj_per_s": sim_rate,
                            "simulate_all_s": sims,
+                           # each round's generate against the simulate run just before it (the same
+                           # machine state): less moved by a busy or slow phase than the two bests
+                           "wall_fraction_paired": [s / g["wall_s"] for s, g in zip(sims, gens, strict=True)],
                            # CPU seconds (all threads; generate: the command and its writer) per round:
                            # what generate does beyond integrating, on cores the integrator also wants
                            "cpu_s_all": {"simulate": sim_cpu, "generate": [g["cpu_s"] for g in gens]},
