@@ -44,3 +44,39 @@ def test_compile_note_once(tmp_path, monkeypatch, capsys):
     simulate(x0, u, params=p, method="fast")
     assert "compiling the Rodas4 kernel for these parameters" in capsys.readouterr().err
     assert len(list(tmp_path.glob("*.so"))) == 1
+
+
+@pytest.mark.skipif(not (shutil.which("gcc") or shutil.which("cc")), reason="needs a C compiler")
+def test_kernel_reference_is_checked_and_rewritten(tmp_path, monkeypatch):
+    """The kernel is remembered by its recipe (a small .ref beside the library); a damaged or
+    stale reference is never followed: the kernel is found again by its source (no second
+    compile) and the reference rewritten; `moth-ocp cache --clear` removes references too."""
+    from moth_ocp.integrate import compile_kernel
+
+    monkeypatch.setenv("MOTH_OCP_CACHE", str(tmp_path))
+    monkeypatch.setenv("MOTH_OCP_QUIET", "1")
+    lib = compile_kernel()
+    (ref,) = tmp_path.glob("moth_rodas4_*.ref")
+    assert ref.read_text().strip() == lib.name and compile_kernel() == lib
+    for bad in ("../../elsewhere.so", "moth_rodas4_" + "0" * 20 + ".so", ""):
+        ref.write_text(bad + "\n")
+        assert compile_kernel() == lib and ref.read_text().strip() == lib.name
+    assert len(list(tmp_path.glob("*.so"))) == 1  # found again, not compiled again
+    assert main(["cache", "--clear"]) == 0
+    assert not list(tmp_path.glob("*.ref")) and not list(tmp_path.glob("*.so"))
+
+
+@pytest.mark.skipif(not (shutil.which("gcc") or shutil.which("cc")), reason="needs a C compiler")
+def test_a_cached_kernel_is_found_without_casadi():
+    """The fast method in a fresh process whose kernel is cached never loads CasADi (its graph
+    and the generated source are skipped), and it gives the same numbers."""
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np, moth_ocp as mo; "
+            "r = mo.simulate(np.full((3, 8), 0.1), np.array([[1e4, 0.5, 1e3]] * 3), method='fast'); "
+            "print('casadi' in sys.modules, repr(r.xf.tolist()))")
+    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+            for _ in range(2)]  # the first may compile or write the reference
+    loaded, xf = runs[1].split(" ", 1)
+    assert loaded == "False" and xf == runs[0].split(" ", 1)[1]

@@ -6,7 +6,15 @@ watch-parent thread of worker processes, and the per-thread cache of CasADi inst
 Semi-public: for moth_ocp's own subpackages and tests; not part of the user API.
 """
 
-from ._cbuild import build_extension, build_shared_library, cache_dir, cache_info, clear_cache, prune_cache
+from ._cbuild import (
+    build_extension,
+    build_shared_library,
+    cache_dir,
+    cache_info,
+    clear_cache,
+    library_by_recipe,
+    prune_cache,
+)
 from ._files import (
     FileLock,
     atomic_write,
@@ -39,6 +47,7 @@ __all__ = ["FileLock", "as_batch", "as_rectangular", "atomic_write", "build_exte
            "build_shared_library", "cache_dir", "cache_info", "clear_cache", "prune_cache", "check_batch",
            "check_finite", "check_positive",
            "check_range", "check_vector", "check_free_space", "check_output_path", "check_owned",
-           "commit_file", "disk_full_message", "first_bad", "fsync_dir", "int_field", "make_temp",
+           "commit_file", "disk_full_message", "first_bad", "fsync_dir", "int_field", "library_by_recipe",
+           "make_temp",
            "per_thread", "Progress", "progress_bar", "remove_quietly", "spawn_context", "watch_parent",
            "write_text_atomic"]

@@ -6,23 +6,26 @@ atomic ``os.replace``, so concurrent processes never load a half-written file.
 The cache is bounded: after each build the least recently used libraries (by mtime, refreshed on
 every use) are removed beyond ``$MOTH_OCP_CACHE_MAX_FILES`` files (default 200) or
 ``$MOTH_OCP_CACHE_MAX_MB`` megabytes (default 500).  ``moth-ocp cache --info / --clear``.
-A one-line note goes to stderr before each compile (``$MOTH_OCP_QUIET=1`` silences it)."""
+A one-line note goes to stderr before each compile (``$MOTH_OCP_QUIET=1`` silences it).
+:func:`library_by_recipe` finds a generated library without generating its source again."""
 
 from __future__ import annotations
 
 import hashlib
 import os
 import platform
+import re
 import shutil
 import subprocess
 import sys
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 from ._files import check_owned
 
-__all__ = ["cache_dir", "build_shared_library", "build_extension", "cache_limits", "cache_info",
-           "clear_cache", "prune_cache"]
+__all__ = ["cache_dir", "build_shared_library", "library_by_recipe", "build_extension", "cache_limits",
+           "cache_info", "clear_cache", "prune_cache"]
 
 DEFAULT_MAX_FILES = 200
 DEFAULT_MAX_MB = 500.0
@@ -102,6 +105,11 @@ def clear_cache(directory: Path | None = None) -> int:
             n += 1
         except OSError:
             pass
+    for p in d.glob("*.ref"):  # the references of library_by_recipe, useless without their libraries
+        try:
+            p.unlink()
+        except OSError:
+            pass
     for p in d.iterdir():
         if p.is_dir() and p.name.startswith("tmp"):
             shutil.rmtree(p, ignore_errors=True)
@@ -118,7 +126,7 @@ def build_shared_library(src: str, stem: str, flags: list[str], *, link_flags: t
     error raised when compiling fails (default: the stem); note: the line printed on stderr before
     compiling (default "compiling WHAT (once; cached) ...").
     """
-    cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+    cc = _compiler()
     if cc is None:
         raise RuntimeError(no_compiler)
     key = hashlib.sha256("\0".join([src, cc, *flags, platform.machine(), platform.node()]).encode())
@@ -146,6 +154,58 @@ def build_shared_library(src: str, stem: str, flags: list[str], *, link_flags: t
         os.chmod(out, 0o755)
         os.replace(out, lib)  # atomic: concurrent processes never load a half-written library
     prune_cache(keep=lib)
+    return lib
+
+
+def _compiler() -> str | None:
+    return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+
+
+_REF_NAME = re.compile(r"[A-Za-z0-9_]+_[0-9a-f]{20}\.so")
+
+
+def library_by_recipe(stem: str, recipe: str, build: Callable[[], Path]) -> Path:
+    """The library ``build()`` returns, remembered under a cheap key so that a later process need
+    not generate its source again (like ccache's direct mode).
+
+    recipe: a string that changes whenever the generated source could (the generator's own files,
+    the versions of the libraries it uses, its parameters and flags); the compiler, machine and
+    host are added here.  A small ``STEM_KEY.ref`` file in :func:`cache_dir` names the library; a
+    missing or stale reference (its library pruned) just means ``build()`` runs, and the reference
+    is written again; a reference or library of another user is refused (OSError), as in
+    :func:`build_shared_library`.  ``build`` must return a library of :func:`cache_dir` (as
+    :func:`build_shared_library` does), so that :func:`prune_cache` and :func:`clear_cache` keep
+    both in step."""
+    key = hashlib.sha256("\0".join([recipe, _compiler() or "", platform.machine(), platform.node()])
+                         .encode()).hexdigest()[:20]
+    d = cache_dir()
+    ref = d / f"{stem}_{key}.ref"
+    try:
+        check_owned(str(ref), "cached library reference", directory=False)
+        name = ref.read_text().strip()
+        lib = d / name
+        if _REF_NAME.fullmatch(name) and lib.is_file():
+            check_owned(str(lib), "cached compiled library", directory=False)
+            try:
+                os.utime(lib)  # least-recently-used order for prune_cache
+            except OSError:
+                pass
+            return lib
+    except FileNotFoundError:
+        pass
+    lib = Path(build())
+    if lib.parent != d or not _REF_NAME.fullmatch(lib.name):
+        return lib  # not a library of the cache: nothing to remember
+    fd, tmp = tempfile.mkstemp(prefix=f".{ref.name}.", dir=d)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(lib.name + "\n")
+        os.replace(tmp, ref)  # atomic: a concurrent reader sees the old reference or the new one
+    except OSError:
+        try:
+            os.remove(tmp)
+        except OSError:
+            pass
     return lib
 
 

@@ -67,7 +67,7 @@ from ..integrate import Status
 from ..model import CONTROL_NAMES, CONTROL_UNITS, STATE_NAMES, STATE_UNITS
 from ._convention import add_dimensions, attach
 from ._hdf5 import open_dataset
-from ._journal import _diff, _Lock, _manifest_hash, _part_path, _read_part, _write_part
+from ._journal import _diff, _Lock, _manifest_hash, _part_index, _part_path, _read_part, _write_part
 from ._ring import ChunkRing, ring_fits
 from ._spec import (
     _DATASETS,
@@ -176,7 +176,7 @@ def generate_dataset(path: str | os.PathLike[str], spec: DatasetSpec, *,
     lock = _Lock(journal)
     try:
         mpath = os.path.join(journal, "manifest.json")
-        parts = sorted(f for f in os.listdir(journal) if f.startswith("part-") and f.endswith(".npz"))
+        parts = sorted(f for f in os.listdir(journal) if _part_index(f) is not None)
         if os.path.exists(mpath):
             try:
                 with open(mpath) as fh:
@@ -213,11 +213,8 @@ def generate_dataset(path: str | os.PathLike[str], spec: DatasetSpec, *,
 
         done: set[int] = set()
         for f in parts:
-            try:
-                idx = int(f[5:13])
-            except ValueError:
-                continue
-            if idx >= nchunks:
+            idx = _part_index(f)
+            if idx is None or idx >= nchunks:
                 continue
             try:
                 _read_part(journal, idx, _chunk_rows(idx, chunk_size, spec.n), mhash)

@@ -7,14 +7,34 @@
 Semi-public (for the other subpackages and tests): ``fast_integrate``, ``reference_integrate``,
 ``compile_kernel``, ``check_batch``, the tolerance constants, ``TOLERANCE_SCALE`` (the unit of the
 fast method's atol per state), ``STATUS_NAMES`` and the code generators ``sx_to_lane_c``,
-``sx_to_vector_c`` (with ``VECTOR_C_PRELUDE``) and ``python_function``.
+``sx_to_vector_c`` (with ``VECTOR_C_PRELUDE``) and ``python_function``, imported on first use
+(they load CasADi; the fast method with its kernel cached does not).
 """
 
-from ._codegen import VECTOR_C_PRELUDE, python_function, sx_to_lane_c, sx_to_python, sx_to_vector_c
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
 from ._reference import REFERENCE_ATOL, REFERENCE_RTOL, reference_integrate
 from ._rosenbrock import FAST_ATOL, FAST_RTOL, TOLERANCE_SCALE, compile_kernel, fast_integrate
 from ._simulate import check_batch, simulate
 from ._types import STATUS_NAMES, SimResult, Status
+
+if TYPE_CHECKING:
+    from ._codegen import VECTOR_C_PRELUDE, python_function, sx_to_lane_c, sx_to_python, sx_to_vector_c
+
+_CODEGEN = frozenset(["VECTOR_C_PRELUDE", "python_function", "sx_to_lane_c", "sx_to_python",
+                      "sx_to_vector_c"])
+
+
+def __getattr__(name: str) -> Any:
+    if name in _CODEGEN:
+        from . import _codegen
+
+        value = getattr(_codegen, name)
+        globals()[name] = value  # the next lookup is a plain attribute
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 __all__ = ["VECTOR_C_PRELUDE", "FAST_ATOL", "FAST_RTOL", "REFERENCE_ATOL", "REFERENCE_RTOL", "STATUS_NAMES",
            "TOLERANCE_SCALE",

@@ -7,14 +7,16 @@ from __future__ import annotations
 
 import os
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import casadi as ca
 import numpy as np
 
 from .._util import per_thread
-from ..model import NX, MothParams, build_model
+from ..model import NX, MothParams
 from ._types import Status
+
+if TYPE_CHECKING:
+    import casadi as ca
 
 __all__ = ["REFERENCE_RTOL", "REFERENCE_ATOL", "reference_integrate"]
 
@@ -23,6 +25,10 @@ REFERENCE_ATOL = 1e-12
 
 
 def _cvodes(params: MothParams, grid: tuple[float, ...], rtol: float, atol: float) -> ca.Function:
+    import casadi as ca  # here: the fast method's processes never load CasADi
+
+    from ..model import build_model
+
     m = build_model(params)
     opts: dict[str, Any] = {"abstol": atol, "reltol": rtol, "max_num_steps": 200000,
                             "newton_scheme": "direct", "linear_solver": "csparse",

@@ -1,5 +1,13 @@
 """The moth model: parameters (:class:`MothParams`, Table S1/S2), the sampling box
-(:class:`SamplingRanges`, Table S3), the state/control layout and the equations (:func:`build_model`)."""
+(:class:`SamplingRanges`, Table S3), the state/control layout and the equations (:func:`build_model`).
+
+The equations (``MothModel``, ``build_model``, ``equations``) load CasADi, so they are imported on
+first use: a process that only needs the parameters and the layout (``moth-ocp generate`` with its
+kernel cached) never loads CasADi."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
 
 from ._layout import (
     CONTROL_NAMES,
@@ -13,8 +21,22 @@ from ._layout import (
     STATE_UNITS,
     VELOCITY_INDEX,
 )
-from ._model import MothModel, build_model, equations
 from ._params import MothParams, SamplingRanges
+
+if TYPE_CHECKING:
+    from ._model import MothModel, build_model, equations
+
+_EQUATIONS = frozenset(["MothModel", "build_model", "equations"])
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EQUATIONS:
+        from . import _model
+
+        value = getattr(_model, name)
+        globals()[name] = value  # the next lookup is a plain attribute
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 __all__ = ["CONTROL_NAMES", "CONTROL_UNITS", "NU", "NX", "POSITION_INDEX", "POSITION_NAMES", "POSITION_UNITS",
            "STATE_NAMES", "STATE_UNITS", "VELOCITY_INDEX", "MothModel", "MothParams", "SamplingRanges",

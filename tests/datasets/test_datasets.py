@@ -186,7 +186,7 @@ def test_fast_method_resume_after_sigkill_with_threads(tmp_path, victim):
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and p.poll() is None:
-            if journal.is_dir() and len(list(journal.glob("part-*.npz"))) >= 3 and _children(p.pid):
+            if journal.is_dir() and len(list(journal.glob("part-*.bin"))) >= 3 and _children(p.pid):
                 break
             time.sleep(0.01)
         kids = _children(p.pid)  # the fast method's workers are threads: the one child is the writer
@@ -260,7 +260,7 @@ def _interrupt(tmp_path, out, sig, n=2000, workers=1, min_parts=3, kids=None):
     deadline = time.monotonic() + 120
     try:
         while time.monotonic() < deadline and p.poll() is None:
-            if journal.is_dir() and len(list(journal.glob("part-*.npz"))) >= min_parts:
+            if journal.is_dir() and len(list(journal.glob("part-*.bin"))) >= min_parts:
                 break
             time.sleep(0.01)
         assert p.poll() is None, f"finished before it could be interrupted: {p.communicate()}"
@@ -292,7 +292,7 @@ def test_resume_after_sigkill_gives_identical_file(tmp_path, workers):
         assert not any(_alive(k) for k in kids), "worker processes outlived the killed parent"
     journal = Path(str(out) + ".parts")
     assert not out.exists() and journal.is_dir()
-    n_parts = len(list(journal.glob("part-*.npz")))
+    n_parts = len(list(journal.glob("part-*.bin")))
     assert 3 <= n_parts < n // 50
     r = subprocess.run([sys.executable, "-m", "moth_ocp.cli", *cli_args(out, n=n, workers=3 - workers)[:-1]],
                        cwd=tmp_path,
@@ -325,7 +325,7 @@ def test_dead_worker_is_a_clear_error_and_resumable(tmp_path):
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and p.poll() is None:
-            if journal.is_dir() and len(list(journal.glob("part-*.npz"))) >= 2:
+            if journal.is_dir() and len(list(journal.glob("part-*.bin"))) >= 2:
                 break
             time.sleep(0.01)
         workers = [k for k in _children(p.pid) if b"spawn_main" in _cmdline(k)]
@@ -364,9 +364,9 @@ def test_resume_repairs_leftovers_and_kill_during_assembly(base, tmp_path, monke
     out = tmp_path / "out.h5"
     _partial_journal(monkeypatch, out, spec())
     journal = Path(str(out) + ".parts")
-    parts = sorted(journal.glob("part-*.npz"))
+    parts = sorted(journal.glob("part-*.bin"))
     parts[2].unlink()  # a chunk that was never finished
-    (journal / "part-00000003.npz.tmp").write_bytes(b"half a file")  # killed mid-write
+    (journal / "part-00000003.bin.tmp").write_bytes(b"half a file")  # killed mid-write
     Path(str(out) + ".tmp").write_bytes(b"half an HDF5 file")  # killed mid-assembly (older name)
     (tmp_path / ".out.h5.abcd1234.tmp").write_bytes(b"half an HDF5 file")  # killed mid-assembly
     res = generate_dataset(out, spec(), chunk_size=100)
@@ -374,6 +374,47 @@ def test_resume_repairs_leftovers_and_kill_during_assembly(base, tmp_path, monke
     assert sha(out) == sha(base)
     assert not journal.exists() and not Path(str(out) + ".tmp").exists()
     assert not list(tmp_path.glob(".out.h5.*.tmp"))
+
+
+def test_damaged_journal_parts_are_recomputed(base, tmp_path, monkeypatch):
+    """A part with a flipped byte (checksum), one cut short and one of another job are each
+    reported and computed again; the file is the same as an uninterrupted run's."""
+    out = tmp_path / "out.h5"
+    _partial_journal(monkeypatch, out, spec())
+    parts = sorted(Path(str(out) + ".parts").glob("part-*.bin"))
+    blob = bytearray(parts[0].read_bytes())
+    blob[-100] ^= 0x01  # inside xf
+    parts[0].write_bytes(bytes(blob))
+    parts[1].write_bytes(parts[1].read_bytes()[:-7])
+    parts[2].write_bytes(parts[3].read_bytes())  # another chunk's rows under this name
+    logs: list[str] = []
+    res = generate_dataset(out, spec(), chunk_size=100, log=logs.append)
+    assert res.chunks_computed == 3 and res.chunks_resumed == len(parts) - 3
+    text = "\n".join(logs)
+    assert "checksum" in text and "truncated" in text and "does not belong" in text
+    assert sha(out) == sha(base)
+
+
+def test_journal_parts_of_the_earlier_npz_format_resume(base, tmp_path, monkeypatch):
+    """A job interrupted under the earlier journal format (part-N.npz) resumes from those parts."""
+    out = tmp_path / "out.h5"
+    _partial_journal(monkeypatch, out, spec())
+    journal = Path(str(out) + ".parts")
+    parts = sorted(journal.glob("part-*.bin"))
+    with h5py.File(base) as f:  # the rows of an uninterrupted run
+        xf, status = f["xf"][:], f["status"][:]
+    for p in parts[:3]:  # rewrite three parts as the earlier version did
+        blob = p.read_bytes()
+        r0, r1 = np.frombuffer(blob, dtype="<i8", count=2, offset=16)
+        manifest = np.frombuffer(blob, dtype=np.uint8, count=32, offset=40)
+        digest = np.frombuffer(blob, dtype=np.uint8, count=32, offset=72)
+        with open(journal / (p.name[:-4] + ".npz"), "wb") as fh:
+            np.savez(fh, rows=np.array([r0, r1], dtype=np.int64), xf=xf[r0:r1], status=status[r0:r1],
+                     digest=digest, manifest=manifest)
+        p.unlink()
+    res = generate_dataset(out, spec(), chunk_size=100)
+    assert res.chunks_computed == 0 and res.chunks_resumed == len(parts)
+    assert sha(out) == sha(base)
 
 
 def test_killed_after_rename_before_cleanup(base, tmp_path, monkeypatch):

@@ -34,14 +34,14 @@ def _sha(p) -> str:
 
 # --- 7: symlinks at temp names, foreign journals and caches ------------------------------------
 def test_symlinked_temp_names_are_not_followed(tmp_path):
-    """Defect 7: `DIR/out.h5.tmp -> victim` (and a journal part's .npz.tmp) no longer get written."""
+    """Defect 7: `DIR/out.h5.tmp -> victim` (and a journal part's .bin.tmp) no longer get written."""
     victim = tmp_path / "victim"
     victim.write_bytes(b"precious")
     out = tmp_path / "out.h5"
     os.symlink(victim, str(out) + ".tmp")
     journal = Path(str(out) + ".parts")
     journal.mkdir()
-    os.symlink(victim, journal / "part-00000000.npz.tmp")
+    os.symlink(victim, journal / "part-00000000.bin.tmp")
     generate_dataset(out, DatasetSpec(n=300, seed=3), chunk_size=100)
     assert victim.read_bytes() == b"precious"
     assert out.is_file() and not journal.exists()
