@@ -386,7 +386,7 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
                 x0, u, xf, st = ready.pop(i)
                 if ring is None:
                     send(("chunk", i, x0, u, xf, st))
-                else:  # a free slot (the writer frees one as soon as it has copied a chunk out)
+                else:  # a free slot (the writer frees one as soon as the chunk is in the file)
                     drain(True, until=lambda: bool(state["free"]))
                     if not state["free"]:
                         raise _writer_died(tmp, writer.exitcode)
@@ -529,7 +529,7 @@ def _run_fast_pieces(todo, identity, chunk_size, nthreads, store, next_needed, m
 def _stream_child(data_conn, stat_conn, tmp, journal, spec, identity, chunk_size, nchunks, mhash,
                   parent_ends=(), ring: ChunkRing | None = None) -> None:
     """The writer process of :func:`_stream`: chunks arrive in row order on ``data_conn``, their
-    arrays in a slot of ``ring`` (sent back free on ``stat_conn`` once copied out) or, for chunks
+    arrays in a slot of ``ring`` (sent back free on ``stat_conn`` once written) or, for chunks
     larger than a ring allows, in the message.
 
     parent_ends: the parent's ends of the two pipes, closed here first (a forked child inherits
@@ -545,12 +545,11 @@ def _stream_child(data_conn, stat_conn, tmp, journal, spec, identity, chunk_size
         if msg[0] == "journal" and msg[1] == i:
             return None  # read from the journal, checked against the seed's sample
         if msg[0] == "slot" and msg[1] == i and ring is not None and msg[3] == rows[1] - rows[0]:
-            arrays = ring.take(msg[2], msg[3])
-            stat_conn.send(("free", msg[2]))
-            return arrays
+            # written to the file straight from the slot, which goes back once the rows are out
+            return (*ring.view(msg[2], msg[3]), lambda k=msg[2]: stat_conn.send(("free", k)))
         if msg[0] != "chunk" or msg[1] != i:
             raise RuntimeError(f"writer: expected chunk {i}, got {msg[:2]!r}")
-        return msg[2:]
+        return (*msg[2:], None)
 
     _child_report(stat_conn, lambda: _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash,
                                                  lambda m: stat_conn.send(("progress", m)), source))
@@ -744,8 +743,10 @@ def _release_space(f) -> None:
 def _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash, report=None, source=None) -> dict:
     """Write the dataset file ``tmp`` from the journal; ``report(rows)`` after each slab.
 
-    source(i, rows): the chunk's (x0, u, xf, status) when it is given (the streaming writer), or
-    None to read it from the journal and check it against the seed's sample (the default)."""
+    source(i, rows): the chunk's (x0, u, xf, status, release) when it is given (the streaming
+    writer), or None to read it from the journal and check it against the seed's sample (the
+    default).  release: None, or a callable run once the chunk's rows are no longer needed (rows
+    the next slab still waits for are copied first): the arrays may be views of shared memory."""
     import h5py  # here, not at the top: the parent of a forked writer never loads it
 
     n = spec.n
@@ -786,14 +787,11 @@ def _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash, report
                     buffered -= m
                     if report is not None:
                         report(m)
-                    if source is not None:
-                        # streaming: push each slab to disk as it comes, so that the final fsync
-                        # waits for one slab only (it waited for up to eight, 40-50 ms on 2 cores)
-                        os.fdatasync(f.id.get_vfd_handle())
 
             for i in range(nchunks):
                 rows = _chunk_rows(i, chunk_size, n)
                 given = None if source is None else source(i, rows)
+                release = None
                 if given is None:
                     d = _read_part(journal, i, rows, mhash)
                     x0, u = sample_inputs(spec.seed, spec.ranges, *rows)
@@ -801,7 +799,7 @@ def _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash, report
                         raise ValueError(f"journal part {_part_path(journal, i)}: its inputs differ from "
                                          "the seed's sample (was the journal written by another numpy?)")
                 else:
-                    x0, u, xf, st = given
+                    x0, u, xf, st, release = given
                     d = {"xf": xf, "status": st}
                 st = d["status"]
                 bad_status = ~np.isin(st, list(_STATUS_NAMES))
@@ -818,7 +816,16 @@ def _write_file(tmp, journal, spec, identity, chunk_size, nchunks, mhash, report
                 for k, a in (("x0", x0), ("u", u), ("xf", d["xf"]), ("status", st)):
                     buf[k].append(a)
                 buffered += rows[1] - rows[0]
+                before = written
                 flush(False)
+                if release is not None:
+                    for k in buf:  # what the next slab still needs (no rows when chunks fill slabs)
+                        buf[k] = [np.array(a) for a in buf[k]]
+                    release()
+                if source is not None and written > before:
+                    # streaming: push each slab to disk as it comes, so that the final fsync
+                    # waits for one slab only (it waited for up to eight, 40-50 ms on 2 cores)
+                    os.fdatasync(f.id.get_vfd_handle())
             flush(True)
             assert written == n
             attrs = _root_attrs(spec, identity)

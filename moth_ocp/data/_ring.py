@@ -4,9 +4,10 @@ The streaming writer of ``generate`` (``_generate._stream``) used to receive eac
 pickled through a pipe: four copies and some forty wake-ups per chunk of 16 384 rows (2.5 MB), about
 0.3-0.5 CPU seconds per million rows on a two-core machine, where every such second is taken from
 the integrator (issue 12).  Here the arrays go into one of a few fixed slots of a shared mapping;
-the pipe carries only the slot's number, and the writer sends the slot back free once it has copied
-the rows out.  A forked writer inherits an anonymous mapping; a spawned one (when JAX or torch
-threads run in the parent, as in a notebook) maps the same file, ``ring.tmp`` in the job's
+the pipe carries only the slot's number, and the writer writes the rows to the file straight from
+the slot and sends it back free once they are written.  A forked writer inherits an anonymous
+mapping; a spawned one (when JAX or torch threads run in the parent, as in a notebook) maps the
+same file, ``ring.tmp`` in the job's
 journal directory (preallocated, so a full disk is an error here and never a SIGBUS later; removed
 at the end, and by the next run after a kill, with the journal's other temp files).
 
@@ -98,6 +99,12 @@ class ChunkRing:
     def take(self, slot: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Copies of the ``n`` rows in ``slot`` (x0, u, xf, status): the slot may be reused at once."""
         x0, u, xf, st = (v.copy() for v in self._views(slot, n))
+        return x0, u, xf, st
+
+    def view(self, slot: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The ``n`` rows in ``slot`` (x0, u, xf, status) in place, without a copy: valid only until
+        the slot is handed back (the writer hands it back once the rows are in the file)."""
+        x0, u, xf, st = self._views(slot, n)
         return x0, u, xf, st
 
     def close(self, remove: bool = False) -> None:
