@@ -7,9 +7,9 @@ the integrator (issue 12).  Here the arrays go into one of a few fixed slots of 
 the pipe carries only the slot's number, and the writer writes the rows to the file straight from
 the slot and sends it back free once they are written.  A forked writer inherits an anonymous
 mapping; a spawned one (when JAX or torch threads run in the parent, as in a notebook) maps the
-same file, ``ring.tmp`` in the job's
-journal directory (preallocated, so a full disk is an error here and never a SIGBUS later; removed
-at the end, and by the next run after a kill, with the journal's other temp files).
+same file, ``ring.tmp`` in the job's journal directory (preallocated, so a full disk is an error
+here and never a SIGBUS later; removed at the end, and by the next run after a kill, with the
+journal's other temp files).
 
 Memory: ``slots x rows x 153`` bytes (7.5 MB for three slots of the default chunk size); a job whose
 slots would pass ``RING_MAX_BYTES`` (chunks of more than ~580 000 rows) uses the pipe.
