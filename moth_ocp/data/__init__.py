@@ -9,7 +9,8 @@
 ``nets.Splits.from_data`` accepts.
 
 Semi-public, for :mod:`moth_ocp.distributed`, the service and tests: ``chunk_task``, ``connect``,
-``run_chunks_dask``, ``check_version``, ``output_matches``, ``take_rows`` and the module objects
+``run_chunks_dask``, ``check_version``, ``output_matches``, ``take_rows``, ``finished_chunks`` (a
+job's journal, read by name) and the module objects
 ``generation`` and ``journal`` (tests interrupt a job by patching their functions).
 """
 
@@ -29,6 +30,7 @@ from ._features import (
 )
 from ._generate import GenerateResult, _output_matches, generate_dataset
 from ._hdf5 import Dataset, ValidationReport, _take_rows, open_dataset, validate_dataset
+from ._journal import finished_chunks
 from ._network import SPLITS, NetworkData, load_network_data, load_scalers, save_scalers
 from ._spec import (
     DEFAULT_CHUNK_SIZE,
@@ -51,7 +53,8 @@ __all__ = ["DEFAULT_CHUNK_SIZE", "FILE_BYTES_PER_ROW", "JOURNAL_BYTES_PER_ROW", 
            "FORMAT", "FORMAT_VERSION", "H5_CHUNK_ROWS", "INPUT_NAMES", "INPUT_UNITS",
            "JOURNAL_SUFFIX", "OUTPUT_NAMES", "OUTPUT_UNITS", "SAMPLING_BLOCK", "SPLITS", "Dataset",
            "DatasetSpec", "GenerateResult", "MinMaxScaler", "NetworkData", "ValidationReport",
-           "check_version", "chunk_task", "connect", "controls_from_outputs", "generate_dataset",
+           "check_version", "chunk_task", "connect", "controls_from_outputs", "finished_chunks",
+           "generate_dataset",
            "generation", "journal", "load_network_data", "load_scalers", "network_inputs",
            "network_outputs", "open_dataset", "output_matches", "run_chunks_dask", "sample_inputs",
            "save_scalers", "take_rows", "validate_dataset", "add_dimensions", "attach", "file_identity",

@@ -68,7 +68,7 @@ from ..model import CONTROL_NAMES, CONTROL_UNITS, STATE_NAMES, STATE_UNITS
 from ._convention import add_dimensions, attach
 from ._hdf5 import open_dataset
 from ._journal import _diff, _Lock, _manifest_hash, _part_index, _part_path, _read_part, _write_part
-from ._ring import ChunkRing, ring_fits
+from ._ring import RING_SLOTS, ChunkRing, ring_fits
 from ._spec import (
     _DATASETS,
     _STATUS_NAMES,
@@ -324,12 +324,20 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
     """
     ctx, threaded = _writer_context()
     slot_rows = min(chunk_size, spec.n)
+    window = 4 * workers + 2
     # the chunks' arrays reach the writer through shared memory: anonymous for a forked writer, a
-    # file in the journal for a spawned one (larger chunks than the ring allows: pickled)
+    # file in the journal for a spawned one (larger chunks than the ring allows: pickled).  Where
+    # the chunks are integrated in threads here, each is sampled and integrated in its own slot
+    # (one per chunk in flight, and two for the writer: nothing is copied to hand a chunk over);
+    # otherwise the results are copied into a few slots as they are handed over
+    in_slots = _pieces_in_threads(identity, workers, len(todo))
+    slots = _fast_flying(identity, chunk_size, workers, threads, window) + 2 if in_slots else RING_SLOTS
+    if in_slots and not ring_fits(slot_rows, slots):
+        in_slots, slots = False, RING_SLOTS
     ring = None
-    if ring_fits(slot_rows):
+    if ring_fits(slot_rows, slots):
         try:
-            ring = ChunkRing(slot_rows, path=os.path.join(journal, "ring.tmp") if threaded else None)
+            ring = ChunkRing(slot_rows, slots, path=os.path.join(journal, "ring.tmp") if threaded else None)
         except OSError as e:
             if e.errno == 28:
                 raise OSError(28, disk_full_message(journal, "writing the journal")) from None
@@ -377,6 +385,19 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
             drain(True)  # raises the writer's error
             raise _writer_died(tmp, writer.exitcode) from None
 
+    slot_of: dict[int, int] = {}  # chunks integrated in a slot of the ring -> the slot
+
+    def buffers(i: int, n: int):
+        """A free slot's arrays for chunk ``i`` (n rows): waits for the writer to free one.  Never
+        a deadlock: the slots outnumber the chunks in flight, so a full ring always holds a
+        chunk already handed over, which the writer frees."""
+        drain(True, until=lambda: bool(state["free"]))
+        if not state["free"]:
+            raise _writer_died(tmp, writer.exitcode)
+        k = state["free"].pop()
+        slot_of[i] = k
+        return ring.view(k, n)
+
     def advance() -> None:
         while state["next"] < nchunks:
             i = state["next"]
@@ -386,6 +407,8 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
                 x0, u, xf, st = ready.pop(i)
                 if ring is None:
                     send(("chunk", i, x0, u, xf, st))
+                elif i in slot_of:  # already in its slot
+                    send(("slot", i, slot_of.pop(i), len(x0)))
                 else:  # a free slot (the writer frees one as soon as the chunk is in the file)
                     drain(True, until=lambda: bool(state["free"]))
                     if not state["free"]:
@@ -419,7 +442,7 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
     try:
         advance()
         _run_chunks_ordered(todo, identity, chunk_size, workers, threads, store,
-                            lambda: state["next"], window=4 * workers + 2)
+                            lambda: state["next"], window, buffers if in_slots and ring is not None else None)
         advance()
         if state["next"] != nchunks or ready:
             raise RuntimeError(f"internal error: {state['next']} of {nchunks} chunks sent to the writer")
@@ -448,10 +471,26 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
             remove_quietly(tmp)
 
 
-def _run_chunks_ordered(todo, identity, chunk_size, workers, threads, store, next_needed, window) -> None:
+def _pieces_in_threads(identity, workers: int, ntodo: int) -> bool:
+    """Whether :func:`_run_chunks_ordered` integrates the chunks as pieces in threads."""
+    return identity["method"] == "fast" and workers > 1 and ntodo > 1
+
+
+def _fast_flying(identity, chunk_size: int, workers: int, threads: int, window: int) -> int:
+    """Chunks in flight on the threaded fast path: 2 per worker, as for the processes of the
+    reference method, or more where that leaves fewer than two pieces per thread (threads > 1),
+    at most ``window``: memory stays a few chunks per worker."""
+    pieces = -(-min(chunk_size, identity["n_rows"]) // SUB_CHUNK_ROWS)
+    return min(window, max(2 * workers, -(-2 * workers * threads // pieces)))
+
+
+def _run_chunks_ordered(todo, identity, chunk_size, workers, threads, store, next_needed, window,
+                        buffers=None) -> None:
     """Compute the chunks ``todo`` (ascending) and call ``store`` with each result
     (index, xf, status, digest, x0, u); a chunk more than ``window`` chunks ahead of
     ``next_needed()`` (the writer's next chunk) waits, so results held out of order stay few.
+    buffers: see :func:`_run_fast_pieces` (used where the chunks run as pieces in threads,
+    :func:`_pieces_in_threads`).
 
     The fast method runs in ``workers x threads`` threads of this process (the compiled kernel
     releases the GIL): no process to spawn, no second import of the package, no copies between
@@ -464,13 +503,9 @@ def _run_chunks_ordered(todo, identity, chunk_size, workers, threads, store, nex
         for i in todo:
             store(_work_with_inputs(i, threads * workers if identity["method"] == "fast" else None))
         return
-    if identity["method"] == "fast":
-        # chunks in flight: 2 per worker, as for the processes below, or more where that leaves
-        # fewer than two pieces per thread (threads > 1): memory stays a few chunks per worker
-        pieces = -(-min(chunk_size, identity["n_rows"]) // SUB_CHUNK_ROWS)
-        flying = max(2 * workers, -(-2 * workers * threads // pieces))
+    if _pieces_in_threads(identity, workers, len(todo)):
         _run_fast_pieces(todo, identity, chunk_size, workers * threads, store, next_needed,
-                         min(window, flying))
+                         _fast_flying(identity, chunk_size, workers, threads, window), buffers)
         return
     from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
@@ -498,11 +533,13 @@ def _run_chunks_ordered(todo, identity, chunk_size, workers, threads, store, nex
         ex.shutdown(wait=clean, cancel_futures=True)
 
 
-def _run_fast_pieces(todo, identity, chunk_size, nthreads, store, next_needed, max_flying) -> None:
+def _run_fast_pieces(todo, identity, chunk_size, nthreads, store, next_needed, max_flying,
+                     buffers=None) -> None:
     """The fast method's chunks ``todo`` in ``nthreads`` threads, as pieces (see
     :func:`_run_chunks_ordered`); at most ``max_flying`` chunks in flight, none more than that
     ahead of ``next_needed()``.  The main thread samples each chunk's inputs when it is queued and
-    stores finished chunks in index order as they complete."""
+    stores finished chunks in index order as they complete.  buffers(index, n): where chunk
+    ``index``'s rows go (see :class:`_ChunkInFlight`), or None to allocate them."""
     from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
     _job_setup(identity, chunk_size, 1)
@@ -513,7 +550,9 @@ def _run_fast_pieces(todo, identity, chunk_size, nthreads, store, next_needed, m
         queue = list(reversed(todo))
         while queue or flying:
             while queue and len(flying) < max_flying and queue[-1] - next_needed() < max_flying:
-                c = _ChunkInFlight(queue.pop())
+                i = queue.pop()
+                a, b = _chunk_rows(i, chunk_size, identity["n_rows"])
+                c = _ChunkInFlight(i, None if buffers is None else buffers(i, b - a))
                 c.submit(ex)
                 flying.append(c)
             if not any(c.done() for c in flying):  # wait for a piece (of those still running)

@@ -29,7 +29,8 @@ import numpy as np
 
 from .._util import FileLock, atomic_write
 
-__all__ = ["_manifest_hash", "_part_path", "_part_index", "_write_part", "_read_part", "_Lock", "_diff"]
+__all__ = ["_manifest_hash", "_part_path", "_part_index", "_write_part", "_read_part", "_Lock", "_diff",
+           "finished_chunks"]
 
 _MAGIC = b"moth_ocp-part-1\n"
 _HEADER = struct.Struct("<16sqqI4x32s32s")  # magic, rows[0], rows[1], crc32, pad, manifest, digest
@@ -60,6 +61,17 @@ def _part_index(name: str) -> int | None:
         return None
     digits = name[5:13]
     return int(digits) if digits.isdigit() else None
+
+
+def finished_chunks(journal: str, nchunks: int) -> set[int]:
+    """Indices below ``nchunks`` of the chunks whose part is in the journal directory ``journal``
+    (by name only, either format; an absent directory has none): a job's progress for observers
+    such as the service.  A resumed job checks each part before it trusts it."""
+    try:
+        names = os.listdir(journal)
+    except OSError:
+        return set()
+    return {i for i in map(_part_index, names) if i is not None and i < nchunks}
 
 
 def _write_part(journal: str, index: int, rows: tuple[int, int], xf, status, digest, mhash) -> None:

@@ -11,8 +11,11 @@ same file, ``ring.tmp`` in the job's journal directory (preallocated, so a full 
 here and never a SIGBUS later; removed at the end, and by the next run after a kill, with the
 journal's other temp files).
 
-Memory: ``slots x rows x 153`` bytes (7.5 MB for three slots of the default chunk size); a job whose
-slots would pass ``RING_MAX_BYTES`` (chunks of more than ~580 000 rows) uses the pipe.
+Where ``generate`` integrates in threads (the fast method), each chunk is sampled and integrated in
+its own slot, so nothing is copied at the hand-over either: one slot per chunk in flight and two
+for the writer.  Memory: ``slots x rows x 153`` bytes (15 MB for the six slots of two workers at the
+default chunk size, 7.5 MB for the three of the copying hand-over); a job whose slots would pass
+``RING_MAX_BYTES`` (chunks of more than ~290 000 rows on two workers) copies, or uses the pipe.
 """
 
 from __future__ import annotations
@@ -108,8 +111,13 @@ class ChunkRing:
         return x0, u, xf, st
 
     def close(self, remove: bool = False) -> None:
-        """Unmap; ``remove``: also delete the ring's file (the creating process, at the end)."""
-        self._mm.close()
+        """Unmap; ``remove``: also delete the ring's file (the creating process, at the end).
+        While arrays of :meth:`view` are still alive (a job stopped by an exception keeps its
+        chunks in the traceback) the mapping is left to be freed with the last of them."""
+        try:
+            self._mm.close()
+        except BufferError:
+            pass
         if remove and self.path is not None:
             try:
                 os.remove(self.path)

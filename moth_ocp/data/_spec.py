@@ -121,17 +121,27 @@ def _bounds(ranges: SamplingRanges) -> tuple[np.ndarray, np.ndarray]:
 
 
 def sample_inputs(seed: int, ranges: SamplingRanges | None = None, start: int = 0,
-                  stop: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+                  stop: int | None = None, *, out: tuple[np.ndarray, np.ndarray] | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """Rows ``[start, stop)`` of the seed's sample: (x0 (n, 8), u (n, 3)) float64, CGS units.
 
     Row i is the same whatever ``start``/``stop`` select it (see the module docstring).
+    out: two C-contiguous float64 arrays of shapes (n, 8) and (n, 3) to write the rows into (for
+    example shared memory); they are returned.
     """
     seed = _int_field("sample_inputs", "seed", seed, 0, 2**63 - 1)
     ranges = SamplingRanges() if ranges is None else ranges
     start = _int_field("sample_inputs", "start", start, 0)
     stop = start + 1 if stop is None else _int_field("sample_inputs", "stop", stop, start)
+    if out is not None:
+        for name, a, shape in zip(("x0", "u"), out, ((stop - start, 8), (stop - start, 3)), strict=True):
+            if not (isinstance(a, np.ndarray) and a.shape == shape and a.dtype == np.float64
+                    and a.flags.c_contiguous and a.flags.writeable):
+                got = f"{a.dtype} {a.shape}" if isinstance(a, np.ndarray) else type(a).__name__
+                raise ValueError(f"sample_inputs: out {name} must be a writable C-contiguous float64 "
+                                 f"array of shape {shape}, got {got}")
     if stop == start:
-        return np.empty((0, 8)), np.empty((0, 3))
+        return (np.empty((0, 8)), np.empty((0, 3))) if out is None else out
     lo, hi = _bounds(ranges)
     V = np.empty((stop - start, 11))  # (n, 11): x0 columns then u columns
     for b in range(start // SAMPLING_BLOCK, (stop - 1) // SAMPLING_BLOCK + 1):
@@ -145,9 +155,9 @@ def sample_inputs(seed: int, ranges: SamplingRanges | None = None, start: int = 
     # low + (high - low) * U (the product rounded, then the sum: the same numbers as the
     # expression), straight into the two contiguous outputs
     d = hi - lo
-    x0 = np.multiply(V[:, :8], d[:8])
+    x0 = np.multiply(V[:, :8], d[:8], out=None if out is None else out[0])
     x0 += lo[:8]
-    u = np.multiply(V[:, 8:], d[8:])
+    u = np.multiply(V[:, 8:], d[8:], out=None if out is None else out[1])
     u += lo[8:]
     return x0, u
 

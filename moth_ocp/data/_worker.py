@@ -89,17 +89,25 @@ class _ChunkInFlight:
     its pieces to ``executor`` (threads of this process: the kernel releases the GIL), each writing
     its rows of ``xf`` / ``status`` in place; :meth:`result` gives what :func:`_work_with_inputs`
     gives, once :meth:`done`.  A piece's rows are the same as in one call for the whole chunk (each
-    trajectory is integrated on its own)."""
+    trajectory is integrated on its own).
 
-    def __init__(self, index: int) -> None:
+    arrays: where the chunk's rows go, (x0 (n, 8), u (n, 3), xf (n, 8) float64, status (n,) int8)
+    for its n rows (a slot of the writer's shared memory: then nothing is copied to hand the chunk
+    over), or None to allocate them."""
+
+    def __init__(self, index: int, arrays: tuple[np.ndarray, ...] | None = None) -> None:
         ident, cs = _JOB["identity"], _JOB["chunk_size"]
         start, stop = _chunk_rows(index, cs, ident["n_rows"])
         self.index = index
-        self.x0, self.u = sample_inputs(ident["seed"], _JOB["ranges"], start, stop)
-        self.digest = _digest(self.x0, self.u)
         n = stop - start
-        self.xf = np.empty((n, 8))
-        self.status = np.empty(n, dtype=np.int8)
+        if arrays is None:
+            arrays = (np.empty((n, 8)), np.empty((n, 3)), np.empty((n, 8)), np.empty(n, dtype=np.int8))
+        x0, u, self.xf, self.status = arrays
+        if self.xf.shape != (n, 8) or self.status.shape != (n,):
+            raise ValueError(f"chunk {index}: buffers for xf {self.xf.shape} and status "
+                             f"{self.status.shape}, expected {(n, 8)} and {(n,)}")
+        self.x0, self.u = sample_inputs(ident["seed"], _JOB["ranges"], start, stop, out=(x0, u))
+        self.digest = _digest(self.x0, self.u)
         self.futures: list = []
 
     def submit(self, executor) -> list:

@@ -253,20 +253,9 @@ def job_progress(store: JobStore, job: Job) -> dict:
     n, total = int(job.spec["n"]), job.n_chunks
     if job.state == "done":
         return {"rows_done": n, "rows_total": n, "chunks_done": total, "chunks_total": total, "fraction": 1.0}
-    journal = dataset_path(store.data_dir, job.id) + ".parts"
-    try:
-        names = os.listdir(journal)
-    except OSError:
-        names = []
-    idx = set()
-    for f in names:
-        if f.startswith("part-") and f.endswith(".npz"):
-            try:
-                i = int(f[5:13])
-            except ValueError:
-                continue
-            if i < total:
-                idx.add(i)
+    from ..data import finished_chunks
+
+    idx = finished_chunks(dataset_path(store.data_dir, job.id) + ".parts", total)
     rows = sum(min(n, (i + 1) * job.chunk_size) - i * job.chunk_size for i in idx)
     return {"rows_done": rows, "rows_total": n, "chunks_done": len(idx), "chunks_total": total,
             "fraction": rows / n}

@@ -107,6 +107,14 @@ def test_sampling_is_independent_of_slicing():
     rx, ru = sample_inputs(3, SamplingRanges(tau=(0.0, 1.0)), 0, 100)
     assert np.array_equal(rx, x0[:100]) and np.array_equal(ru[:, :2], u[:100, :2])
     assert np.all((ru[:, 2] >= 0) & (ru[:, 2] <= 1))
+    # into given arrays (shared memory in generate): the same numbers; wrong buffers are named
+    bx, bu = np.full((4100 - 4090, 8), np.nan), np.full((10, 3), np.nan)
+    rx, ru = sample_inputs(3, None, 4090, 4100, out=(bx, bu))
+    assert rx is bx and ru is bu and np.array_equal(bx, x0[4090:4100]) and np.array_equal(bu, u[4090:4100])
+    for bad in ((np.empty((10, 8)), np.empty((9, 3))), (np.empty((10, 8), np.float32), bu),
+                (np.empty((8, 10)).T, bu)):
+        with pytest.raises(ValueError, match="sample_inputs: out"):
+            sample_inputs(3, None, 4090, 4100, out=bad)
 
 
 def test_same_seed_identical_file_whatever_workers_and_chunks(base, tmp_path):

@@ -36,7 +36,7 @@ def cluster():
 
 def _parts(journal: str) -> int:
     try:
-        return sum(f.startswith("part-") and f.endswith(".npz") for f in os.listdir(journal))
+        return sum(f.startswith("part-") and f.endswith(".bin") for f in os.listdir(journal))
     except OSError:
         return 0
 
