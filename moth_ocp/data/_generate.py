@@ -391,6 +391,7 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
         """A free slot's arrays for chunk ``i`` (n rows): waits for the writer to free one.  Never
         a deadlock: the slots outnumber the chunks in flight, so a full ring always holds a
         chunk already handed over, which the writer frees."""
+        assert ring is not None  # only given to the chunks where there is a ring
         drain(True, until=lambda: bool(state["free"]))
         if not state["free"]:
             raise _writer_died(tmp, writer.exitcode)

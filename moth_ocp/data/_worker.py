@@ -102,7 +102,9 @@ class _ChunkInFlight:
         n = stop - start
         if arrays is None:
             arrays = (np.empty((n, 8)), np.empty((n, 3)), np.empty((n, 8)), np.empty(n, dtype=np.int8))
-        x0, u, self.xf, self.status = arrays
+        x0, u, xf, status = arrays
+        self.xf: np.ndarray = xf
+        self.status: np.ndarray = status
         if self.xf.shape != (n, 8) or self.status.shape != (n,):
             raise ValueError(f"chunk {index}: buffers for xf {self.xf.shape} and status "
                              f"{self.status.shape}, expected {(n, 8)} and {(n,)}")

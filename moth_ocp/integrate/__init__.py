@@ -13,8 +13,9 @@ fast method's atol per state), ``STATUS_NAMES`` and the code generators ``sx_to_
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
+from .._util import lazy_getattr
 from ._reference import REFERENCE_ATOL, REFERENCE_RTOL, reference_integrate
 from ._rosenbrock import FAST_ATOL, FAST_RTOL, TOLERANCE_SCALE, compile_kernel, fast_integrate
 from ._simulate import check_batch, simulate
@@ -23,18 +24,8 @@ from ._types import STATUS_NAMES, SimResult, Status
 if TYPE_CHECKING:
     from ._codegen import VECTOR_C_PRELUDE, python_function, sx_to_lane_c, sx_to_python, sx_to_vector_c
 
-_CODEGEN = frozenset(["VECTOR_C_PRELUDE", "python_function", "sx_to_lane_c", "sx_to_python",
-                      "sx_to_vector_c"])
-
-
-def __getattr__(name: str) -> Any:
-    if name in _CODEGEN:
-        from . import _codegen
-
-        value = getattr(_codegen, name)
-        globals()[name] = value  # the next lookup is a plain attribute
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, "._codegen", ["VECTOR_C_PRELUDE", "python_function", "sx_to_lane_c",
+                                                "sx_to_python", "sx_to_vector_c"])
 
 __all__ = ["VECTOR_C_PRELUDE", "FAST_ATOL", "FAST_RTOL", "REFERENCE_ATOL", "REFERENCE_RTOL", "STATUS_NAMES",
            "TOLERANCE_SCALE",

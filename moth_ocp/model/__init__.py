@@ -7,8 +7,9 @@ kernel cached) never loads CasADi."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
+from .._util import lazy_getattr
 from ._layout import (
     CONTROL_NAMES,
     CONTROL_UNITS,
@@ -26,17 +27,7 @@ from ._params import MothParams, SamplingRanges
 if TYPE_CHECKING:
     from ._model import MothModel, build_model, equations
 
-_EQUATIONS = frozenset(["MothModel", "build_model", "equations"])
-
-
-def __getattr__(name: str) -> Any:
-    if name in _EQUATIONS:
-        from . import _model
-
-        value = getattr(_model, name)
-        globals()[name] = value  # the next lookup is a plain attribute
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, "._model", ["MothModel", "build_model", "equations"])
 
 __all__ = ["CONTROL_NAMES", "CONTROL_UNITS", "NU", "NX", "POSITION_INDEX", "POSITION_NAMES", "POSITION_UNITS",
            "STATE_NAMES", "STATE_UNITS", "VELOCITY_INDEX", "MothModel", "MothParams", "SamplingRanges",
