@@ -21,6 +21,7 @@ from moth_ocp.cli import main
 from moth_ocp.data import (
     DatasetSpec,
     MinMaxScaler,
+    finished_chunks,
     generate_dataset,
     load_network_data,
     load_scalers,
@@ -401,6 +402,21 @@ def test_damaged_journal_parts_are_recomputed(base, tmp_path, monkeypatch):
     text = "\n".join(logs)
     assert "checksum" in text and "truncated" in text and "does not belong" in text
     assert sha(out) == sha(base)
+
+
+def test_finished_chunks_counts_the_parts_by_name(tmp_path, monkeypatch):
+    """What the service shows as a job's progress: the chunks whose part is in the journal, in
+    either format, below the job's chunk count; other names and a missing journal count nothing."""
+    out = tmp_path / "out.h5"
+    _partial_journal(monkeypatch, out, spec())
+    journal = Path(str(out) + ".parts")
+    assert finished_chunks(str(journal), 6) == set(range(6))
+    (journal / "part-00000000.bin").rename(journal / "part-00000000.npz")
+    for junk in ("part-abcdefgh.bin", "part-00000009.bin", "part-00000001.bin.tmp", "ring.tmp"):
+        (journal / junk).write_bytes(b"x")
+    assert finished_chunks(str(journal), 6) == set(range(6))
+    assert finished_chunks(str(journal), 3) == {0, 1, 2}
+    assert finished_chunks(str(tmp_path / "missing.parts"), 6) == set()
 
 
 def test_journal_parts_of_the_earlier_npz_format_resume(base, tmp_path, monkeypatch):
