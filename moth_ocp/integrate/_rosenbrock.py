@@ -135,7 +135,11 @@ def compile_kernel(params: MothParams | None = None) -> Path:
             no_compiler="method='fast' needs a C compiler (gcc or cc on PATH, or $CC); "
                         "install one or use method='reference'")
 
-    return library_by_recipe("moth_rodas4", _recipe(p), build)
+    try:
+        recipe = _recipe(p)
+    except OSError:  # the package's files cannot be read (a zip import): look up by the source only
+        return build()
+    return library_by_recipe("moth_rodas4", recipe, build)
 
 
 def _kernel(params: MothParams) -> ctypes.CDLL:
