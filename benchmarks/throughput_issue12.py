@@ -114,12 +114,18 @@ def accuracy(rtol) -> dict:
     return out
 
 
+def _cpu_s(who: int) -> float:
+    """User + system CPU seconds so far of ``who`` (resource.RUSAGE_SELF or RUSAGE_CHILDREN)."""
+    r = resource.getrusage(who)
+    return r.ru_utime + r.ru_stime
+
+
 def run_generate(n: int, workers: int, directory: str) -> dict:
     """``moth-ocp generate`` as a subprocess: wall time, the summary's rows/s, peak RSS (tree)."""
     out = os.path.join(directory, "gen.h5")
     cmd = [sys.executable, "-m", "moth_ocp.cli", "generate", "--n", str(n), "--seed", "1",
            "--workers", str(workers), "--out", out, "--overwrite"]
-    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    c0 = _cpu_s(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env=dict(os.environ, MOTH_OCP_QUIET="1"))
@@ -136,8 +142,7 @@ def run_generate(n: int, workers: int, directory: str) -> dict:
         peak = max(peak, _tree_rss(p.pid))
         waiter.join(0.05)
     wall = res["end"] - t
-    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)  # the command and its writer process, reaped
-    cpu = r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime
+    cpu = _cpu_s(resource.RUSAGE_CHILDREN) - c0  # the command and its writer process, reaped
     so, se = res["so"], res["se"]
     if p.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed ({p.returncode}): {se[-2000:]}")
@@ -297,12 +302,11 @@ def main(argv=None) -> int:
         with tempfile.TemporaryDirectory(dir=ROOT / "benchmarks" / "results") as d:
             sim_cpu = []
             for _ in range(a.rounds):
-                c = resource.getrusage(resource.RUSAGE_SELF)
+                c = _cpu_s(resource.RUSAGE_SELF)
                 t = time.perf_counter()
                 mo.simulate(gx, gu, workers=W)
                 sims.append(time.perf_counter() - t)
-                c1 = resource.getrusage(resource.RUSAGE_SELF)
-                sim_cpu.append(c1.ru_utime + c1.ru_stime - c.ru_utime - c.ru_stime)
+                sim_cpu.append(_cpu_s(resource.RUSAGE_SELF) - c)
                 gens.append(run_generate(a.n_generate, W, d))
         best = min(gens, key=lambda g: g["wall_s"])
         sim_rate = a.n_generate / min(sims)

@@ -116,6 +116,17 @@ def clear_cache(directory: Path | None = None) -> int:
     return n
 
 
+def _reuse(lib: Path) -> Path:
+    """A cached library about to be loaded: refused unless it is this user's own (OSError), and
+    marked as used (least-recently-used order for prune_cache)."""
+    check_owned(str(lib), "cached compiled library", directory=False)  # before anyone loads it
+    try:
+        os.utime(lib)
+    except OSError:
+        pass
+    return lib
+
+
 def build_shared_library(src: str, stem: str, flags: list[str], *, link_flags: tuple[str, ...] = (),
                          no_compiler: str = "this needs a C compiler (gcc or cc on PATH, or $CC)",
                          what: str | None = None, note: str | None = None) -> Path:
@@ -132,12 +143,7 @@ def build_shared_library(src: str, stem: str, flags: list[str], *, link_flags: t
     key = hashlib.sha256("\0".join([src, cc, *flags, platform.machine(), platform.node()]).encode())
     lib = cache_dir() / f"{stem}_{key.hexdigest()[:20]}.so"
     if os.path.lexists(lib):
-        check_owned(str(lib), "cached compiled library", directory=False)  # before anyone loads it
-        try:
-            os.utime(lib)  # least-recently-used order for prune_cache
-        except OSError:
-            pass
-        return lib
+        return _reuse(lib)
     if os.environ.get("MOTH_OCP_QUIET", "") in ("", "0"):
         print(f"moth-ocp: {note or f'compiling {what or stem} (once; cached) ...'}", file=sys.stderr,
               flush=True)
@@ -185,12 +191,7 @@ def library_by_recipe(stem: str, recipe: str, build: Callable[[], Path]) -> Path
         name = ref.read_text().strip()
         lib = d / name
         if _REF_NAME.fullmatch(name) and lib.is_file():
-            check_owned(str(lib), "cached compiled library", directory=False)
-            try:
-                os.utime(lib)  # least-recently-used order for prune_cache
-            except OSError:
-                pass
-            return lib
+            return _reuse(lib)
     except FileNotFoundError:
         pass
     lib = Path(build())

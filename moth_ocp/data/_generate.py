@@ -387,16 +387,19 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
 
     slot_of: dict[int, int] = {}  # chunks integrated in a slot of the ring -> the slot
 
-    def buffers(i: int, n: int):
-        """A free slot's arrays for chunk ``i`` (n rows): waits for the writer to free one.  Never
-        a deadlock: the slots outnumber the chunks in flight, so a full ring always holds a
-        chunk already handed over, which the writer frees."""
-        assert ring is not None  # only given to the chunks where there is a ring
+    def free_slot() -> int:
+        """A slot of the ring the writer has handed back (waits for one)."""
         drain(True, until=lambda: bool(state["free"]))
         if not state["free"]:
             raise _writer_died(tmp, writer.exitcode)
-        k = state["free"].pop()
-        slot_of[i] = k
+        return state["free"].pop()
+
+    def buffers(i: int, n: int):
+        """A free slot's arrays for chunk ``i`` (n rows).  Never a deadlock: the slots outnumber
+        the chunks in flight, so a full ring always holds a chunk already handed over, which the
+        writer frees."""
+        assert ring is not None  # only given to the chunks where there is a ring
+        slot_of[i] = k = free_slot()
         return ring.view(k, n)
 
     def advance() -> None:
@@ -410,11 +413,8 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
                     send(("chunk", i, x0, u, xf, st))
                 elif i in slot_of:  # already in its slot
                     send(("slot", i, slot_of.pop(i), len(x0)))
-                else:  # a free slot (the writer frees one as soon as the chunk is in the file)
-                    drain(True, until=lambda: bool(state["free"]))
-                    if not state["free"]:
-                        raise _writer_died(tmp, writer.exitcode)
-                    k = state["free"].pop()
+                else:  # copied into a free slot (the writer frees one once the chunk is in the file)
+                    k = free_slot()
                     send(("slot", i, k, ring.put(k, x0, u, xf, st)))
             else:
                 return
@@ -443,7 +443,7 @@ def _stream(path, journal, spec, identity, chunk_size, nchunks, mhash, todo, don
     try:
         advance()
         _run_chunks_ordered(todo, identity, chunk_size, workers, threads, store,
-                            lambda: state["next"], window, buffers if in_slots and ring is not None else None)
+                            lambda: state["next"], window, buffers if in_slots else None)
         advance()
         if state["next"] != nchunks or ready:
             raise RuntimeError(f"internal error: {state['next']} of {nchunks} chunks sent to the writer")

@@ -45,7 +45,7 @@ class ChunkRing:
     """``slots`` slots of up to ``rows`` rows of (x0 (rows, 8), u (rows, 3), xf (rows, 8) float64,
     status (rows,) int8) in one shared mapping: anonymous (``path`` None: create it before forking)
     or of the file ``path`` (created here; a pickled ring, as a spawned process receives it, maps
-    the same file).  :meth:`put` in one process, :meth:`take` in the other (the slot's ownership
+    the same file).  :meth:`put` in one process, :meth:`view` in the other (the slot's ownership
     is passed by message: this class does no locking).  OSError (ENOSPC) when the file's space
     cannot be allocated."""
 
@@ -98,11 +98,6 @@ class ChunkRing:
                 raise ValueError(f"ChunkRing.put: {name} has shape {np.shape(a)}, expected {(n, *shape)}")
             view[...] = a
         return n
-
-    def take(self, slot: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Copies of the ``n`` rows in ``slot`` (x0, u, xf, status): the slot may be reused at once."""
-        x0, u, xf, st = (v.copy() for v in self._views(slot, n))
-        return x0, u, xf, st
 
     def view(self, slot: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The ``n`` rows in ``slot`` (x0, u, xf, status) in place, without a copy: valid only until
