@@ -17,7 +17,9 @@ In one run, interleaved, best of ``--rounds``:
   the library's own elapsed time from its summary line, the peak RSS of the command's process
   tree, the CPU seconds of the command and its writer process beside ``simulate``'s: what the
   sampling, digest, journal and HDF5 writing add, on cores the integrator also wants) against
-  ``simulate`` on the same N rows.  The package's modules are byte-compiled first
+  ``simulate`` on the same N rows, and against the same rows sampled and integrated by a fresh
+  interpreter that writes nothing (``run_fresh_simulate``: the start-up and exit that any command
+  pays, which the warm in-process ``simulate`` does not).  The package's modules are byte-compiled first
   (``compileall``, as ``pip install`` does for an installed package): an editable checkout run with
   ``PYTHONDONTWRITEBYTECODE=1`` would otherwise compile about 60 modules from source at every start
   (0.1 s of the command's 0.35-0.5 s start-up, measured on a Zen 3).
@@ -120,11 +122,9 @@ def _cpu_s(who: int) -> float:
     return r.ru_utime + r.ru_stime
 
 
-def run_generate(n: int, workers: int, directory: str) -> dict:
-    """``moth-ocp generate`` as a subprocess: wall time, the summary's rows/s, peak RSS (tree)."""
-    out = os.path.join(directory, "gen.h5")
-    cmd = [sys.executable, "-m", "moth_ocp.cli", "generate", "--n", str(n), "--seed", "1",
-           "--workers", str(workers), "--out", out, "--overwrite"]
+def _run_command(cmd: list[str]) -> dict:
+    """Run ``cmd``: wall time from start to exit, CPU seconds of it and its children (reaped),
+    peak RSS of its process tree (sampled every 50 ms), stdout; RuntimeError if it fails."""
     c0 = _cpu_s(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -141,17 +141,39 @@ def run_generate(n: int, workers: int, directory: str) -> dict:
     while waiter.is_alive():  # sum of the RSS of the command and its children, sampled
         peak = max(peak, _tree_rss(p.pid))
         waiter.join(0.05)
-    wall = res["end"] - t
-    cpu = _cpu_s(resource.RUSAGE_CHILDREN) - c0  # the command and its writer process, reaped
-    so, se = res["so"], res["se"]
     if p.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed ({p.returncode}): {se[-2000:]}")
+        raise RuntimeError(f"{' '.join(cmd)} failed ({p.returncode}): {res['se'][-2000:]}")
+    return {"wall_s": res["end"] - t, "cpu_s": _cpu_s(resource.RUSAGE_CHILDREN) - c0,
+            "peak_rss_tree_mb": peak / 2**20, "stdout": res["so"]}
+
+
+def run_generate(n: int, workers: int, directory: str) -> dict:
+    """``moth-ocp generate`` as a subprocess: wall time, the summary's rows/s, peak RSS (tree)."""
+    out = os.path.join(directory, "gen.h5")
+    cmd = [sys.executable, "-m", "moth_ocp.cli", "generate", "--n", str(n), "--seed", "1",
+           "--workers", str(workers), "--out", out, "--overwrite"]
+    r = _run_command(cmd)
+    so = r["stdout"]
     size = os.path.getsize(out)
     os.remove(out)
     m = re.search(r"; ([0-9.]+) s \(", so)
-    return {"command": " ".join(["moth-ocp", *cmd[3:]]), "wall_s": wall, "rows_per_s_wall": n / wall,
-            "library_elapsed_s": float(m.group(1)) if m else None, "cpu_s": cpu,
-            "peak_rss_tree_mb": peak / 2**20, "file_mb": size / 1e6, "stdout": so.strip()[-300:]}
+    return {"command": " ".join(["moth-ocp", *cmd[3:]]), "wall_s": r["wall_s"],
+            "rows_per_s_wall": n / r["wall_s"],
+            "library_elapsed_s": float(m.group(1)) if m else None, "cpu_s": r["cpu_s"],
+            "peak_rss_tree_mb": r["peak_rss_tree_mb"], "file_mb": size / 1e6, "stdout": so.strip()[-300:]}
+
+
+# the least a fresh process must do to produce generate's rows: start, import, sample, integrate
+_FRESH_SIMULATE = ("import sys; from moth_ocp.data import sample_inputs; "
+                   "from moth_ocp.integrate import simulate; n, w = int(sys.argv[1]), int(sys.argv[2]); "
+                   "x0, u = sample_inputs(1, None, 0, n); simulate(x0, u, workers=w)")
+
+
+def run_fresh_simulate(n: int, workers: int) -> dict:
+    """``simulate`` on generate's n rows in a fresh interpreter (no output written): the wall time
+    of a command that pays a process's start-up and exit but writes nothing."""
+    r = _run_command([sys.executable, "-c", _FRESH_SIMULATE, str(n), str(workers)])
+    return {"wall_s": r["wall_s"], "cpu_s": r["cpu_s"], "peak_rss_tree_mb": r["peak_rss_tree_mb"]}
 
 
 def _tree_rss(pid: int) -> int:
@@ -298,7 +320,7 @@ def main(argv=None) -> int:
 
         gx, gu = sample_inputs(1, None, 0, a.n_generate)
         compileall.compile_dir(str(ROOT / "moth_ocp"), quiet=1)  # what an installed package has
-        sims, gens = [], []
+        sims, gens, fresh = [], [], []
         with tempfile.TemporaryDirectory(dir=ROOT / "benchmarks" / "results") as d:
             sim_cpu = []
             for _ in range(a.rounds):
@@ -307,6 +329,7 @@ def main(argv=None) -> int:
                 mo.simulate(gx, gu, workers=W)
                 sims.append(time.perf_counter() - t)
                 sim_cpu.append(_cpu_s(resource.RUSAGE_SELF) - c)
+                fresh.append(run_fresh_simulate(a.n_generate, W))
                 gens.append(run_generate(a.n_generate, W, d))
         best = min(gens, key=lambda g: g["wall_s"])
         sim_rate = a.n_generate / min(sims)
@@ -322,6 +345,19 @@ def main(argv=None) -> int:
                            "extra_cpu_s_median": float(np.median([g["cpu_s"] - c for g, c in
                                                                   zip(gens, sim_cpu, strict=True)])),
                            "wall_fraction_of_simulate": best["rows_per_s_wall"] / sim_rate,
+                           # the same rows sampled and integrated by a fresh interpreter that writes
+                           # nothing: what any command pays for its start-up and exit (imports,
+                           # sampling not overlapped, thread start, exit), the ceiling of a command's
+                           # rate against the warm in-process simulate above
+                           "fresh_process_simulate": {
+                               "wall_s_best": min(f["wall_s"] for f in fresh),
+                               "all_wall_s": [f["wall_s"] for f in fresh],
+                               "cpu_s_all": [f["cpu_s"] for f in fresh],
+                               "wall_fraction_of_simulate": min(sims) / min(f["wall_s"] for f in fresh),
+                               "wall_fraction_paired": [s / f["wall_s"] for s, f in zip(sims, fresh,
+                                                                                       strict=True)]},
+                           "generate_fraction_of_fresh_process_simulate":
+                               min(f["wall_s"] for f in fresh) / best["wall_s"],
                            "library_fraction_of_simulate":
                                (a.n_generate / best["library_elapsed_s"] / sim_rate
                                 if best["library_elapsed_s"] else None)}
@@ -353,6 +389,10 @@ def main(argv=None) -> int:
               f"{g['library_elapsed_s']} s; {g['extra_cpu_s_median']:.2f} CPU-s more than simulate), "
               f"peak RSS {g['peak_rss_tree_mb']:.0f} MB, "
               f"file {g['file_mb']:.0f} MB")
+        fr = g["fresh_process_simulate"]
+        print(f"simulate in a fresh process (writes nothing): {fr['wall_s_best']:.2f} s wall, "
+              f"{fr['wall_fraction_of_simulate']:.0%} of the in-process simulate; generate "
+              f"{g['generate_fraction_of_fresh_process_simulate']:.0%} of it")
     for k in ("physical_limit_default", "physical_limit_rtol_1e-6"):
         m = res[k]
         print(f"{k}: {m['vector_ops_per_step_total']} vector ops per {m['lanes']}-lane step "
