@@ -40,7 +40,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "analyze": ("moth_ocp.cli._nets", "optimal sparsity and layer analysis of a Monte Carlo run"),
     "serve": ("moth_ocp.cli._serve", "HTTP API: simulate, inverse and dataset jobs"),
     "export-c": ("moth_ocp.cli._export", "write one network as dependency-free C99 (weights baked in)"),
-    "cache": ("moth_ocp.cli._cache", "the compiled-kernel cache: --info (location, size, limits), --clear"),
+    "cache": ("moth_ocp.cli._cache",
+              "the compiled-kernel cache: --info (location, size, limits), --prune, --clear"),
 }
 
 

@@ -51,19 +51,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _read(path: str, limit):
     """(x0, target, u or None, method that made the targets or None, its rtol or None)."""
+    import os
+
     import numpy as np
 
     from ..integrate import Status
     from ..model import POSITION_INDEX
 
     method = rtol = None
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"input {path} does not exist (a dataset of 'moth-ocp generate' or a CSV "
+                                "of problems)")
+    if os.path.isdir(path):
+        raise ValueError(f"input {path} is a directory, not a dataset or CSV file")
     if path.lower().endswith(".csv"):
         with open(path, encoding="utf-8") as fh:
             header = [h.strip() for h in fh.readline().strip().split(",")]
         missing = [c for c in CSV_COLUMNS if c not in header]
         if missing:
             raise ValueError(f"{path}: missing CSV column(s) {missing}; need {list(CSV_COLUMNS)}")
-        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        try:
+            data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        except ValueError as e:  # numpy's row counts data rows from 0 (the header not counted)
+            raise ValueError(f"{path}: not a CSV of numbers below its header ({e})") from None
         if data.shape[1] != len(header):
             raise ValueError(f"{path}: {data.shape[1]} values per row but {len(header)} header columns")
         cols = [header.index(c) for c in CSV_COLUMNS]
@@ -72,7 +82,12 @@ def _read(path: str, limit):
     else:
         import h5py
 
-        with h5py.File(path, "r") as f:
+        try:
+            f = h5py.File(path, "r")
+        except OSError as e:
+            raise ValueError(f"{path} is not a readable HDF5 file ({e}); the input is a dataset of "
+                             "'moth-ocp generate' or a CSV of problems (name ending in .csv)") from None
+        with f:
             for name in ("x0", "xf"):
                 if name not in f:
                     raise ValueError(f"{path}: no dataset {name!r} (found {sorted(f.keys())})")

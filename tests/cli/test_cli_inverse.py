@@ -37,10 +37,24 @@ def test_inverse_cli_csv_and_bad_columns(tmp_path, capsys):
     assert "missing CSV column" in capsys.readouterr().err
 
 
-def test_inverse_cli_bad_invocations(tmp_path):
+def test_inverse_cli_bad_invocations(tmp_path, capsys):
     with pytest.raises(SystemExit):  # argparse: the input is required
         main(["inverse"])
-    assert main(["inverse", str(tmp_path / "missing.h5"), "-o", str(tmp_path / "x.h5")]) == 2
+    out = str(tmp_path / "x.h5")
+    assert main(["inverse", str(tmp_path / "missing.h5"), "-o", out]) == 2
+    assert f"input {tmp_path / 'missing.h5'} does not exist" in capsys.readouterr().err
+    text = tmp_path / "notes.h5"
+    text.write_text("not HDF5\n")
+    assert main(["inverse", str(text), "-o", out]) == 2
+    assert f"{text} is not a readable HDF5 file" in capsys.readouterr().err
+    assert main(["inverse", str(tmp_path), "-o", out]) == 2
+    assert "is a directory" in capsys.readouterr().err
+    words = tmp_path / "w.csv"
+    words.write_text("x,xdot,y,ydot,theta,thetadot,phi,phidot,x_f,y_f,theta_f,phi_f\n"
+                     "0,0,0,0,1,0,4,0,abc,0,1,4\n")
+    assert main(["inverse", str(words), "-o", out]) == 2
+    assert f"{words}: not a CSV of numbers" in capsys.readouterr().err
+    assert not (tmp_path / "x.h5.parts").exists()  # refused before any journal is made
 
 
 def _inverse_cmd(data, out, *extra):
