@@ -2,9 +2,9 @@
 (``flock``: released by the OS when the holder dies, even by SIGKILL), and the safety checks of
 every writer: temp files are created with ``mkstemp`` (``O_CREAT | O_EXCL``, a random name, mode
 0600) in the target's own directory and removed on every failure, so a symlink planted at a
-predictable name is never followed; directories and cached files owned by another user (or
-writable by others) are refused; free disk space is checked before big writes, and ENOSPC becomes
-an OSError that says what to do."""
+predictable name is never followed, and they get 0644 less the umask when renamed into place;
+directories and cached files owned by another user (or writable by others) are refused; free disk
+space is checked before big writes, and ENOSPC becomes an OSError that says what to do."""
 
 from __future__ import annotations
 
@@ -123,7 +123,7 @@ def atomic_write(path: str, write: Callable) -> None:
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644 & ~_umask())
+        _publish_mode(tmp)
         os.replace(tmp, path)
     except BaseException:
         remove_quietly(tmp)
@@ -132,9 +132,24 @@ def atomic_write(path: str, write: Callable) -> None:
 
 
 def _umask() -> int:
+    """The process's umask, read from /proc where it can be (setting and restoring it would change
+    it for every thread for a moment)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
     m = os.umask(0o022)
     os.umask(m)
     return m
+
+
+def _publish_mode(tmp: str) -> None:
+    """Give a finished temp file (mkstemp makes it 0600) the mode of an ordinary new file:
+    0644 less the umask, so a dataset is as readable as the files around it."""
+    os.chmod(tmp, 0o644 & ~_umask())
 
 
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
@@ -144,9 +159,11 @@ def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
 
 def commit_file(tmp: str, path: str) -> None:
     """Make a finished temp file ``tmp`` (written by another library, e.g. h5py) durable and move
-    it onto ``path``: fsync, ``os.replace``, fsync the directory."""
+    it onto ``path``: fsync, the mode of an ordinary new file (0644 less the umask; mkstemp made it
+    0600), ``os.replace``, fsync the directory."""
     with open(tmp, "rb+") as fh:
         os.fsync(fh.fileno())
+    _publish_mode(tmp)
     os.replace(tmp, path)
     fsync_dir(os.path.dirname(path) or ".")
 

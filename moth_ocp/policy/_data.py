@@ -32,7 +32,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from .._util import FileLock, atomic_write, spawn_context
+from .._util import FileLock, atomic_write, commit_file, make_temp, remove_quietly, spawn_context
 from .._version import __version__
 from ..control import (
     MPCController,
@@ -323,40 +323,44 @@ def _write_h5(path: str, spec: PolicyDataSpec, manifest: dict, parts: list, comm
     rollout = np.concatenate([np.full(len(p["t"]), i, np.int32) for i, p in enumerate(parts)])
     stroke = np.concatenate([np.arange(len(p["t"]), dtype=np.int32) for p in parts])
     draws = np.stack([p["draws"] for p in parts])
-    tmp = path + ".tmp"
-    with h5py.File(tmp, "w") as f:
-        a = f.attrs
-        a["format"], a["format_version"] = POLICY_DATA_FORMAT, POLICY_DATA_VERSION
-        a["manifest"] = json.dumps(manifest, sort_keys=True)
-        a["spec"] = json.dumps(spec.to_dict(), sort_keys=True)
-        a["command"] = command
-        a["package_version"] = __version__
-        a["n_rows"], a["n_rollouts"], a["horizon"] = len(rollout), spec.n_rollouts, H
-        a["seeds"] = json.dumps({"seed": spec.seed, "phase_seeds": [spec.phase_seed_base,
-                                 spec.phase_seed_base + spec.n_phase_seeds - 1]})
-        a["mpc_settings"] = json.dumps({k: getattr(MPCSettings(horizon=H), k)
-                                        for k in MPCSettings.__dataclass_fields__})
+    tmp = make_temp(path)  # mkstemp: a symlink planted at a predictable name is never followed
+    try:
+        with h5py.File(tmp, "w") as f:
+            a = f.attrs
+            a["format"], a["format_version"] = POLICY_DATA_FORMAT, POLICY_DATA_VERSION
+            a["manifest"] = json.dumps(manifest, sort_keys=True)
+            a["spec"] = json.dumps(spec.to_dict(), sort_keys=True)
+            a["command"] = command
+            a["package_version"] = __version__
+            a["n_rows"], a["n_rollouts"], a["horizon"] = len(rollout), spec.n_rollouts, H
+            a["seeds"] = json.dumps({"seed": spec.seed, "phase_seeds": [spec.phase_seed_base,
+                                     spec.phase_seed_base + spec.n_phase_seeds - 1]})
+            a["mpc_settings"] = json.dumps({k: getattr(MPCSettings(horizon=H), k)
+                                            for k in MPCSettings.__dataclass_fields__})
 
-        def put(name, arr, names, units, desc):
-            ds = f.create_dataset(name, data=arr, compression="gzip", shuffle=True)
-            ds.attrs["columns"] = json.dumps(list(names))
-            ds.attrs["units"] = json.dumps(list(units))
-            ds.attrs["description"] = desc
+            def put(name, arr, names, units, desc):
+                ds = f.create_dataset(name, data=arr, compression="gzip", shuffle=True)
+                ds.attrs["columns"] = json.dumps(list(names))
+                ds.attrs["units"] = json.dumps(list(units))
+                ds.attrs["description"] = desc
 
-        put("inputs", cat["inputs"], policy_input_names(H), policy_input_units(H),
-            "policy inputs: state without position, previous control, goal over the horizon relative")
-        put("labels", cat["labels"], LABEL_NAMES, LABEL_UNITS, "the MPC's first-stroke controls, scaled")
-        put("state", cat["state"], STATE_NAMES, _STATE_UNITS, "plant state at the decision")
-        put("u", cat["u"], ("F", "alpha", "tau"), ("g*cm/s^2", "rad", "g*cm^2/s^2"), "control applied")
-        put("t", cat["t"], ("t",), ("s",), "time of the decision")
-        put("mpc_ok", cat["mpc_ok"], ("mpc_ok",), ("1",), "Ipopt solved (succeeded or acceptable)")
-        put("mpc_iterations", cat["mpc_iterations"], ("iterations",), ("1",), "Ipopt iterations")
-        put("rollout", rollout, ("rollout",), ("1",), "rollout index")
-        put("stroke", stroke, ("stroke",), ("1",), "stroke within the rollout")
-        put("rollout_draws", draws,
-            ("phase_seed", "mass_factor", "noise", *[f"offset_{s}" for s in STATE_NAMES]),
-            ("1", "1", "1 (--noise unit)", *_STATE_UNITS), "per rollout: perturbations drawn")
-    os.replace(tmp, path)
+            put("inputs", cat["inputs"], policy_input_names(H), policy_input_units(H),
+                "policy inputs: state without position, previous control, goal over the horizon relative")
+            put("labels", cat["labels"], LABEL_NAMES, LABEL_UNITS, "the MPC's first-stroke controls, scaled")
+            put("state", cat["state"], STATE_NAMES, _STATE_UNITS, "plant state at the decision")
+            put("u", cat["u"], ("F", "alpha", "tau"), ("g*cm/s^2", "rad", "g*cm^2/s^2"), "control applied")
+            put("t", cat["t"], ("t",), ("s",), "time of the decision")
+            put("mpc_ok", cat["mpc_ok"], ("mpc_ok",), ("1",), "Ipopt solved (succeeded or acceptable)")
+            put("mpc_iterations", cat["mpc_iterations"], ("iterations",), ("1",), "Ipopt iterations")
+            put("rollout", rollout, ("rollout",), ("1",), "rollout index")
+            put("stroke", stroke, ("stroke",), ("1",), "stroke within the rollout")
+            put("rollout_draws", draws,
+                ("phase_seed", "mass_factor", "noise", *[f"offset_{s}" for s in STATE_NAMES]),
+                ("1", "1", "1 (--noise unit)", *_STATE_UNITS), "per rollout: perturbations drawn")
+        commit_file(tmp, path)
+    except BaseException:
+        remove_quietly(tmp)
+        raise
 
 
 def read_policy_data(path: str | os.PathLike[str]) -> dict:

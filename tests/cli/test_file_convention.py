@@ -67,3 +67,22 @@ def test_dataset_named_dimensions(tmp_path):
     with xr.open_dataset(out, engine="h5netcdf", phony_dims="access") as ds:
         assert ds["x0"].dims == ("row", "state") and ds["u"].dims == ("row", "control")
         assert ds.sizes["row"] == 20 and list(ds["control"].values) == ["F", "alpha", "tau"]
+
+
+def test_mpc_output_ignores_a_symlink_at_its_old_temp_name_and_takes_the_umask(tmp_path):
+    """The output is written through a fresh mkstemp name: `run.h5.tmp -> victim` is left alone;
+    the file gets the mode of an ordinary new file (0644 less the umask), not mkstemp's 0600."""
+    import os
+
+    victim = tmp_path / "victim"
+    victim.write_bytes(b"precious")
+    out = tmp_path / "run.h5"
+    os.symlink(victim, str(out) + ".tmp")
+    old = os.umask(0o027)
+    try:
+        assert main([*ARGS, "-o", str(out)]) == 0
+    finally:
+        os.umask(old)
+    assert victim.read_bytes() == b"precious"
+    assert (out.stat().st_mode & 0o777) == 0o640
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".run.h5.")]  # no temp left

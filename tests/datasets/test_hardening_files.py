@@ -48,6 +48,19 @@ def test_symlinked_temp_names_are_not_followed(tmp_path):
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.h5.")]  # no temp left
 
 
+def test_dataset_gets_the_mode_of_an_ordinary_new_file(tmp_path):
+    """mkstemp makes the temp file 0600; the finished dataset is 0644 less the umask, like any file
+    the user creates (a dataset shared with a group stays readable)."""
+    for umask, mode in ((0o022, 0o644), (0o077, 0o600)):
+        old = os.umask(umask)
+        try:
+            out = tmp_path / f"d{umask:o}.h5"
+            generate_dataset(out, DatasetSpec(n=50, seed=3))
+        finally:
+            os.umask(old)
+        assert (out.stat().st_mode & 0o777) == mode
+
+
 def test_world_writable_journal_refused(tmp_path):
     out = tmp_path / "out.h5"
     journal = Path(str(out) + ".parts")
