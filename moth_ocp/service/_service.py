@@ -616,7 +616,23 @@ def create_app(config: ServiceConfig) -> FastAPI:
         except RuntimeError as e:
             raise HTTPException(500, f"the computation failed: {e}") from None
 
-    @app.get("/health", response_model=Health)
+    @app.get("/", summary="this index: the endpoints and where the documentation is")
+    async def index() -> dict:
+        """What this service is and what it serves: the endpoints (from the app's own routes), the
+        interactive documentation at /docs and the schema at /openapi.json."""
+        from fastapi.routing import APIRoute
+
+        def summary(r) -> str:  # the route's summary, else its docstring's first sentence, else its name
+            first = (r.description or "").strip().split("\n\n")[0].replace("\n", " ").split(". ")[0]
+            return r.summary or first.rstrip(".") or r.name.replace("_", " ")
+
+        routes = [{"method": m, "path": r.path, "summary": summary(r)}
+                  for r in app.routes if isinstance(r, APIRoute) and r.path != "/"
+                  for m in sorted(r.methods)]
+        return {"service": "moth_ocp", "version": __version__, "docs": "/docs",
+                "openapi": "/openapi.json", "endpoints": routes}
+
+    @app.get("/health", response_model=Health, summary="status, version, job counts, computations in flight")
     async def health():
         store = state["store"]
         counts = await asyncio.get_running_loop().run_in_executor(None, store.state_counts)
@@ -626,7 +642,8 @@ def create_app(config: ServiceConfig) -> FastAPI:
                                "disconnected": sim_pool.stopped_by_disconnect
                                + inv_pool.stopped_by_disconnect})
 
-    @app.post("/simulate", response_model=SimulateResponse, openapi_extra=_body_doc(SimulateRequest))
+    @app.post("/simulate", response_model=SimulateResponse, openapi_extra=_body_doc(SimulateRequest),
+              summary="final states after one wing stroke for rows of (x0, u)")
     async def simulate(request: Request, req: SimulateRequest = _SIMULATE_BODY):
         cap = config.max_simulate_rows if req.method == "fast" else config.max_reference_rows
         x0 = _as_array("x0", req.x0, STATE_LIMITS, cap=cap, cap_hint=f" with method {req.method!r}")
@@ -647,7 +664,7 @@ def create_app(config: ServiceConfig) -> FastAPI:
                 return p
         raise HTTPException(404, f"no stored network {name!r} (see GET /networks)")
 
-    @app.get("/networks")
+    @app.get("/networks", summary="the stored networks that /inverse can use")
     async def networks() -> dict:
         base = os.path.join(data_dir, "networks")
         exts = (".h5", ".hdf5", ".npz")
@@ -656,6 +673,7 @@ def create_app(config: ServiceConfig) -> FastAPI:
         return {"networks": names}
 
     @app.post("/inverse", response_model=InverseResponse, response_model_exclude_none=True,
+              summary="controls that take x0 to a target position (optimizer or a stored network)",
               openapi_extra=_body_doc(InverseRequest))
     async def inverse(request: Request, req: InverseRequest = _INVERSE_BODY):
         network = req.solver == "network"
@@ -716,6 +734,7 @@ def create_app(config: ServiceConfig) -> FastAPI:
                                 "fewer rows", headers={"Retry-After": "300"})
 
     @app.post("/datasets", response_model=JobResponse, status_code=202,
+              summary="start a dataset job (generate in the background)",
               openapi_extra=_body_doc(DatasetRequest))
     async def submit(req: DatasetRequest = _DATASET_BODY):
         from ..data import DatasetSpec
@@ -758,7 +777,7 @@ def create_app(config: ServiceConfig) -> FastAPI:
             raise HTTPException(404, f"no dataset job {job_id!r}")
         return job
 
-    @app.get("/datasets")
+    @app.get("/datasets", summary="the dataset jobs, in submission order, a page at a time")
     async def list_jobs(offset: int = Query(0, ge=0, description="jobs to skip (submission order)"),
                         limit: int = Query(100, ge=1, description=f"jobs per page (at most "
                                                                   f"{config.max_page})")) -> dict:
@@ -776,18 +795,18 @@ def create_app(config: ServiceConfig) -> FastAPI:
 
         return await asyncio.get_running_loop().run_in_executor(None, page)
 
-    @app.get("/datasets/{job_id}", response_model=JobResponse)
+    @app.get("/datasets/{job_id}", response_model=JobResponse, summary="one job: state and progress")
     async def job_status(job_id: str):
         job = await _get_job(job_id)
         return await asyncio.get_running_loop().run_in_executor(None, _job_response, job)
 
-    @app.delete("/datasets/{job_id}")
+    @app.delete("/datasets/{job_id}", summary="stop a job if it runs, remove it and its files")
     async def job_delete(job_id: str) -> dict:
         job = await _get_job(job_id)
         was = await asyncio.get_running_loop().run_in_executor(None, state["runner"].cancel, job.id)
         return {"id": job.id, "deleted": True, "state_was": was}
 
-    @app.get("/datasets/{job_id}/file",
+    @app.get("/datasets/{job_id}/file", summary="download a finished job's HDF5 file",
              responses={200: {"content": {"application/x-hdf5": {}}, "description": "the HDF5 dataset"}})
     async def job_file(job_id: str):
         job = await _get_job(job_id)

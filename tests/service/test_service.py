@@ -90,6 +90,12 @@ def test_health_and_openapi(client):
                  "/health"):
         assert path in spec["paths"], path
     assert "SimulateRequest" in spec["components"]["schemas"]
+    index = client.get("/").json()  # a first visit to the bare address says where to look
+    assert index["service"] == "moth_ocp" and index["docs"] == "/docs" and index["version"]
+    served = {(e["method"], e["path"]) for e in index["endpoints"]}
+    assert {("POST", "/simulate"), ("POST", "/inverse"), ("GET", "/datasets/{job_id}/file"),
+            ("DELETE", "/datasets/{job_id}")} <= served
+    assert {p for _, p in served} == set(spec["paths"]) - {"/"}
 
 
 def test_simulate_matches_library(client):
