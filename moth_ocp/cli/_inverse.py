@@ -72,8 +72,8 @@ def _read(path: str, limit):
             raise ValueError(f"{path}: missing CSV column(s) {missing}; need {list(CSV_COLUMNS)}")
         try:
             data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-        except ValueError as e:  # numpy's row counts data rows from 0 (the header not counted)
-            raise ValueError(f"{path}: not a CSV of numbers below its header ({e})") from None
+        except ValueError as e:
+            raise ValueError(f"{path}: {_csv_error(str(e), header)}") from None
         if data.shape[1] != len(header):
             raise ValueError(f"{path}: {data.shape[1]} values per row but {len(header)} header columns")
         cols = [header.index(c) for c in CSV_COLUMNS]
@@ -105,6 +105,19 @@ def _read(path: str, limit):
         x0, target = x0[:limit], target[:limit]
         u = None if u is None else u[:limit]
     return x0, target, u, method, rtol
+
+
+def _csv_error(msg: str, header: list[str]) -> str:
+    """numpy.loadtxt's message with the file's own line and the column's name (numpy counts the
+    data rows from 0 below the skipped header, and the columns from 1)."""
+    import re
+
+    m = re.search(r"(.*) at row (\d+), column (\d+)", msg)
+    if not m:
+        return f"not a CSV of numbers below its header ({msg})"
+    line, col = int(m.group(2)) + 2, int(m.group(3))
+    name = f" ({header[col - 1]})" if 1 <= col <= len(header) else ""
+    return f"line {line}, column {col}{name}: {m.group(1).strip()}"
 
 
 ROW_FIELDS = ("controls", "final_state", "residual", "success", "iterations", "starts", "solve_time",

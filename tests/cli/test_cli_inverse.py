@@ -53,7 +53,7 @@ def test_inverse_cli_bad_invocations(tmp_path, capsys):
     words.write_text("x,xdot,y,ydot,theta,thetadot,phi,phidot,x_f,y_f,theta_f,phi_f\n"
                      "0,0,0,0,1,0,4,0,abc,0,1,4\n")
     assert main(["inverse", str(words), "-o", out]) == 2
-    assert f"{words}: not a CSV of numbers" in capsys.readouterr().err
+    assert f"{words}: line 2, column 9 (x_f): could not convert string 'abc'" in capsys.readouterr().err
     assert not (tmp_path / "x.h5.parts").exists()  # refused before any journal is made
 
 
