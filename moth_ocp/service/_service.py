@@ -622,11 +622,7 @@ def create_app(config: ServiceConfig) -> FastAPI:
         interactive documentation at /docs and the schema at /openapi.json."""
         from fastapi.routing import APIRoute
 
-        def summary(r) -> str:  # the route's summary, else its docstring's first sentence, else its name
-            first = (r.description or "").strip().split("\n\n")[0].replace("\n", " ").split(". ")[0]
-            return r.summary or first.rstrip(".") or r.name.replace("_", " ")
-
-        routes = [{"method": m, "path": r.path, "summary": summary(r)}
+        routes = [{"method": m, "path": r.path, "summary": r.summary or r.name.replace("_", " ")}
                   for r in app.routes if isinstance(r, APIRoute) and r.path != "/"
                   for m in sorted(r.methods)]
         return {"service": "moth_ocp", "version": __version__, "docs": "/docs",
