@@ -53,6 +53,13 @@ def _temp_for(path: Path, suffix: str = ".tmp") -> Path:
     return Path(tmp)
 
 
+def _file_mode() -> int:
+    """0644 less the umask: the mode of an ordinary new file (mkstemp makes the temp file 0600)."""
+    m = os.umask(0o022)
+    os.umask(m)
+    return 0o644 & ~m
+
+
 def _is_h5(path) -> bool:
     return Path(path).suffix.lower() in (".h5", ".hdf5")
 
@@ -127,7 +134,7 @@ def save_networks(
                     n_layers=np.array(len(params.weights)),
                     **arrays,  # type: ignore[arg-type]  # numpy's stub matches **kwds against allow_pickle: bool
                 )
-        os.chmod(tmp, 0o644)
+        os.chmod(tmp, _file_mode())
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -232,7 +239,7 @@ class RunWriter:
         f.attrs["meta"] = json.dumps(meta)
         f.attrs["complete"] = True
         f.close()
-        os.chmod(self.tmp, 0o644)
+        os.chmod(self.tmp, _file_mode())
         os.replace(self.tmp, self.path)
         return self.path
 

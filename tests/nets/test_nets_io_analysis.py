@@ -42,7 +42,14 @@ def test_networks_round_trip_without_pickle(tmp_path, suffix):
         },
         "note": "x",
     }
-    path = save_networks(tmp_path / f"n{suffix}", p, m, meta, extra={"batch_loss": np.ones((5, 4))})
+    import os
+
+    old = os.umask(0o027)  # the file gets the mode of an ordinary new file, not mkstemp's 0600
+    try:
+        path = save_networks(tmp_path / f"n{suffix}", p, m, meta, extra={"batch_loss": np.ones((5, 4))})
+    finally:
+        os.umask(old)
+    assert (os.stat(path).st_mode & 0o777) == 0o640
     q, mq, meta2, extra = load_networks(path, with_extra=True)
     assert meta2 == meta and extra["batch_loss"].shape == (5, 4)
     for a, b in zip(
