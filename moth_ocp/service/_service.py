@@ -624,7 +624,7 @@ def create_app(config: ServiceConfig) -> FastAPI:
 
         routes = [{"method": m, "path": r.path, "summary": r.summary or r.name.replace("_", " ")}
                   for r in app.routes if isinstance(r, APIRoute) and r.path != "/"
-                  for m in sorted(r.methods)]
+                  for m in sorted(r.methods or ())]
         return {"service": "moth_ocp", "version": __version__, "docs": "/docs",
                 "openapi": "/openapi.json", "endpoints": routes}
 
