@@ -28,6 +28,7 @@ from ._files import (
     remove_quietly,
     write_text_atomic,
 )
+from ._interrupt import Interrupt, interruptible
 from ._lazy import lazy_getattr
 from ._process import spawn_context, watch_parent
 from ._progress import Progress, progress_bar
@@ -44,11 +45,11 @@ from ._validate import (
     int_field,
 )
 
-__all__ = ["FileLock", "as_batch", "as_rectangular", "atomic_write", "build_extension",
+__all__ = ["FileLock", "Interrupt", "as_batch", "as_rectangular", "atomic_write", "build_extension",
            "build_shared_library", "cache_dir", "cache_info", "clear_cache", "prune_cache", "check_batch",
            "check_finite", "check_positive",
            "check_range", "check_vector", "check_free_space", "check_output_path", "check_owned",
-           "commit_file", "disk_full_message", "first_bad", "fsync_dir", "int_field", "lazy_getattr",
-           "library_by_recipe", "make_temp",
+           "commit_file", "disk_full_message", "first_bad", "fsync_dir", "int_field", "interruptible",
+           "lazy_getattr", "library_by_recipe", "make_temp",
            "per_thread", "Progress", "progress_bar", "remove_quietly", "spawn_context", "watch_parent",
            "write_text_atomic"]

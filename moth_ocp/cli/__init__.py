@@ -68,6 +68,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# what an interrupted command keeps (the others write their output at the end, in one piece)
+_RESUME = "run the same command again to resume"
+_AFTER_INTERRUPT = {"generate": _RESUME, "inverse": _RESUME, "montecarlo": _RESUME, "policy": _RESUME,
+                    "demo": "run the same command again: the finished stages are reused"}
+_NOT_RESUMABLE = "no output was written (this command does not resume: run it again)"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -88,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(runner(args) or 0)
     except KeyboardInterrupt:
-        print("interrupted; run the same command again to resume", file=sys.stderr)
+        print(f"interrupted; {_AFTER_INTERRUPT.get(args._name, _NOT_RESUMABLE)}", file=sys.stderr)
         return 130
     except (ValueError, TypeError, FileNotFoundError, OSError) as e:
         print(f"moth-ocp {args._name}: error: {e}", file=sys.stderr)

@@ -25,6 +25,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .._util import interruptible
 from ..model import NU, NX, MothParams
 from ..ocp import NLP_STATE_SCALE, force_vector_rhs, radau_equations
 from ._checks import check_positive as _check_positive
@@ -219,8 +220,9 @@ class MPCController:
             lam_g = np.r_[lam_coll.ravel(), lamF[1:], lamF[-1:]]
             args = {"lam_g0": lam_g, "lam_x0": self._lam_x}
         pvec = np.r_[x, goal.ravel(), w_prev]  # goal rows are strokes: column-major (8, H)
-        res = self.solver(x0=xinit, p=pvec, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg,
-                          **args)
+        with interruptible():  # Ipopt turns a Ctrl-C into a failed solve: raise it afterwards
+            res = self.solver(x0=xinit, p=pvec, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg,
+                              **args)
         st = self.solver.stats()
         sol = np.array(res["x"]).ravel()
         self.last_status = st.get("return_status", "unknown")

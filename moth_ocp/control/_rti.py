@@ -32,7 +32,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._util import build_shared_library
+from .._util import build_shared_library, interruptible
 from ..model import NU, NX
 from ..ocp import NLP_STATE_SCALE, RADAU_A, force_vector_rhs
 from ._checks import check_positive as _check_positive
@@ -361,10 +361,11 @@ class RTIController:
             A[5 * k, NU * k: NU * k + 2] = 2.0 * wk
             ubA[5 * k] = 1.0 - wk @ wk
             ubA[5 * k + 1: 5 * k + 5] = 1.0 - _OCT @ wk
-        t0 = time.perf_counter()
-        r = self.qp(h=Hq, g=g, a=A, lba=-np.inf, uba=ubA, lbx=np.maximum(self.lbw - Wf, -max_step),
-                    ubx=np.minimum(self.ubw - Wf, max_step))
-        self.last_qp_time += time.perf_counter() - t0
+        with interruptible():  # a conic plugin may swallow a Ctrl-C as a failed solve: raise it after
+            t0 = time.perf_counter()
+            r = self.qp(h=Hq, g=g, a=A, lba=-np.inf, uba=ubA, lbx=np.maximum(self.lbw - Wf, -max_step),
+                        ubx=np.minimum(self.ubw - Wf, max_step))
+            self.last_qp_time += time.perf_counter() - t0
         st = self.qp.stats()
         dw = np.array(r["x"]).ravel()
         if not np.all(np.isfinite(dw)):

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .._util import per_thread
+from .._util import Interrupt, interruptible, per_thread
 from ..model import NX, MothParams
 from ._types import Status
 
@@ -47,12 +47,16 @@ def reference_integrate(x0: np.ndarray, u: np.ndarray, params: MothParams, grid:
     xs = np.full((n, T, NX), np.nan)
     status = np.zeros(n, dtype=np.int8)
 
+    guard: Interrupt | None = None  # the serial loop's (main thread: CVODES swallows a Ctrl-C)
+
     def one(i: int) -> None:
         f = per_thread(_cvodes, *key)
         try:
             r = f(x0=x0[i], p=u[i])
             out = np.array(r["xf"]).reshape(NX, T).T
         except RuntimeError:
+            if guard is not None and guard.requested:
+                raise KeyboardInterrupt from None  # stopped by a Ctrl-C, not a failed row
             status[i] = Status.FAILED
             return
         if np.all(np.isfinite(out)):
@@ -65,6 +69,7 @@ def reference_integrate(x0: np.ndarray, u: np.ndarray, params: MothParams, grid:
         with ThreadPoolExecutor(workers) as ex:  # casadi releases the GIL inside the solver
             list(ex.map(one, range(n)))
     else:
-        for i in range(n):
-            one(i)
+        with interruptible() as guard:
+            for i in range(n):
+                one(i)
     return xs, status

@@ -46,7 +46,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._util import as_batch, as_rectangular, per_thread, spawn_context
+from .._util import as_batch, as_rectangular, interruptible, per_thread, spawn_context
 from ..integrate import FAST_RTOL, fast_integrate, simulate
 from ..model import NU, NX, POSITION_INDEX, STATE_NAMES, VELOCITY_INDEX, MothParams
 from ._collocation import NLP_STATE_SCALE, RADAU_C, force_vector_rhs, radau_equations, radau_mesh
@@ -340,8 +340,9 @@ class _InverseSolver:
         tried = 0
         for w0 in self.guesses(x0, guess_v)[: s.starts]:
             tried += 1
-            res = self.nlp(x0=np.concatenate([w0, self.initial_states(x0, w0)]), p=p, lbx=self.lbx,
-                           ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
+            with interruptible():  # Ipopt turns a Ctrl-C into a failed solve: raise it afterwards
+                res = self.nlp(x0=np.concatenate([w0, self.initial_states(x0, w0)]), p=p, lbx=self.lbx,
+                               ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
             st = self.nlp.stats()
             iters += int(st.get("iter_count", 0))
             wsol = np.array(res["x"]).ravel()

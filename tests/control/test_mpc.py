@@ -51,3 +51,28 @@ def test_settings_validation():
         mpc.PredictionModel(stroke_steps=(0.01, 0.005))
     with pytest.raises(ValueError, match="SimulatorSettings.noise_std"):
         mpc.SimulatorSettings(noise_std=(-1.0,) * 8)
+
+
+def test_ctrl_c_stops_an_ipopt_mpc_run(tmp_path):
+    """Ipopt turns a Ctrl-C into a failed solve and returns normally; the run must stop all the same
+    (it used to go on to the end, exit 0 and keep one cut-short decision)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run.h5"
+    p = subprocess.Popen([sys.executable, "-m", "moth_ocp.cli", "mpc", "--task", "flower", "--controller", "mpc",
+                          "--duration", "10", "-o", str(out)], stderr=subprocess.PIPE, text=True)
+    assert p.stderr is not None
+    for line in p.stderr:  # a progress line: the loop runs (most of its time is inside Ipopt)
+        if "decision" in line:
+            break
+    time.sleep(0.5)
+    p.send_signal(signal.SIGINT)
+    t = time.monotonic()
+    rest = p.stderr.read()
+    assert p.wait(timeout=60) == 130, rest[-2000:]
+    assert time.monotonic() - t < 10  # stopped at once, not after the remaining strokes
+    assert "interrupted; no output was written" in rest
+    assert not out.exists() and not [f for f in tmp_path.iterdir() if f.name.startswith(".run.h5.")]
