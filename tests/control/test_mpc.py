@@ -62,8 +62,8 @@ def test_ctrl_c_stops_an_ipopt_mpc_run(tmp_path):
     import time
 
     out = tmp_path / "run.h5"
-    p = subprocess.Popen([sys.executable, "-m", "moth_ocp.cli", "mpc", "--task", "flower", "--controller", "mpc",
-                          "--duration", "10", "-o", str(out)], stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen([sys.executable, "-m", "moth_ocp.cli", "mpc", "--task", "flower", "--controller",
+                          "mpc", "--duration", "10", "-o", str(out)], stderr=subprocess.PIPE, text=True)
     assert p.stderr is not None
     for line in p.stderr:  # a progress line: the loop runs (most of its time is inside Ipopt)
         if "decision" in line:
