@@ -173,3 +173,28 @@ def test_scipy_radau_cross_check(reference_set):
         scale = np.abs(d["xf"]).max(axis=0)
         assert np.all(np.abs(sol.y[:, -1] - d["xf"][i]) / scale < 1e-7)
         assert np.all(np.abs(fast - sol.y[:, -1]) / scale < 1e-6)
+
+
+def test_ctrl_c_during_the_reference_is_an_interrupt_not_a_failed_row():
+    """CVODES (through CasADi) turns a Ctrl-C into a failed integration; the reference used to mark
+    that row FAILED and go on, so `generate --method reference` kept a spurious FAILED row and lost
+    the Ctrl-C.  Now the call ends in KeyboardInterrupt."""
+    import signal
+    import threading
+    import time
+
+    from moth_ocp.data import sample_inputs
+
+    x0, u = sample_inputs(5, None, 0, 3000)
+    mo.simulate(x0[:2], u[:2], method="reference", workers=1)  # build outside the timing
+    main = threading.main_thread().ident
+    assert main is not None
+    timer = threading.Timer(0.5, signal.pthread_kill, (main, signal.SIGINT))
+    t = time.monotonic()
+    timer.start()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            mo.simulate(x0, u, method="reference", workers=1)  # ~12 s of CVODES on one core
+    finally:
+        timer.cancel()
+    assert time.monotonic() - t < 2.5  # stopped at the interrupt, not after the batch
