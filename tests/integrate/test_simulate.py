@@ -175,10 +175,11 @@ def test_scipy_radau_cross_check(reference_set):
         assert np.all(np.abs(fast - sol.y[:, -1]) / scale < 1e-6)
 
 
-def test_ctrl_c_during_the_reference_is_an_interrupt_not_a_failed_row():
+@pytest.mark.parametrize("workers", [1, 2])
+def test_ctrl_c_during_the_reference_is_an_interrupt_not_a_failed_row(workers):
     """CVODES (through CasADi) turns a Ctrl-C into a failed integration; the reference used to mark
     that row FAILED and go on, so `generate --method reference` kept a spurious FAILED row and lost
-    the Ctrl-C.  Now the call ends in KeyboardInterrupt."""
+    the Ctrl-C.  Now the call ends in KeyboardInterrupt, at once, on one thread or several."""
     import signal
     import threading
     import time
@@ -194,7 +195,7 @@ def test_ctrl_c_during_the_reference_is_an_interrupt_not_a_failed_row():
     timer.start()
     try:
         with pytest.raises(KeyboardInterrupt):
-            mo.simulate(x0, u, method="reference", workers=1)  # ~12 s of CVODES on one core
+            mo.simulate(x0, u, method="reference", workers=workers)  # ~12 s of CVODES per core
     finally:
         timer.cancel()
     assert time.monotonic() - t < 2.5  # stopped at the interrupt, not after the batch
