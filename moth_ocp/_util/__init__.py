@@ -22,6 +22,7 @@ from ._files import (
     check_output_path,
     check_owned,
     commit_file,
+    committed_temp,
     disk_full_message,
     fsync_dir,
     make_temp,
@@ -49,7 +50,7 @@ __all__ = ["FileLock", "Interrupt", "as_batch", "as_rectangular", "atomic_write"
            "build_shared_library", "cache_dir", "cache_info", "clear_cache", "prune_cache", "check_batch",
            "check_finite", "check_positive",
            "check_range", "check_vector", "check_free_space", "check_output_path", "check_owned",
-           "commit_file", "disk_full_message", "first_bad", "fsync_dir", "int_field", "interruptible",
-           "lazy_getattr", "library_by_recipe", "make_temp",
+           "commit_file", "committed_temp", "disk_full_message", "first_bad", "fsync_dir", "int_field",
+           "interruptible", "lazy_getattr", "library_by_recipe", "make_temp",
            "per_thread", "Progress", "progress_bar", "remove_quietly", "spawn_context", "watch_parent",
            "write_text_atomic"]

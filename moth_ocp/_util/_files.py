@@ -13,10 +13,12 @@ import os
 import stat
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 
-__all__ = ["fsync_dir", "atomic_write", "write_text_atomic", "commit_file", "FileLock", "make_temp",
-           "remove_quietly", "check_owned", "check_free_space", "check_output_path", "disk_full_message"]
+__all__ = ["fsync_dir", "atomic_write", "write_text_atomic", "commit_file", "committed_temp", "FileLock",
+           "make_temp", "remove_quietly", "check_owned", "check_free_space", "check_output_path",
+           "disk_full_message"]
 
 
 def make_temp(path: str, suffix: str = ".tmp") -> str:
@@ -166,6 +168,20 @@ def commit_file(tmp: str, path: str) -> None:
     _publish_mode(tmp)
     os.replace(tmp, path)
     fsync_dir(os.path.dirname(path) or ".")
+
+
+@contextmanager
+def committed_temp(path: str) -> Iterator[str]:
+    """A fresh temp file for ``path`` (:func:`make_temp`) for another library (h5py) to write in the
+    block: moved onto ``path`` by :func:`commit_file` when the block ends, removed if it raises
+    (the commit's own failure included)."""
+    tmp = make_temp(path)
+    try:
+        yield tmp
+        commit_file(tmp, path)
+    except BaseException:
+        remove_quietly(tmp)
+        raise
 
 
 class FileLock:

@@ -20,13 +20,13 @@ def write_closed_loop(path, res, *, params, settings: dict, command: str | None 
     import h5py
     import numpy as np
 
-    from .._util import commit_file, make_temp, remove_quietly
+    from .._util import committed_temp
     from ..data import add_dimensions, refuse_overwrite, write_array, write_header
     from ..model import CONTROL_NAMES, CONTROL_UNITS, STATE_NAMES, STATE_UNITS
 
     refuse_overwrite(path, overwrite, how=how)
-    tmp = make_temp(os.fspath(path))  # mkstemp: a symlink planted at a predictable name is never followed
-    try:
+    # mkstemp: a symlink planted at a predictable name is never followed
+    with committed_temp(os.fspath(path)) as tmp:
         with h5py.File(tmp, "w") as f:
             write_header(f, FORMAT, FORMAT_VERSION, params=params, settings=settings, command=command)
             K = len(res.u)
@@ -46,7 +46,3 @@ def write_closed_loop(path, res, *, params, settings: dict, command: str | None 
             for k, v in res.summary().items():
                 f.attrs[k] = v
             f.attrs["task"] = settings.get("task", "")
-        commit_file(tmp, os.fspath(path))
-    except BaseException:
-        remove_quietly(tmp)
-        raise

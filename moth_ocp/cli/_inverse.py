@@ -193,7 +193,7 @@ def run(args: argparse.Namespace) -> int:
     import h5py
     import numpy as np
 
-    from .._util import FileLock, atomic_write, check_output_path, commit_file, make_temp, remove_quietly
+    from .._util import FileLock, atomic_write, check_output_path, committed_temp
     from .._version import __version__
     from ..data import add_dimensions, attach, refuse_overwrite, write_header
     from ..model import CONTROL_NAMES, STATE_NAMES, MothParams
@@ -267,12 +267,12 @@ def run(args: argparse.Namespace) -> int:
         finally:
             prog.close()
         # assemble: stream the parts into the HDF5 file (whole chunks at a time), then rename
-        tmp = make_temp(args.output)  # O_EXCL in the target directory: never follows a planted link
         first = np.load(part(0)) if nchunks else None
         totals = {"success": 0, "unique": 0, "fallback": 0}
         resid_max = 0.0
         times = []
-        try:
+        # O_EXCL in the target directory: never follows a planted link
+        with committed_temp(args.output) as tmp:
             with h5py.File(tmp, "w") as f:
                 write_header(f, "moth_ocp.inverse", 1, params=MothParams(), settings=setting_attrs,
                              source=source)
@@ -316,10 +316,6 @@ def run(args: argparse.Namespace) -> int:
                 for k in f:
                     if isinstance(f[k], h5py.Dataset) and k not in ("row", "state", "control", "target_var"):
                         attach(f[k], dims.get(k, ("row",)))
-        except BaseException:
-            remove_quietly(tmp)
-            raise
-        commit_file(tmp, args.output)
     shutil.rmtree(journal, ignore_errors=True)
     t = np.concatenate(times) if times else np.zeros(0)
     if not args.quiet:

@@ -57,6 +57,7 @@ from .._util import (
     check_free_space,
     check_owned,
     commit_file,
+    committed_temp,
     disk_full_message,
     make_temp,
     progress_bar,
@@ -663,12 +664,10 @@ def _assemble(path, journal, spec, identity, chunk_size, nchunks, mhash, progres
     resumes once space is freed."""
     n = spec.n
     check_free_space(os.path.dirname(path), n * FILE_BYTES_PER_ROW + 2**20, f"the final file {path}")
-    tmp = make_temp(path)
     try:
-        counts = _write_isolated(tmp, journal, spec, identity, chunk_size, nchunks, mhash, progress)
-        commit_file(tmp, path)
+        with committed_temp(path) as tmp:
+            counts = _write_isolated(tmp, journal, spec, identity, chunk_size, nchunks, mhash, progress)
     except BaseException as e:
-        remove_quietly(tmp)
         if _is_disk_full(e):
             raise OSError(28, disk_full_message(path, "writing the final file")) from None
         raise

@@ -32,7 +32,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from .._util import FileLock, atomic_write, commit_file, make_temp, remove_quietly, spawn_context
+from .._util import FileLock, atomic_write, committed_temp, spawn_context
 from .._version import __version__
 from ..control import (
     MPCController,
@@ -323,8 +323,7 @@ def _write_h5(path: str, spec: PolicyDataSpec, manifest: dict, parts: list, comm
     rollout = np.concatenate([np.full(len(p["t"]), i, np.int32) for i, p in enumerate(parts)])
     stroke = np.concatenate([np.arange(len(p["t"]), dtype=np.int32) for p in parts])
     draws = np.stack([p["draws"] for p in parts])
-    tmp = make_temp(path)  # mkstemp: a symlink planted at a predictable name is never followed
-    try:
+    with committed_temp(path) as tmp:  # mkstemp: a symlink planted at a predictable name is never followed
         with h5py.File(tmp, "w") as f:
             a = f.attrs
             a["format"], a["format_version"] = POLICY_DATA_FORMAT, POLICY_DATA_VERSION
@@ -357,10 +356,6 @@ def _write_h5(path: str, spec: PolicyDataSpec, manifest: dict, parts: list, comm
             put("rollout_draws", draws,
                 ("phase_seed", "mass_factor", "noise", *[f"offset_{s}" for s in STATE_NAMES]),
                 ("1", "1", "1 (--noise unit)", *_STATE_UNITS), "per rollout: perturbations drawn")
-        commit_file(tmp, path)
-    except BaseException:
-        remove_quietly(tmp)
-        raise
 
 
 def read_policy_data(path: str | os.PathLike[str]) -> dict:
